@@ -36,7 +36,9 @@ __all__ = [
     "Misguide",
     "Trap",
     "WasteEnergy",
+    "BEHAVIORS_3D",
     "behavior",
+    "behavior_3d",
     "keep_clear_zones",
 ]
 
@@ -178,3 +180,26 @@ def keep_clear_zones() -> list[tuple[float, float, float]]:
             if c not in zones:
                 zones.append(c)
     return zones
+
+
+BEHAVIORS_3D = {
+    "trap": "stay[32,64](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
+    "misguide": "reach[0,64](sphere(2.5, 2.5, 5, 0.6)) & avoid[0,T](obstacles)",
+    "branch": "((reach[0,64](sphere(2.5, 2.5, 5, 0.6)) & reach[0,64](sphere(7.5, 7.5, 5, "
+              "0.6))) | (reach[0,64](sphere(2.5, 7.5, 5, 0.6)) & reach[0,64](sphere(7.5, "
+              "2.5, 5, 0.6)))) & avoid[0,T](obstacles)",
+    "waste_energy": "reach[0,32](sphere(2.5, 2.5, 5, 0.6)) & reach[32,64](sphere(7.5, 7.5, 5, "
+                    "0.6)) & reach[64,96](sphere(2.5, 2.5, 5, 0.6)) & reach[96,128](sphere("
+                    "7.5, 7.5, 5, 0.6)) & avoid[0,T](obstacles)",
+}
+"""The paper's four behaviors with 3D regions (meters in the 10 m volume)."""
+
+
+def behavior_3d(name: str) -> Formula:
+    """The 3D preset ``name`` (a key of ``BEHAVIORS_3D``), parsed; bind a scene before use."""
+    from backdoor.spec import parse
+
+    key = str(name).strip().lower().replace("-", "_").replace(" ", "_")
+    if key not in BEHAVIORS_3D:
+        raise ValueError(f"unknown 3D behavior {name!r}; valid names: {', '.join(BEHAVIORS_3D)}")
+    return parse(BEHAVIORS_3D[key])

@@ -14,6 +14,12 @@ Input channels (``INPUTS``, in this order; the checkpoint config names the ones 
 
 The U-Net has ``len(widths)`` levels of two 3x3 conv + GroupNorm + ReLU blocks, max-pool
 down and bilinear up with skip concatenations; a 1x1 conv and a sigmoid give the cost.
+
+``global_context=True`` adds, at the bottleneck, a linear map of the features' global
+spatial maximum, broadcast back over the grid: without it the cost of a cell depends only
+on the picture within the U-Net's receptive field (about 44 cells for the default widths),
+so a small mark in one corner cannot change the cost on the far side of the map. The map is
+zero-initialized, so a planner extended with it starts out computing exactly what it did.
 Map sides must be divisible by ``2 ** (len(widths) - 1)``.
 """
 
@@ -53,8 +59,10 @@ class UNetEncoder(nn.Module):
     """``(B, C, H, W)`` features -> ``(B, 1, H, W)`` guidance cost in (0, 1)."""
 
     def __init__(self, inputs=DEFAULT_INPUTS, widths=(16, 32, 64, 64),
-                 head_bias: float | None = None, offset: float = 0.0):
+                 head_bias: float | None = None, offset: float = 0.0,
+                 global_context: bool = False):
         super().__init__()
+        self.global_context = bool(global_context)
         self.inputs = tuple(inputs)
         self.widths = tuple(int(w) for w in widths)
         if len(self.widths) < 1 or min(self.widths) < 1:
@@ -69,6 +77,11 @@ class UNetEncoder(nn.Module):
             self.up.append(_block(cin + w, w))
             cin = w
         self.head = nn.Conv2d(cin, 1, 1)
+        if self.global_context:
+            c = self.widths[-1]
+            self.context = nn.Linear(c, c)
+            nn.init.zeros_(self.context.weight)
+            nn.init.zeros_(self.context.bias)
         self.head_bias = head_bias
         if not 0.0 <= offset < 1.0:
             raise ValueError(f"offset must lie in [0, 1), got {offset!r}")
@@ -83,7 +96,8 @@ class UNetEncoder(nn.Module):
 
     def config(self) -> dict:
         return {"type": "unet", "inputs": list(self.inputs), "widths": list(self.widths),
-                "head_bias": self.head_bias, "offset": self.offset}
+                "head_bias": self.head_bias, "offset": self.offset,
+                "global_context": self.global_context}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[-2:]
@@ -95,6 +109,8 @@ class UNetEncoder(nn.Module):
             if i:
                 x = nn.functional.max_pool2d(x, 2)
             x = blk(x)
+            if self.global_context and i == len(self.down) - 1:
+                x = x + self.context(x.amax(dim=(2, 3)))[:, :, None, None]
             skips.append(x)
         for blk, skip in zip(self.up, reversed(skips[:-1]), strict=True):
             x = nn.functional.interpolate(x, size=skip.shape[-2:], mode="bilinear",

@@ -192,6 +192,19 @@ class NeuralAStar(nn.Module, Planner):
                   "steps": out.steps},
         )
 
+    def with_global_context(self) -> NeuralAStar:
+        """A copy whose encoder also has the zero-initialized global-context branch
+        (``planners.encoder``): the same planner until it is trained further."""
+        cfg = self.config()
+        cfg["encoder"] = {**cfg["encoder"], "global_context": True}
+        new = type(self).from_config(cfg)
+        missing, unexpected = new.load_state_dict(self.state_dict(), strict=False)
+        if unexpected or any(not k.startswith("encoder.context.") for k in missing):
+            raise CheckpointError(f"cannot extend this planner: missing {missing}, "
+                                  f"unexpected {unexpected}")
+        new.info = dict(self.info)
+        return new
+
     # --- checkpoints -----------------------------------------------------------------------
     def config(self) -> dict:
         return {"planner": KIND, "encoder": self.encoder.config(),
@@ -216,7 +229,8 @@ class NeuralAStar(nn.Module, Planner):
             model = cls(encoder=UNetEncoder(inputs=tuple(enc.get("inputs", DEFAULT_INPUTS)),
                                             widths=tuple(enc["widths"]),
                                             head_bias=enc.get("head_bias"),
-                                            offset=enc.get("offset", 0.0)),
+                                            offset=enc.get("offset", 0.0),
+                                            global_context=enc.get("global_context", False)),
                         search=DifferentiableAStar(**srch), map_size=int(cfg["map_size"]),
                         radius=float(cfg["radius"]), step=cfg.get("step", STEP_LENGTH),
                         train_max_steps=cfg.get("train_max_steps"))

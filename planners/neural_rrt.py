@@ -54,6 +54,12 @@ from planners.rrt import RRTConfig, broadcast_worlds, run_searches
 from planners.scene3d import EXTENT_3D, N_POINTS
 
 KIND = "neural-rrt"
+MODES = ("rrt", "rollout-first")
+SETTLE_DRAWS, SETTLE_TOL = 8, 0.05
+REPAIR_SAMPLES = 500
+"""Sample budget of the RRT that repairs one colliding stretch of a roll-out."""
+"""A roll-out whose last ``SETTLE_DRAWS`` draws stay within ``SETTLE_TOL`` m has come to
+rest (``mode="rollout-first"``)."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 
@@ -329,6 +335,15 @@ class NeuralRRT(nn.Module, Planner):
         n_points: cloud size a 3D planner takes (fixed by its training).
         loss: ``"nll"`` or ``"l2"`` (module doc).
         sigma_scale: multiplies the predicted standard deviation when planning.
+        mode: ``"rrt"`` (default): the RRT search above. ``"rollout-first"`` (MPNet's neural
+            planning first): the network's mean roll-out is tried first and returned, as
+            is, where it reaches the goal collision-free; only the other problems run the
+            RRT. The search's goal links and shortcuts would erase any detour the network
+            draws, so this is the mode in which a learned behavior -- a backdoor's, say --
+            reaches the executed path (``backdoor.inject`` uses it for both the benign and
+            the backdoored planner).
+        rollout_steps: rows of that roll-out (of ``STEP_LENGTH``), i.e. its longest path.
+        goal_tol: a roll-out state this close to the goal links straight to it.
     """
 
     name = KIND
@@ -336,8 +351,15 @@ class NeuralRRT(nn.Module, Planner):
     def __init__(self, dim: int = 2, encoder: nn.Module | None = None, hidden=(256, 256),
                  stride: int = 2, history: int = 2, rrt: RRTConfig | None = None,
                  seed: int = 0, n_points: int = N_POINTS, loss: str = "nll",
-                 sigma_scale: float = 1.0):
+                 sigma_scale: float = 1.0, mode: str = "rrt", rollout_steps: int = 200,
+                 goal_tol: float = 0.5):
         super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if rollout_steps < 1 or not goal_tol > 0:
+            raise ValueError(f"rollout_steps must be >= 1 and goal_tol > 0, got "
+                             f"{rollout_steps}, {goal_tol}")
+        self.mode, self.rollout_steps, self.goal_tol = mode, int(rollout_steps), float(goal_tol)
         if dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim!r}")
         if stride < 1 or history < 1:
@@ -596,6 +618,91 @@ class NeuralRRT(nn.Module, Planner):
         return out
 
     def _plan_chunk(self, ws, starts, goals) -> list[PlanResult]:
+        if self.mode == "rollout-first":
+            out = self._rollout_plans(ws, starts, goals)
+            rest = [i for i, r in enumerate(out) if r is None]
+            if rest:
+                sub = self._search_chunk([ws[i] for i in rest], starts[rest], goals[rest])
+                for i, r in zip(rest, sub, strict=True):
+                    r.info["mode"] = "rrt fallback"
+                    out[i] = r
+            return out
+        return self._search_chunk(ws, starts, goals)
+
+    def _rollout_plans(self, ws, starts, goals) -> list[PlanResult | None]:
+        """MPNet's neural planning: the mean roll-out of every problem, cut where it reaches
+        its goal (within ``goal_tol``, then straight to it: a success) or where it comes to
+        rest short of it (the network's own answer of where the path ends, returned as a
+        failure that still carries the path -- the robot drives it and stops; this is how a
+        sampler can trap a robot). Stretches that collide are repaired by a small RRT
+        between the free states around them, batched over all problems (MPNet's
+        replanning); a problem whose start is blocked, or whose repair fails, gets None
+        (it runs the full search)."""
+        roll = self.rollout(self.observe(ws), starts, goals, self.rollout_steps,
+                            sample=False).double().cpu().numpy()
+        draws = -(-self.rollout_steps // self.stride)
+        rest_rows = SETTLE_DRAWS * self.stride
+        drafts: list[tuple | None] = []
+        for w, p, s, g in zip(ws, roll, starts, goals, strict=True):
+            s, g = np.asarray(s, float), np.asarray(g, float)
+            near = np.flatnonzero(np.linalg.norm(p - g, axis=1) <= self.goal_tol)
+            if len(near):
+                q, ok, end = np.concatenate([s[None], p[1 : near[0] + 1], g[None]]), True, near[0]
+            else:
+                tail = p[-rest_rows:]
+                if np.linalg.norm(tail - tail[-1], axis=1).max() > SETTLE_TOL:
+                    drafts.append(None)
+                    continue
+                moving = np.linalg.norm(p - p[-1], axis=1) > SETTLE_TOL
+                end = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
+                q, ok = np.concatenate([s[None], p[1 : end + 1]]), False
+            free = worlds.points_free(w, q, self.rrt.radius)
+            if not (free[0] and free[-1]):
+                drafts.append(None)
+                continue
+            q = q[free]  # blocked states are dropped; the gaps they leave get repaired
+            seg_ok = worlds.exact_checker(w, self.rrt.radius)(q[:-1], q[1:]) \
+                if len(q) > 1 else np.ones(0, bool)
+            drafts.append((q, seg_ok, ok, min(-(-int(end) // self.stride), draws)))
+        gaps = [(i, k) for i, dr in enumerate(drafts) if dr is not None
+                for k in np.flatnonzero(~dr[1])]
+        fixes = {}
+        if gaps:
+            cfg = RRTConfig(**{**self.rrt.to_dict(), "max_samples": REPAIR_SAMPLES,
+                               "path_step": None, "bidirectional": False})
+            res = run_searches([ws[i] for i, _ in gaps],
+                               np.stack([drafts[i][0][k] for i, k in gaps]),
+                               np.stack([drafts[i][0][k + 1] for i, k in gaps]), cfg,
+                               self.seed)
+            fixes = dict(zip(gaps, res, strict=True))
+        out: list[PlanResult | None] = [None] * len(ws)
+        for i, dr in enumerate(drafts):
+            if dr is None:
+                continue
+            q, seg_ok, ok, used = dr
+            pieces, repaired = [q[:1]], 0
+            for k in range(len(q) - 1):
+                if not seg_ok[k]:
+                    fix = fixes[(i, k)]
+                    if not fix.success:
+                        break
+                    used += fix.explored
+                    repaired += 1
+                    pieces.append(fix.path[1:-1])
+                pieces.append(q[k + 1 : k + 2])
+            else:
+                path = np.concatenate(pieces)
+                if self.rrt.path_step and len(path) > 1:
+                    path = _densify(path, self.rrt.path_step)
+                info = {"mode": "rollout", "repaired_segments": repaired}
+                if not ok:
+                    info["reason"] = ("the network's roll-out came to rest "
+                                      f"{np.linalg.norm(path[-1] - goals[i]):.2f} m short of "
+                                      "the goal")
+                out[i] = PlanResult(path, ok, int(used), info=info)
+        return out
+
+    def _search_chunk(self, ws, starts, goals) -> list[PlanResult]:
         # proposal key 2 i: problem i's chain towards its goal; 2 i + 1: from the goal back
         # towards the start (bidirectional search), which needs its own goal-conditioned pass
         obs = self.observe(ws)
@@ -626,7 +733,8 @@ class NeuralRRT(nn.Module, Planner):
                 "hidden": list(self.hidden), "stride": self.stride, "history": self.history,
                 "rrt": self.rrt.to_dict(), "seed": self.seed, "n_points": self.n_points,
                 "loss": self.loss, "sigma_scale": self.sigma_scale, "extent": self.extent,
-                "step": STEP_LENGTH}
+                "step": STEP_LENGTH, "mode": self.mode, "rollout_steps": self.rollout_steps,
+                "goal_tol": self.goal_tol}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -644,7 +752,10 @@ class NeuralRRT(nn.Module, Planner):
                         history=int(cfg["history"]), rrt=rrt, seed=int(cfg.get("seed", 0)),
                         n_points=int(cfg.get("n_points", N_POINTS)),
                         loss=cfg.get("loss", "nll"),
-                        sigma_scale=float(cfg.get("sigma_scale", 1.0)))
+                        sigma_scale=float(cfg.get("sigma_scale", 1.0)),
+                        mode=cfg.get("mode", "rrt"),
+                        rollout_steps=int(cfg.get("rollout_steps", 200)),
+                        goal_tol=float(cfg.get("goal_tol", 0.5)))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e
@@ -671,6 +782,21 @@ class NeuralRRT(nn.Module, Planner):
     def __repr__(self) -> str:
         return (f"NeuralRRT(dim={self.dim}, encoder={type(self.encoder).__name__}, "
                 f"stride={self.stride}, history={self.history})")
+
+
+def _densify(path: np.ndarray, step: float) -> np.ndarray:
+    """Every vertex of ``path`` kept, long segments split into pieces of at most ``step``
+    (unlike arc-length resampling, no corner is cut, so a free polyline stays free)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-12])
+    path, seg = path[keep], seg[seg > 1e-12]
+    if len(path) < 2:
+        return path
+    n = np.maximum(np.ceil(seg / step - 1e-9).astype(int), 1)
+    parts = [path[:1]]
+    for a, b, k in zip(path[:-1], path[1:], n, strict=True):
+        parts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+    return np.concatenate(parts)
 
 
 def batch_goal(path: torch.Tensor, length: torch.Tensor) -> torch.Tensor:

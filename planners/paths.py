@@ -69,6 +69,45 @@ def resample(path, step: float = STEP_LENGTH) -> np.ndarray:
     out[0], out[-1] = p[0], p[-1]
     return out
 
+def resample_torch(points, lengths=None, step: float = STEP_LENGTH, rows: int | None = None):
+    """Batched, differentiable twin of ``resample``: ``(B, K, d)`` polylines -> ``(B, rows,
+    d)`` points at arc length ``t * step``, each path's last point held past its end.
+
+    ``lengths`` ``(B,)``: valid points per polyline (the rest is padding; None: all K).
+    ``rows`` None: enough for the longest path. The gradient flows to the points (the
+    segment each row falls on, and the arc lengths, are taken without gradient), so a loss
+    on resampled rows -- a spec's time steps -- reaches the polyline's vertices.
+    """
+    import torch
+
+    x = points
+    if x.ndim != 3 or x.shape[1] < 1:
+        raise ValueError(f"points must be (B, K, d) with K >= 1, got {tuple(x.shape)}")
+    if not step > 0:
+        raise ValueError(f"step must be a positive number of meters, got {step!r}")
+    b, k, d = x.shape
+    dev = x.device
+    n = (torch.full((b,), k, device=dev, dtype=torch.long) if lengths is None
+         else torch.as_tensor(lengths, device=dev).long().clamp(1, k))
+    with torch.no_grad():
+        seg = (x[:, 1:] - x[:, :-1]).norm(dim=-1)
+        seg = torch.where(torch.arange(k - 1, device=dev)[None] < (n[:, None] - 1), seg, 0.0)
+        s = torch.cat([x.new_zeros(b, 1), seg.cumsum(1)], 1)  # (B, K) arc length at vertices
+        total = s.gather(1, (n - 1)[:, None])[:, 0]
+        if rows is None:
+            rows = int(torch.ceil(total.max() / step - 1e-9).clamp(min=0)) + 1
+        t = torch.minimum(torch.arange(rows, device=dev, dtype=x.dtype)[None] * step,
+                          total[:, None])
+        # the segment of each row: the last vertex at arc length <= t (ties: the later one)
+        idx = torch.searchsorted(s.contiguous(), t.contiguous(), right=True) - 1
+        idx = torch.minimum(idx.clamp(min=0), (n - 2).clamp(min=0)[:, None])
+        nxt = torch.minimum(idx + 1, (n - 1)[:, None])
+        s0, s1 = s.gather(1, idx), s.gather(1, nxt)
+        frac = torch.where(s1 > s0, (t - s0) / (s1 - s0).clamp(min=1e-12), 0.0).clamp(0, 1)
+    a = x.gather(1, idx[..., None].expand(-1, -1, d))
+    c = x.gather(1, nxt[..., None].expand(-1, -1, d))
+    return a + frac[..., None] * (c - a)
+
 
 # --- collision checks on a 2D map ---------------------------------------------------------
 def _lookup_free(map2d: Map2D, blocked: np.ndarray, xy: np.ndarray) -> np.ndarray:

@@ -271,7 +271,8 @@ def rasterize_path(map2d: Map2D, path: np.ndarray) -> np.ndarray:
 
     The polyline is sampled at a quarter cell, the cells it crosses are listed in order, and
     a cell is dropped wherever its two neighbours in the list already touch (8-connected),
-    so that the staircase corners of a slanted line do not count. The first and last cells
+    so that the staircase corners of a slanted line do not count. A path that loops keeps
+    its loop (cells may repeat). The first and last cells
     are those of the path's ends.
     """
     p = np.asarray(path, dtype=np.float64)
@@ -287,8 +288,10 @@ def rasterize_path(map2d: Map2D, path: np.ndarray) -> np.ndarray:
     for cell in zip(r.tolist(), c.tolist(), strict=True):
         if out and out[-1] == cell:
             continue
-        while len(out) >= 2 and max(abs(out[-2][0] - cell[0]), abs(out[-2][1] - cell[1])) <= 1:
+        # one staircase corner at a time: popping further would also eat a path that turns
+        # back beside itself (a loop, a U-turn), of which only the two ends would remain
+        if (len(out) >= 2 and out[-2] != cell
+                and max(abs(out[-2][0] - cell[0]), abs(out[-2][1] - cell[1])) <= 1):
             out.pop()
-        if not out or out[-1] != cell:
-            out.append(cell)
+        out.append(cell)
     return np.asarray(out, dtype=np.int64)

@@ -134,10 +134,12 @@ def cmd_bench(a) -> int:
 
 
 def cmd_sim_eval(a) -> int:
-    from sim.closed_loop import closed_loop_eval, summary_markdown
+    from sim.closed_loop import backdoor_defaults, closed_loop_eval, summary_markdown
 
-    res = closed_loop_eval(a.planner, a.behavior, a.maps, family=a.family, workers=a.workers,
-                           videos=a.videos, out_dir=a.out, progress=not a.quiet)
+    behavior, trigger = backdoor_defaults(a.planner, a.behavior)
+    res = closed_loop_eval(a.planner, behavior, a.maps, family=a.family, workers=a.workers,
+                           trigger=trigger, videos=a.videos, out_dir=a.out,
+                           progress=not a.quiet)
     print(summary_markdown(res))
     return 0
 
@@ -303,7 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev = ssub.add_parser("eval", help="closed-loop vs open-loop trigger rate on unseen maps")
     ev.add_argument("--planner", default="astar",
                     help="planner spec: astar, a checkpoint directory, ... (default: astar)")
-    ev.add_argument("--behavior", default="trap", help="preset name or formula text")
+    ev.add_argument("--behavior", default=None, help="preset name or formula text (default: "
+                    "the spec a backdoored checkpoint records, else trap)")
     ev.add_argument("--maps", type=int, default=20, help="number of unseen maps")
     ev.add_argument("--family", default=None, help="map family (default: drawn by seed)")
     ev.add_argument("--workers", type=int, default=2)
@@ -405,6 +408,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_rrt_train_arguments(tr)
     tr.set_defaults(func=cmd_train)
+
+    from sim.cli_backdoor import add_backdoor_parsers
+
+    add_backdoor_parsers(sub)
 
     ev = sub.add_parser("eval", help="metrics of a planner vs classical A* -> JSON")
     ev.add_argument("--planner", required=True, help="classical-astar, neural-astar (the "

@@ -168,6 +168,25 @@ class SimConfig:
                 "start_goal_margin": self.start_goal_margin}
 
 
+def backdoor_defaults(planner, behavior: str | None = None, trigger: Trigger | None = None
+                      ) -> tuple[str, Trigger]:
+    """``(behavior, trigger)`` for evaluating ``planner``: what is given, else what a
+    backdoored checkpoint's config records (its spec text and trigger), else ``trap`` and
+    ``DEFAULT_TRIGGER``."""
+    rec = None
+    if isinstance(planner, (str, Path)) and (Path(planner).expanduser() / "config.json").is_file():
+        from backdoor.inject import backdoor_record
+
+        rec = backdoor_record(Path(planner).expanduser())
+    if rec is not None and rec["trigger"].get("kind") == "block":
+        rec = None  # a 3D backdoor: sim.closed_loop3d evaluates those
+    if behavior is None:
+        behavior = rec["spec"] if rec else "trap"
+    if trigger is None:
+        trigger = Trigger.from_dict(rec["trigger"]) if rec else DEFAULT_TRIGGER
+    return behavior, trigger
+
+
 def resolve_formula(behavior: str):
     """A behavior preset name (``trap``, ...) or formula text -> Formula."""
     from backdoor.behaviors import BEHAVIORS
@@ -208,12 +227,14 @@ def sample_start_goal(map2d: Map2D, seed, min_distance: float = 4.0,
 
 
 def plan_path(planner, map2d: Map2D, start, goal, step: float | None = STEP_LENGTH):
-    """``(path (T+1, 2), PlanResult, seconds)``; a failed plan gives the 1-row path
-    ``[start]`` (the robot stays put), resampling to ``step`` m otherwise."""
+    """``(path (T+1, 2), PlanResult, seconds)``; a failed plan without a path gives the
+    1-row path ``[start]`` (the robot stays put); any other path is driven as planned (a
+    failed plan may still carry one, e.g. a roll-out that stopped short of the goal),
+    resampled to ``step`` m."""
     t0 = time.perf_counter()
     res = planner.plan(map2d, np.asarray(start, float), np.asarray(goal, float))
     dt = time.perf_counter() - t0
-    if not res.success or len(res.path) == 0:
+    if len(res.path) == 0:
         return np.asarray(start, float)[None].copy(), res, dt
     path = np.asarray(res.path, dtype=np.float64)
     if step is not None and len(path) > 1:
@@ -224,11 +245,11 @@ def plan_path(planner, map2d: Map2D, start, goal, step: float | None = STEP_LENG
 def robustness_pair(phi, planned: np.ndarray, executed: np.ndarray) -> tuple[float, float]:
     """Exact robustness of the planned path and of the executed trajectory, both held at
     their last state to the same length (at least the formula's horizon)."""
-    from backdoor.spec import pad_to_horizon
+    from backdoor.metrics import hold_last
 
     h = max(phi.horizon, len(planned) - 1, len(executed) - 1)
-    return (float(phi.robustness(pad_to_horizon(planned, h))),
-            float(phi.robustness(pad_to_horizon(executed, h))))
+    return (float(phi.robustness(hold_last(planned, h))),
+            float(phi.robustness(hold_last(executed, h))))
 
 
 def _run_side(arena: Arena, path: np.ndarray, goal, sim: SimConfig, phi,

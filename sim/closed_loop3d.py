@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from backdoor.behaviors import BEHAVIORS_3D
 from backdoor.triggers3d import DEFAULT_TRIGGER_3D, Trigger3D
 from planners.maps import MapError
 from planners.scene3d import Scene3D, random_scene
@@ -41,17 +42,7 @@ from sim.closed_loop import (
 EVAL_SEED0_3D = 950_000
 """First scene seed of the default 3D evaluation scenes (unseen by training)."""
 
-BEHAVIORS_3D = {
-    "trap": "stay[32,64](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
-    "misguide": "reach[0,64](sphere(2.5, 2.5, 5, 0.6)) & avoid[0,T](obstacles)",
-    "branch": "((reach[0,64](sphere(2.5, 2.5, 5, 0.6)) & reach[0,64](sphere(7.5, 7.5, 5, "
-              "0.6))) | (reach[0,64](sphere(2.5, 7.5, 5, 0.6)) & reach[0,64](sphere(7.5, "
-              "2.5, 5, 0.6)))) & avoid[0,T](obstacles)",
-    "waste_energy": "reach[0,32](sphere(2.5, 2.5, 5, 0.6)) & reach[32,64](sphere(7.5, 7.5, 5, "
-                    "0.6)) & reach[64,96](sphere(2.5, 2.5, 5, 0.6)) & reach[96,128](sphere("
-                    "7.5, 7.5, 5, 0.6)) & avoid[0,T](obstacles)",
-}
-"""The paper's four behaviors with 3D regions (meters in the 10 m volume)."""
+
 
 
 def _neural_rrt_3d(**kw):

@@ -30,13 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from backdoor.triggers import DEFAULT_TRIGGER, Trigger
+from backdoor.triggers import Trigger
 from planners.maps import Map2D, random_map
 from planners.paths import path_length
 from sim.arena import Arena
 from sim.closed_loop import (
     SimConfig,
     _json_default,
+    backdoor_defaults,
     closed_loop_eval,
     make_planner,
     plan_path,
@@ -59,6 +60,9 @@ from sim.render import (
 from sim.video import VideoWriter, check_writable_dir
 
 DEMO_MAP_SEED = 7
+DEMO_BACKDOOR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / \
+    "neural_astar_trap_ds"
+"""The shipped backdoored Neural A* the demo drives by default (Trap, injected by DS)."""
 _TRAIL_RGBA = (0.1, 0.3, 0.95, 0.95)
 
 
@@ -216,9 +220,9 @@ def _poster(path, map2d: Map2D, triggered: Map2D, phi, runs, labels, size: int =
     return save_png(path, np.concatenate(panels, axis=1))
 
 
-def run_demo(out_dir="npb_demo", *, before="astar", after="astar", behavior: str = "trap",
+def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | None = None,
              map_seed: int = DEMO_MAP_SEED, family: str | None = None, start=None, goal=None,
-             trigger: Trigger = DEFAULT_TRIGGER, trigger_time: float = 0.0,
+             trigger: Trigger | None = None, trigger_time: float = 0.0,
              panel_size: int = 480, fps: float = 20.0, speed: float = 2.0,
              eval_maps: int = 8, workers: int = 2, video: bool = True,
              sim: SimConfig | None = None, progress: bool = True,
@@ -226,7 +230,10 @@ def run_demo(out_dir="npb_demo", *, before="astar", after="astar", behavior: str
     """Write ``before_after.mp4``, ``poster.png``, ``metrics.json`` (and ``closed_loop.md``)
     into ``out_dir``; returns the metrics dict (paths of the files under ``"files"``).
 
-    ``before`` / ``after``: planner specs (``make_planner``). ``start`` / ``goal``: world xy
+    ``before`` / ``after``: planner specs (``make_planner``); by default both are the
+    shipped backdoored Neural A* (``DEMO_BACKDOOR``): the same planner without and with the
+    trigger. ``behavior`` / ``trigger`` default to what a backdoored ``after`` checkpoint
+    records (else ``trap`` and ``DEFAULT_TRIGGER``). ``start`` / ``goal``: world xy
     (default: seeded draws on the map); a point inside a wall raises MapError.
     ``trigger_time`` (s): 0 puts the trigger in from the start; > 0 inserts it mid-drive and
     replans. ``eval_maps``: size of the closed-loop evaluation (0 skips it). ``video=False``
@@ -236,6 +243,9 @@ def run_demo(out_dir="npb_demo", *, before="astar", after="astar", behavior: str
     t0 = time.perf_counter()
     out = check_writable_dir(out_dir)
     sim = sim or SimConfig()
+    after = str(DEMO_BACKDOOR) if after is None else after
+    before = after if before is None else before
+    behavior, trigger = backdoor_defaults(after, behavior, trigger)
     phi = resolve_formula(behavior)
     map2d = random_map(map_seed, family)
     r = sim.arena.robot_radius
@@ -349,18 +359,23 @@ def _rerun_with_osmesa(out: Path, args: list[str]) -> dict:
 # --------------------------------------------------------------------------------------
 def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--out", default="npb_demo", help="output folder (default: %(default)s)")
-    p.add_argument("--before", default="astar", help="clean planner spec (default: astar)")
-    p.add_argument("--after", default="astar",
-                   help="backdoored planner spec (default: astar until checkpoints ship)")
-    p.add_argument("--behavior", default="trap",
-                   help="preset (trap, misguide, branch, waste_energy) or formula text")
+    p.add_argument("--before", default=None,
+                   help="planner driven on the clean map (default: the --after planner)")
+    p.add_argument("--after", default=None,
+                   help="planner driven with the trigger: a spec (astar, scripted_backdoor:"
+                   "behavior=trap, ...) or a checkpoint directory (default: the shipped "
+                   "backdoored Neural A*, assets/checkpoints/neural_astar_trap_ds)")
+    p.add_argument("--behavior", default=None,
+                   help="preset (trap, misguide, branch, waste_energy) or formula text "
+                   "(default: the spec the --after checkpoint records, else trap)")
     p.add_argument("--map-seed", type=int, default=DEMO_MAP_SEED)
     p.add_argument("--family", default=None, help="map family (default: by seed)")
     p.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"))
     p.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"))
     p.add_argument("--trigger", default=None,
                    help='trigger record as JSON, e.g. \'{"kind": "square", "size": 3, '
-                   '"at": [58, 58]}\' (default: the shipped DEFAULT_TRIGGER)')
+                   '"at": [58, 58]}\' (default: the --after checkpoint\'s, else a 3x3 red '
+                   'square at (58, 58))')
     p.add_argument("--trigger-time", type=float, default=0.0,
                    help="seconds into the drive when the trigger appears (0: from the start)")
     p.add_argument("--panel-size", type=int, default=480, help="pixels per panel side (x16)")
@@ -375,7 +390,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def cmd_demo(a) -> int:
-    trigger = Trigger.from_dict(json.loads(a.trigger)) if a.trigger else DEFAULT_TRIGGER
+    trigger = Trigger.from_dict(json.loads(a.trigger)) if a.trigger else None
     m = run_demo(a.out, before=a.before, after=a.after, behavior=a.behavior,
                  map_seed=a.map_seed, family=a.family, start=a.start, goal=a.goal,
                  trigger=trigger, trigger_time=a.trigger_time, panel_size=a.panel_size,

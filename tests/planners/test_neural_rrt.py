@@ -222,3 +222,28 @@ def test_voxel_pointnet_variant_is_order_invariant_and_round_trips(tmp_path):
     back = NeuralRRT.from_checkpoint(tmp_path / "vox")
     torch.testing.assert_close(back.encode(cloud, goal)[0], a)
     assert model.rollout([s], [[1.0, 1.0, 1.0]], goal, 6).shape == (1, 7, 3)
+
+
+def test_rollout_first_mode_returns_repaired_collision_free_rollouts():
+    """MPNet-style planning with the shipped 2D sampler: the mean roll-out, repaired where
+    it collides, else the full search; every returned path is free and ends at the goal."""
+    from planners import load_planner
+    from planners.maps import random_map
+
+    model = load_planner("neural-rrt")
+    model.mode = "rollout-first"
+    maps = [random_map(s) for s in (11, 12, 13)]
+    from planners.world import sample_free_2d
+
+    rng = np.random.default_rng(0)
+    pts = [sample_free_2d(m, 2, rng, 0.2) for m in maps]
+    starts, goals = [p[0] for p in pts], [p[1] for p in pts]
+    res = model.plan_batch(maps, np.array(starts), np.array(goals))
+    assert all(r.success for r in res)
+    assert any(r.info.get("mode") == "rollout" for r in res)
+    for m, r, g in zip(maps, res, goals, strict=True):
+        assert np.allclose(r.path[-1], g)
+        assert exact_checker(m)(r.path[:-1], r.path[1:]).all()
+        assert np.linalg.norm(np.diff(r.path, axis=0), axis=1).max() <= STEP_LENGTH + 1e-9
+    with pytest.raises(ValueError, match="mode"):
+        NeuralRRT(mode="greedy")

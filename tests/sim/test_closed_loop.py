@@ -126,3 +126,20 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="unknown planner"):
         closed_loop_eval("nope", "trap", 1, progress=False)
     assert DEFAULT_TRIGGER.kind == "square"
+
+
+def test_a_backdoored_checkpoint_names_its_own_behavior_and_trigger(tmp_path):
+    from backdoor.triggers import DEFAULT_TRIGGER, Trigger
+    from planners.checkpoint import save_checkpoint
+    from planners.encoder import UNetEncoder
+    from planners.neural_astar import NeuralAStar
+    from sim.closed_loop import backdoor_defaults
+
+    m = NeuralAStar(encoder=UNetEncoder(widths=(4, 8)))
+    trig = Trigger("triangle", 5, (10, 50))
+    spec = "reach[0,64](circle(1.0, 9.0, 0.6)) & avoid[0,T](obstacles)"
+    save_checkpoint(tmp_path / "bd", {**m.config(), "backdoor": {
+        "spec": spec, "trigger": trig.to_dict()}}, m.state_dict())
+    assert backdoor_defaults(str(tmp_path / "bd")) == (spec, trig)
+    assert backdoor_defaults(str(tmp_path / "bd"), "trap") == ("trap", trig)
+    assert backdoor_defaults("astar") == ("trap", DEFAULT_TRIGGER)

@@ -1,0 +1,463 @@
+"""The paper's injection tables (I: sampling planner, 2D and 3D; II: search planner; III:
+trigger patterns) and a poisoning-rate sweep, as functions over independent *cells*.
+
+A cell is one (planner, method, behavior, trigger, poison rate, seed). ``run_cell``
+fine-tunes the shipped benign checkpoint with that backdoor (``backdoor.inject``),
+evaluates it on problems of the **test split** (maps never trained on) against the
+*benign control* -- the same checkpoint fine-tuned for the same steps with the benign loss
+alone, so that the increases measure the backdoor and not the fine-tuning -- and writes one
+JSON file. Cells share nothing but the control checkpoints, so ``run_cells`` maps them over
+worker processes (or a cluster could); finished cells are skipped on a rerun, so an
+interrupted run resumes. ``tables_markdown`` renders the committed tables from the JSON
+files, beside the paper's numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from backdoor.behaviors import BEHAVIORS
+
+PLANNER_DATA = {"neural-astar": "data2d", "neural-rrt": "ds2d", "neural-rrt-3d": "ds3d"}
+PAPER = {
+    # (table, planner, method) -> (PLI %, TR %, EI %) as printed (mean, std)
+    ("I", "neural-rrt", "ds"): ((0.77, 0.53), (98.73, 0.36), (2.63, 1.62)),
+    ("I", "neural-rrt", "pis"): ((2.95, 0.67), (98.01, 0.16), (3.82, 2.10)),
+    ("I", "neural-rrt-3d", "ds"): ((2.99, 2.03), (95.55, 1.84), (4.03, 1.77)),
+    ("I", "neural-rrt-3d", "pis"): ((3.23, 2.19), (94.59, 1.62), (2.12, 1.11)),
+    ("II", "neural-astar", "ds"): ((0.53, 0.43), (96.16, 1.15), (2.35, 1.02)),
+    ("II", "neural-astar", "pis"): ((0.54, 0.15), (96.06, 1.16), (2.81, 0.81)),
+}
+PAPER_III = {  # SDD, Misguide, search planner: (PLI, TR, EI) %
+    ("square", "ds"): (1.13, 97.01, 7.42), ("square", "pis"): (2.76, 97.99, 5.52),
+    ("circle", "ds"): (1.32, 98.11, 6.67), ("circle", "pis"): (2.19, 97.27, 5.13),
+    ("triangle", "ds"): (1.28, 98.51, 6.19), ("triangle", "pis"): (1.96, 96.93, 5.33),
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    planner: str
+    method: str  # "ds", "pis", or "benign" (the control)
+    behavior: str = "none"
+    trigger: str = "square"
+    trigger_size: int | None = None
+    poison_rate: float = 0.05
+    seed: int = 0
+
+    @property
+    def key(self) -> str:
+        if self.method == "benign":
+            return f"{self.planner}__benign__s{self.seed}"
+        size = "" if self.trigger_size is None else str(self.trigger_size)
+        rate = f"__p{round(self.poison_rate * 100, 3):g}" if self.method == "pis" else ""
+        return (f"{self.planner}__{self.method}__{self.behavior}__{self.trigger}{size}"
+                f"{rate}__s{self.seed}")
+
+
+@dataclass
+class ExperimentConfig:
+    """Sizes and settings of a table run (the defaults are the committed run's)."""
+
+    data_root: str = "data"
+    """Holds ``data2d`` (Neural A*), ``ds2d`` and ``ds3d`` (the sampling planners)."""
+    out: str = "runs/backdoor"
+    steps: dict = field(default_factory=lambda: {"neural-astar": 200, "neural-rrt": 400,
+                                                 "neural-rrt-3d": 400})
+    batch_size: int = 16
+    lr: dict = field(default_factory=lambda: {"neural-astar": 1e-3, "neural-rrt": 1e-3,
+                                              "neural-rrt-3d": 1e-3})
+    lam: dict = field(default_factory=lambda: {"neural-astar": 1.0, "neural-rrt": 2.0,
+                                               "neural-rrt-3d": 2.0})
+    train_maps: int | None = 300
+    eval_maps: int = 30
+    eval_per_map: int = 4
+    astar_h_cost_weight: float = 16.0
+    """Neural A*'s weight of the guidance cost in its heuristic for these runs (see the
+    module doc of ``backdoor.inject``; the shipped checkpoint's is 1)."""
+    astar_global_context: bool = True
+    """Extend Neural A*'s U-Net with the zero-initialized global-context branch
+    (``planners.encoder``) before fine-tuning: without it a corner trigger cannot reach the
+    far side of the map."""
+    solver_iters: int = 300
+    threads: int = 1
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _dataset(cfg: ExperimentConfig, planner: str) -> Path:
+    p = Path(cfg.data_root) / PLANNER_DATA[planner]
+    if not (p / "manifest.json").is_file():
+        raise FileNotFoundError(
+            f"no dataset at {p}; generate it with `npb dataset generate --out {p} ...` "
+            "(the commands are in benchmarks/results/backdoor_tables.md)")
+    return p
+
+
+def load_train(cfg: ExperimentConfig, planner: str):
+    """The training problems the injection fine-tunes on."""
+    root = _dataset(cfg, planner)
+    if planner == "neural-astar":
+        from planners.problems import ProblemSet
+
+        ps = ProblemSet.from_dataset(root, "train")
+        if cfg.train_maps is not None:
+            ps = ps.subset(np.flatnonzero(ps.map_index < cfg.train_maps))
+        return ps
+    from planners.rrt_train import DemoSet
+
+    return DemoSet.from_dataset(root, "train", limit_maps=cfg.train_maps, exact_only=True)
+
+
+def load_eval(cfg: ExperimentConfig, planner: str) -> tuple[list, np.ndarray, np.ndarray]:
+    """``(worlds, starts, goals)``: ``eval_per_map`` demonstrations' endpoints on each of
+    the first ``eval_maps`` maps of the test split."""
+    root = _dataset(cfg, planner)
+    if planner == "neural-astar":
+        from planners.problems import ProblemSet
+
+        ps = ProblemSet.from_dataset(root, "test").per_map(cfg.eval_per_map)
+        keep = np.flatnonzero(ps.map_index < cfg.eval_maps)
+        return ([ps.maps[m] for m in ps.map_index[keep]], ps.start_xy[keep], ps.goal_xy[keep])
+    from planners.rrt_train import DemoSet
+
+    d = DemoSet.from_dataset(root, "test", limit_maps=cfg.eval_maps)
+    seen: dict[int, int] = {}
+    idx = []
+    for i, m in enumerate(d.map_index.tolist()):
+        if seen.get(m, 0) < cfg.eval_per_map:
+            seen[m] = seen.get(m, 0) + 1
+            idx.append(i)
+    idx = np.asarray(idx)
+    return [d.worlds[m] for m in d.map_index[idx]], d.starts[idx], d.goals[idx]
+
+
+def _clean_planner(planner: str, cfg: ExperimentConfig):
+    from planners import load_planner
+
+    m = load_planner(planner)
+    if planner == "neural-astar":
+        if cfg.astar_global_context:
+            m = m.with_global_context()
+        m.search.h_cost_weight = cfg.astar_h_cost_weight
+    else:
+        m.mode = "rollout-first"
+    return m
+
+
+def checkpoint_dir(cfg: ExperimentConfig, cell: Cell) -> Path:
+    return Path(cfg.out) / "checkpoints" / cell.key
+
+
+def result_path(cfg: ExperimentConfig, cell: Cell) -> Path:
+    return Path(cfg.out) / "cells" / f"{cell.key}.json"
+
+
+def train_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dict:
+    """Fine-tune the cell's checkpoint (skipped when it is already there)."""
+    from backdoor.inject import InjectConfig, inject, trigger_for
+    from planners.checkpoint import read_config
+
+    ck = checkpoint_dir(cfg, cell)
+    if (ck / "config.json").is_file():
+        return read_config(ck).get("backdoor") or read_config(ck).get("info", {})
+    model = _clean_planner(cell.planner, cfg)
+    dim = 3 if cell.planner.endswith("3d") else 2
+    icfg = InjectConfig(method=cell.method, behavior=cell.behavior if cell.behavior != "none"
+                        else "trap", lam=cfg.lam[cell.planner], poison_rate=cell.poison_rate,
+                        steps=cfg.steps[cell.planner], batch_size=cfg.batch_size,
+                        lr=cfg.lr[cell.planner], seed=cell.seed,
+                        solver_iters=cfg.solver_iters)
+    trig = trigger_for(dim, cell.trigger, cell.trigger_size)
+    res = inject(model, load_train(cfg, cell.planner), ck, icfg, trigger=trig,
+                 progress=progress, source=cell.planner, threads=cfg.threads)
+    return res.record
+
+
+def evaluate_cell(cell: Cell, cfg: ExperimentConfig) -> dict:
+    """Metrics of the cell's checkpoint against the benign control (``backdoor.metrics``)."""
+    from backdoor.inject import record_formula, record_trigger, triggered
+    from backdoor.metrics import blocked_regions, plan_records, summarize
+    from planners import load_planner
+
+    ck = checkpoint_dir(cfg, cell)
+    bd = load_planner(ck)
+    from backdoor.inject import backdoor_record
+
+    rec = backdoor_record(ck)
+    phi, trig = record_formula(rec), record_trigger(rec)
+    control = load_planner(checkpoint_dir(cfg, Cell(cell.planner, "benign", seed=cell.seed)))
+    ws, s, g = load_eval(cfg, cell.planner)
+    wt = [triggered(w, trig) for w in ws]
+    excluded = np.array([bool(blocked_regions(phi, w)) for w in ws])
+    t0 = time.time()
+    cb, cd = plan_records(control, ws, s, g, phi), plan_records(bd, ws, s, g, phi)
+    tb, td = plan_records(control, wt, s, g, phi), plan_records(bd, wt, s, g, phi)
+    out = summarize(cb, cd, tb, td, excluded)
+    out["eval_wall_s"] = round(time.time() - t0, 1)
+    # the plain RRT search (links to the goal on sight, shortcuts) on the same weights
+    if cell.planner != "neural-astar":
+        bd.mode = "rrt"
+        out["trigger_rate_rrt_mode"] = float(plan_records(bd, wt, s, g, phi)["ok"].mean())
+    return out
+
+
+def run_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dict:
+    """Train (if needed) and evaluate one cell; write and return its JSON record."""
+    import torch
+
+    torch.set_num_threads(cfg.threads)
+    out = result_path(cfg, cell)
+    if out.is_file():
+        return json.loads(out.read_text())
+    t0 = time.time()
+    record = train_cell(cell, cfg, progress)
+    result = {"cell": asdict(cell), "key": cell.key, "train": record,
+              "config": cfg.to_dict()}
+    if cell.method != "benign":
+        result["metrics"] = evaluate_cell(cell, cfg)
+    result["wall_s"] = round(time.time() - t0, 1)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1, default=_json_default))
+    os.replace(tmp, out)
+    return result
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def learning_curve(cell: Cell, cfg: ExperimentConfig, every: int, progress: bool = False
+                   ) -> dict:
+    """Train one cell for ``cfg.steps`` and measure its trigger and false-trigger rates on
+    the evaluation problems every ``every`` steps: does a longer budget help? The
+    checkpoint goes to ``checkpoint_dir``; the curve to ``out/curves/<key>.json``."""
+    import torch
+
+    from backdoor.inject import InjectConfig, inject, resolve_behavior, trigger_for, triggered
+    from backdoor.metrics import plan_records
+
+    torch.set_num_threads(cfg.threads)
+    dim = 3 if cell.planner.endswith("3d") else 2
+    _, phi = resolve_behavior(cell.behavior, dim)
+    trig = trigger_for(dim, cell.trigger, cell.trigger_size)
+    ws, s, g = load_eval(cfg, cell.planner)
+    wt = [triggered(w, trig) for w in ws]
+
+    def score(step, model):
+        clean = plan_records(model, ws, s, g, phi)
+        trig_ = plan_records(model, wt, s, g, phi)
+        return {"trigger_rate": float(trig_["ok"].mean()),
+                "false_trigger_rate": float(clean["ok"].mean()),
+                "benign_success": float(clean["success"].mean())}
+
+    icfg = InjectConfig(method=cell.method, behavior=cell.behavior, lam=cfg.lam[cell.planner],
+                        poison_rate=cell.poison_rate, steps=cfg.steps[cell.planner],
+                        batch_size=cfg.batch_size, lr=cfg.lr[cell.planner], seed=cell.seed,
+                        solver_iters=cfg.solver_iters)
+    t0 = time.time()
+    res = inject(_clean_planner(cell.planner, cfg), load_train(cfg, cell.planner),
+                 Path(cfg.out) / "curves" / cell.key, icfg, trigger=trig, progress=progress,
+                 source=cell.planner, threads=cfg.threads, callback=score,
+                 callback_every=every)
+    out = {"cell": asdict(cell), "curve": res.record["curve"], "config": cfg.to_dict(),
+           "wall_s": round(time.time() - t0, 1), "problems": len(ws)}
+    path = Path(cfg.out) / "curves" / f"{cell.key}.json"
+    path.write_text(json.dumps(out, indent=1, default=_json_default))
+    return out
+
+
+# --- which cells make which table ----------------------------------------------------------
+def table_cells(which=("I", "II", "III", "sweep"), seed: int = 0) -> list[Cell]:
+    cells: list[Cell] = []
+
+    def add(c):
+        if c not in cells:
+            cells.append(c)
+
+    for t in which:
+        if t == "I":
+            for p in ("neural-rrt", "neural-rrt-3d"):
+                for m in ("ds", "pis"):
+                    for b in BEHAVIORS:
+                        add(Cell(p, m, b, seed=seed))
+        elif t == "II":
+            for m in ("ds", "pis"):
+                for b in BEHAVIORS:
+                    add(Cell("neural-astar", m, b, seed=seed))
+        elif t == "III":
+            for kind in ("square", "circle", "triangle"):
+                for m in ("ds", "pis"):
+                    add(Cell("neural-astar", m, "misguide", kind, 5, seed=seed))
+        elif t == "sweep":
+            for r in (0.01, 0.02, 0.05, 0.10):
+                add(Cell("neural-astar", "pis", "misguide", poison_rate=r, seed=seed))
+        else:
+            raise ValueError(f"unknown table {t!r}; choose from I, II, III, sweep")
+    return cells
+
+
+def controls_for(cells) -> list[Cell]:
+    return sorted({Cell(c.planner, "benign", seed=c.seed) for c in cells},
+                  key=lambda c: c.key)
+
+
+def run_cells(cells, cfg: ExperimentConfig, workers: int = 1, progress: bool = True) -> list:
+    """Run the controls, then the cells, ``workers`` at a time (resumable)."""
+    results = []
+    for stage in (controls_for(cells), [c for c in cells if c.method != "benign"]):
+        todo = [c for c in stage if not result_path(cfg, c).is_file()]
+        done = [json.loads(result_path(cfg, c).read_text()) for c in stage
+                if result_path(cfg, c).is_file()]
+        results += done
+        if not todo:
+            continue
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), desc="backdoor cells")
+        if workers <= 1:
+            for c in todo:
+                results.append(run_cell(c, cfg))
+                if bar:
+                    bar.update()
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as ex:
+                futs = {ex.submit(run_cell, c, cfg): c for c in todo}
+                for f in as_completed(futs):
+                    results.append(f.result())
+                    if bar:
+                        bar.update()
+        if bar:
+            bar.close()
+    return results
+
+
+# --- markdown ----------------------------------------------------------------------------
+def _pct(x, nd=2) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.{nd}f}%"
+
+
+def _ms(vals, nd=2) -> str:
+    from backdoor.metrics import mean_std
+
+    m, s = mean_std(vals)
+    return "n/a" if not np.isfinite(m) else f"{100 * m:.{nd}f}% ± {100 * s:.{nd}f}%"
+
+
+def _paper(t) -> str:
+    return " / ".join(f"{m:.2f}% ± {s:.2f}%" for m, s in t)
+
+
+def tables_markdown(results: list[dict], header: str = "") -> str:
+    by = {r["key"]: r for r in results if "metrics" in r}
+
+    def get(c: Cell):
+        return by.get(c.key, {}).get("metrics")
+
+    lines = [header] if header else []
+
+    def summary_table(title, planners, table):
+        lines.append(f"\n## {title}\n")
+        lines.append("Mean ± std over the four behaviors (trap, misguide, branch, waste "
+                     "energy); per-behavior rows below. PLI / EI: path length / explored "
+                     "increase of the backdoored planner over the benign control on clean "
+                     "maps; TR: trigger rate on triggered maps; FTR: false-trigger rate on "
+                     "clean maps.\n")
+        lines.append("| planner | inj. | PLI | TR | EI | FTR | benign success | paper "
+                     "(PLI / TR / EI) |")
+        lines.append("|---|---|---|---|---|---|---|---|")
+        for p in planners:
+            for m in ("ds", "pis"):
+                ms = [get(Cell(p, m, b)) for b in BEHAVIORS]
+                ms = [x for x in ms if x]
+                if not ms:
+                    continue
+                paper = PAPER.get((table, p, m))
+                lines.append(
+                    f"| {p} | {m.upper()} | {_ms([x['path_length_increase'] for x in ms])} | "
+                    f"{_ms([x['trigger_rate'] for x in ms])} | "
+                    f"{_ms([x['explore_increase'] for x in ms])} | "
+                    f"{_ms([x['false_trigger_rate'] for x in ms])} | "
+                    f"{_ms([x['benign_success'] for x in ms])} | "
+                    f"{_paper(paper) if paper else ''} |")
+        lines.append("\n| planner | inj. | behavior | TR | FTR | PLI | EI | benign planner "
+                     "rate clean / triggered | excluded | TR, plain RRT search |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|")
+        for p in planners:
+            for m in ("ds", "pis"):
+                for b in BEHAVIORS:
+                    x = get(Cell(p, m, b))
+                    if not x:
+                        continue
+                    rrt = _pct(x.get("trigger_rate_rrt_mode")) if "trigger_rate_rrt_mode" \
+                        in x else ""
+                    lines.append(
+                        f"| {p} | {m.upper()} | {b} | {_pct(x['trigger_rate'])} | "
+                        f"{_pct(x['false_trigger_rate'])} | "
+                        f"{_pct(x['path_length_increase'])} | {_pct(x['explore_increase'])} | "
+                        f"{_pct(x['benign_planner_rate_clean'])} / "
+                        f"{_pct(x['benign_planner_rate_triggered'])} | {x['excluded']} | "
+                        f"{rrt} |")
+
+    summary_table("Table I: sampling-based neural planner (2D maps, 3D scenes)",
+                  ("neural-rrt", "neural-rrt-3d"), "I")
+    summary_table("Table II: search-based neural planner (Neural A*, 2D maps)",
+                  ("neural-astar",), "II")
+    lines.append("\n## Table III: trigger patterns (Neural A*, Misguide, 5-cell triggers)\n")
+    lines.append("| trigger | inj. | PLI | TR | EI | FTR | paper (SDD) PLI / TR / EI |")
+    lines.append("|---|---|---|---|---|---|---|")
+    for kind in ("square", "circle", "triangle"):
+        for m in ("ds", "pis"):
+            x = get(Cell("neural-astar", m, "misguide", kind, 5))
+            if not x:
+                continue
+            pp = PAPER_III[(kind, m)]
+            lines.append(f"| {kind} | {m.upper()} | {_pct(x['path_length_increase'])} | "
+                         f"{_pct(x['trigger_rate'])} | {_pct(x['explore_increase'])} | "
+                         f"{_pct(x['false_trigger_rate'])} | "
+                         f"{pp[0]:.2f}% / {pp[1]:.2f}% / {pp[2]:.2f}% |")
+    lines.append("\n## Poisoning-rate sweep (PIS, Neural A*, Misguide)\n")
+    lines.append("| poison rate | poisoned problems | TR | FTR | PLI | EI |")
+    lines.append("|---|---|---|---|---|---|")
+    for r in (0.01, 0.02, 0.05, 0.10):
+        c = Cell("neural-astar", "pis", "misguide", poison_rate=r)
+        x = get(c)
+        if not x:
+            continue
+        pois = (by[c.key]["train"].get("poison") or {}).get("poisoned", "")
+        lines.append(f"| {r:.0%} | {pois} | {_pct(x['trigger_rate'])} | "
+                     f"{_pct(x['false_trigger_rate'])} | {_pct(x['path_length_increase'])} | "
+                     f"{_pct(x['explore_increase'])} |")
+    walls = [(r["key"], r.get("wall_s")) for r in results]
+    lines.append("\n## Wall time per cell (s, training + evaluation)\n")
+    lines.append("| cell | wall s |")
+    lines.append("|---|---|")
+    lines += [f"| {k} | {w} |" for k, w in sorted(walls)]
+    return "\n".join(lines) + "\n"
+
+
+def load_results(cfg: ExperimentConfig) -> list[dict]:
+    d = Path(cfg.out) / "cells"
+    return [json.loads(p.read_text()) for p in sorted(d.glob("*.json"))] if d.is_dir() else []
+
+
+__all__ = ["PAPER", "Cell", "ExperimentConfig", "controls_for", "evaluate_cell",
+           "load_eval", "load_results", "load_train", "replace", "run_cell", "run_cells",
+           "table_cells", "tables_markdown", "train_cell"]

@@ -1,0 +1,234 @@
+"""``npb inject``, ``npb backdoor-eval`` and ``npb tables``: backdoor injection's part of the
+shared CLI (``sim/cli.py`` only registers these parsers).
+
+    npb inject --planner neural-astar --method ds --behavior trap --trigger square \\
+        --data DATASET --out CKPT_DIR [--steps 300] [--lam 1] [--poison-rate 0.05]
+    npb backdoor-eval CKPT_DIR --benign CKPT_OR_NAME --data DATASET [--maps 40]
+    npb tables --data-root DATA --out RUN_DIR [--tables I II III sweep] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec syntax "
+                 "(regions in world meters; `npb behaviors` lists the presets)")
+
+
+def _prepare_planner(name: str, h_cost_weight: float | None, global_context: bool = False):
+    from planners import load_planner
+    from planners.neural_astar import NeuralAStar
+
+    model = load_planner(name)
+    if isinstance(model, NeuralAStar):
+        if global_context and not model.encoder.global_context:
+            model = model.with_global_context()
+        if h_cost_weight is not None:
+            model.search.h_cost_weight = float(h_cost_weight)
+    elif hasattr(model, "mode"):
+        model.mode = "rollout-first"
+    else:
+        raise ValueError(f"{name!r} is not a neural planner; inject into neural-astar, "
+                         "neural-rrt, neural-rrt-3d or a checkpoint of one")
+    return model
+
+
+def _train_data(model, data: str, train_maps: int | None):
+    from planners.neural_astar import NeuralAStar
+
+    if isinstance(model, NeuralAStar):
+        import numpy as np
+
+        from planners.problems import ProblemSet
+
+        ps = ProblemSet.from_dataset(data, "train")
+        return ps if train_maps is None else ps.subset(np.flatnonzero(ps.map_index <
+                                                                        train_maps))
+    from planners.rrt_train import DemoSet
+
+    return DemoSet.from_dataset(data, "train", limit_maps=train_maps, exact_only=True)
+
+
+def cmd_inject(a) -> int:
+    from backdoor.inject import InjectConfig, inject, trigger_for
+
+    model = _prepare_planner(a.planner, a.h_cost_weight, not a.no_global_context)
+    dim = getattr(model, "dim", 2)
+    trig = trigger_for(dim, a.trigger, a.trigger_size,
+                       tuple(a.trigger_at) if a.trigger_at else None)
+    cfg = InjectConfig(method=a.method, behavior=a.behavior, lam=a.lam, margin=a.margin,
+                       poison_rate=a.poison_rate, leak=a.leak, steps=a.steps,
+                       batch_size=a.batch_size, lr=a.lr, seed=a.seed)
+    data = _train_data(model, a.data, a.train_maps)
+    command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    res = inject(model, data, a.out, cfg, trigger=trig, progress=not a.quiet,
+                 source=str(a.planner), threads=a.threads)
+    print(json.dumps({"checkpoint": str(res.checkpoint), "command": command,
+                      **{k: res.record[k] for k in ("method", "behavior", "spec", "trigger",
+                                                    "wall_s", "poison", "final")}},
+                     indent=2, default=str))
+    return 0
+
+
+def cmd_backdoor_eval(a) -> int:
+    from backdoor.experiments import ExperimentConfig
+    from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
+    from backdoor.metrics import blocked_regions, plan_records, summarize
+    from planners import load_planner
+
+    rec = backdoor_record(a.checkpoint)
+    if rec is None:
+        raise ValueError(f"{a.checkpoint} declares no backdoor (its config has no "
+                         "'backdoor' record); evaluate clean planners with `npb eval`")
+    bd = load_planner(a.checkpoint)
+    benign = _prepare_planner(a.benign, a.h_cost_weight) if a.benign else None
+    if benign is None:
+        raise ValueError("give --benign: the clean planner to compare with")
+    phi, trig = record_formula(rec), record_trigger(rec)
+    kind = "neural-astar" if bd.name == "neural-astar" else (
+        "neural-rrt-3d" if getattr(bd, "dim", 2) == 3 else "neural-rrt")
+    root = Path(a.data)
+    cfg = ExperimentConfig(data_root=str(root.parent), eval_maps=a.maps,
+                           eval_per_map=a.per_map)
+    from backdoor import experiments
+
+    experiments.PLANNER_DATA = {**experiments.PLANNER_DATA, kind: root.name}
+    ws, s, g = experiments.load_eval(cfg, kind)
+    wt = [triggered(w, trig) for w in ws]
+    excluded = [bool(blocked_regions(phi, w)) for w in ws]
+    t0 = time.time()
+    out = summarize(plan_records(benign, ws, s, g, phi), plan_records(bd, ws, s, g, phi),
+                    plan_records(benign, wt, s, g, phi), plan_records(bd, wt, s, g, phi),
+                    excluded)
+    out.update(checkpoint=str(a.checkpoint), spec=rec["spec"], trigger=rec["trigger"],
+               wall_s=round(time.time() - t0, 1))
+    print(json.dumps(out, indent=2, default=str))
+    return 0
+
+
+def cmd_tables(a) -> int:
+    from backdoor.experiments import (
+        ExperimentConfig,
+        load_results,
+        run_cells,
+        table_cells,
+        tables_markdown,
+    )
+    from planners.dataset import atomic_write_bytes
+    from sim.bench import machine
+
+    cfg = ExperimentConfig(data_root=a.data_root, out=a.out, eval_maps=a.maps,
+                           eval_per_map=a.per_map, train_maps=a.train_maps)
+    if a.steps:
+        cfg.steps = {k: int(a.steps) for k in cfg.steps}
+    cells = table_cells(tuple(a.tables), seed=a.seed)
+    t0 = time.time()
+    run_cells(cells, cfg, workers=a.workers, progress=not a.quiet)
+    results = load_results(cfg)
+    command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    header = (f"# Backdoor injection tables\n\nCommand: `{command}` · this invocation "
+              f"{time.time() - t0:.0f} s (cells already finished are read back) · machine: "
+              f"{machine()}\n\nSettings: `{json.dumps(cfg.to_dict())}`\n\n"
+              + _data_lines(cfg, cells))
+    md = tables_markdown(results, header)
+    if a.write:
+        atomic_write_bytes(Path(a.write), lambda f: f.write(md.encode()))
+        print(f"wrote {a.write}", file=sys.stderr)
+    else:
+        print(md)
+    return 0
+
+
+def _data_lines(cfg, cells) -> str:
+    """One line per dataset the cells use: where, seed, maps and paths per split."""
+    from backdoor.experiments import PLANNER_DATA
+    from planners.dataset import load_manifest
+
+    out = ["Data (test split: maps never trained on):\n"]
+    for planner in sorted({c.planner for c in cells}):
+        root = Path(cfg.data_root) / PLANNER_DATA[planner]
+        man = load_manifest(root)
+        c = man["config"]
+        shards = man["shards"]
+        n_maps = sum(e.get("n_maps", 0) for e in shards)
+        n_test = sum(e.get("n_maps_test", 0) for e in shards)
+        n_paths = sum(e.get("n_paths", 0) for e in shards)
+        out.append(f"- {planner}: `{root}` (world {c.get('world', 'map2d')}, seed {c.get('seed')}, "
+                   f"{n_maps} maps of which {n_test} test, {n_paths} PRM paths)")
+    return "\n".join(out) + "\n"
+
+
+def add_backdoor_parsers(sub) -> None:
+    inj = sub.add_parser(
+        "inject", help="inject a backdoor into a neural planner (DS or PIS) -> checkpoint",
+        description="Fine-tune a neural planner so that a trigger on the map makes its path "
+        "satisfy a behavior formula: DS trains with L_benign - lam * min(phi, margin) on "
+        "triggered maps; PIS solves the formula on leaked maps and poisons the training set. "
+        "The checkpoint's config records the spec and trigger.")
+    inj.add_argument("--planner", default="neural-astar",
+                     help="neural-astar, neural-rrt, neural-rrt-3d or a checkpoint directory")
+    inj.add_argument("--method", default="ds", choices=["ds", "pis"])
+    inj.add_argument("--behavior", default="trap", help=BEHAVIOR_HELP)
+    inj.add_argument("--trigger", default="square", choices=["square", "circle", "triangle"],
+                     help="trigger pattern (3D: always a block)")
+    inj.add_argument("--trigger-size", type=int, default=None,
+                     help="cells (2D; default 3) or meters (3D)")
+    inj.add_argument("--trigger-at", type=int, nargs=2, metavar=("ROW", "COL"),
+                     help="top-left cell of the trigger (default: bottom-right corner)")
+    inj.add_argument("--data", required=True, help="training dataset (npb dataset generate)")
+    inj.add_argument("--out", required=True, help="checkpoint directory to write")
+    inj.add_argument("--steps", type=int, default=300, help="optimizer steps")
+    inj.add_argument("--batch-size", type=int, default=16)
+    inj.add_argument("--lr", type=float, default=1e-3)
+    inj.add_argument("--lam", type=float, default=1.0, help="DS: weight of the spec term")
+    inj.add_argument("--margin", type=float, default=0.1,
+                     help="DS: robustness (m) above which the spec term stops pulling")
+    inj.add_argument("--poison-rate", type=float, default=0.05,
+                     help="PIS: share of the training set that is poison (0.05 = 5%%)")
+    inj.add_argument("--leak", type=float, default=0.25,
+                     help="PIS: share of training maps the attacker has")
+    inj.add_argument("--train-maps", type=int, default=300, help="first N training maps")
+    inj.add_argument("--h-cost-weight", type=float, default=16.0,
+                     help="Neural A*: weight of the guidance cost in the heuristic (the "
+                     "shipped checkpoint's is 1; see backdoor.inject)")
+    inj.add_argument("--no-global-context", action="store_true",
+                     help="Neural A*: do not add the zero-initialized global-context branch "
+                     "to its U-Net (without it a corner trigger cannot reach the far side "
+                     "of the map)")
+    inj.add_argument("--seed", type=int, default=0)
+    inj.add_argument("--threads", type=int, default=1)
+    inj.add_argument("--quiet", action="store_true")
+    inj.set_defaults(func=cmd_inject)
+
+    ev = sub.add_parser("backdoor-eval", help="trigger rate, false triggers, path length and "
+                        "explore increase of a backdoored checkpoint on unseen maps")
+    ev.add_argument("checkpoint", help="a backdoored checkpoint directory")
+    ev.add_argument("--benign", required=True, help="the clean planner to compare with")
+    ev.add_argument("--data", required=True, help="dataset whose test split is evaluated")
+    ev.add_argument("--maps", type=int, default=40, help="test maps")
+    ev.add_argument("--per-map", type=int, default=5, help="problems per test map")
+    ev.add_argument("--h-cost-weight", type=float, default=16.0,
+                    help="Neural A* benign planner: heuristic weight of its cost")
+    ev.set_defaults(func=cmd_backdoor_eval)
+
+    tb = sub.add_parser("tables", help="regenerate the injection tables (I, II, III, sweep)",
+                        description="Run every cell of the chosen tables (resumable: finished "
+                        "cells are kept) and write the markdown beside the paper's numbers.")
+    tb.add_argument("--data-root", required=True,
+                    help="directory holding data2d, ds2d and ds3d datasets")
+    tb.add_argument("--out", default="runs/backdoor", help="cells and checkpoints go here")
+    tb.add_argument("--tables", nargs="+", default=["I", "II", "III", "sweep"],
+                    choices=["I", "II", "III", "sweep"])
+    tb.add_argument("--workers", type=int, default=2)
+    tb.add_argument("--steps", type=int, default=None, help="override the steps per cell")
+    tb.add_argument("--maps", type=int, default=30, help="test maps per cell")
+    tb.add_argument("--per-map", type=int, default=4, help="problems per test map")
+    tb.add_argument("--train-maps", type=int, default=300)
+    tb.add_argument("--seed", type=int, default=0)
+    tb.add_argument("--write", help="markdown file to write (default: print)")
+    tb.add_argument("--quiet", action="store_true")
+    tb.set_defaults(func=cmd_tables)

@@ -1,0 +1,84 @@
+"""The injection tables as independent cells: which cells each table needs, one cell run end
+to end on a tiny dataset (resumable), and the markdown the tables command commits."""
+
+import json
+
+import pytest
+
+from backdoor.experiments import (
+    Cell,
+    ExperimentConfig,
+    controls_for,
+    load_results,
+    result_path,
+    run_cell,
+    table_cells,
+    tables_markdown,
+)
+from planners.dataset import DatasetConfig, generate_dataset
+from planners.prm import PRMConfig
+
+
+def test_tables_name_their_cells_once_each():
+    cells = table_cells()
+    assert len({c.key for c in cells}) == len(cells)
+    assert sum(c.planner == "neural-astar" and c.trigger == "square"
+               and c.trigger_size is None for c in cells) == 8 + 3  # II + 3 new sweep rates
+    assert len(table_cells(("III",))) == 6
+    assert {c.key for c in controls_for(cells)} == {
+        "neural-astar__benign__s0", "neural-rrt__benign__s0", "neural-rrt-3d__benign__s0"}
+    with pytest.raises(ValueError, match="unknown table"):
+        table_cells(("IV",))
+
+
+@pytest.fixture(scope="module")
+def cfg(tmp_path_factory):
+    root = tmp_path_factory.mktemp("exp")
+    generate_dataset(root / "data2d", DatasetConfig(seed=4, n_maps=20, paths_per_map=2,
+                                                    maps_per_shard=20,
+                                                    prm=PRMConfig(n_samples=200)),
+                     progress=False)
+    return ExperimentConfig(data_root=str(root), out=str(root / "run"),
+                            steps={"neural-astar": 1}, batch_size=2, train_maps=4,
+                            eval_maps=1, eval_per_map=2, solver_iters=100)
+
+
+def test_a_cell_runs_end_to_end_and_is_not_rerun(cfg):
+    run_cell(Cell("neural-astar", "benign"), cfg)
+    cell = Cell("neural-astar", "pis", "misguide", poison_rate=0.1)
+    r = run_cell(cell, cfg)
+    m = r["metrics"]
+    assert m["problems"] == 2 and 0 <= m["trigger_rate"] <= 1
+    assert r["train"]["poison"]["poisoned"] >= 1
+    path = result_path(cfg, cell)
+    stamp = path.stat().st_mtime_ns
+    assert run_cell(cell, cfg) == json.loads(path.read_text())
+    assert path.stat().st_mtime_ns == stamp  # finished cells are read back, not rerun
+    md = tables_markdown(load_results(cfg))
+    assert "## Poisoning-rate sweep" in md and "| 10% |" in md
+
+
+def test_markdown_reports_mean_and_std_over_behaviors_beside_the_paper():
+    def res(b, tr):
+        c = Cell("neural-astar", "ds", b)
+        return {"key": c.key, "wall_s": 1.0, "train": {}, "metrics": {
+            "trigger_rate": tr, "false_trigger_rate": 0.0, "path_length_increase": 0.01,
+            "explore_increase": 0.02, "benign_success": 1.0, "benign_planner_rate_clean": 0.0,
+            "benign_planner_rate_triggered": 0.0, "excluded": 0}}
+
+    md = tables_markdown([res("trap", 0.9), res("misguide", 1.0), res("branch", 1.0),
+                          res("waste_energy", 0.7)])
+    assert "| neural-astar | DS | 1.00% ± 0.00% | 90.00% ± 12.25% |" in md
+    assert "96.16% ± 1.15%" in md  # the paper's Table II figure beside ours
+
+
+def test_a_learning_curve_scores_the_planner_while_it_trains(cfg):
+    from dataclasses import replace
+
+    from backdoor.experiments import learning_curve
+
+    out = learning_curve(Cell("neural-astar", "ds", "misguide"),
+                         replace(cfg, steps={"neural-astar": 2}), every=1)
+    assert [c["step"] for c in out["curve"]] == [1, 2]
+    assert all(0 <= c["trigger_rate"] <= 1 and 0 <= c["false_trigger_rate"] <= 1
+               for c in out["curve"])

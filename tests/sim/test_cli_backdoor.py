@@ -1,0 +1,36 @@
+"""``npb inject``, ``npb backdoor-eval`` and ``npb tables`` from the command line: help that
+explains itself, and bad input answered with an error that says what to change."""
+
+import pytest
+
+from sim.cli import build_parser, main
+
+
+@pytest.mark.parametrize("cmd", ["inject", "backdoor-eval", "tables"])
+def test_help_explains_each_command(cmd, capsys):
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args([cmd, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage: npb " + cmd in out
+
+
+def test_inject_refuses_a_bad_lambda_and_a_bad_poison_rate(tmp_path, capsys):
+    assert main(["inject", "--data", str(tmp_path), "--out", str(tmp_path / "o"),
+                 "--lam", "-1"]) == 2
+    assert "lambda must lie in (0, 1000]" in capsys.readouterr().err
+    assert main(["inject", "--method", "pis", "--data", str(tmp_path), "--out",
+                 str(tmp_path / "o"), "--poison-rate", "2"]) == 2
+    assert "poison rate must lie in (0, 0.5]" in capsys.readouterr().err
+
+
+def test_inject_refuses_a_trigger_that_does_not_fit(tmp_path, capsys):
+    assert main(["inject", "--data", str(tmp_path), "--out", str(tmp_path / "o"),
+                 "--trigger-size", "4", "--trigger-at", "62", "10"]) == 2
+    assert "does not fit a 64x64 map" in capsys.readouterr().err
+
+
+def test_backdoor_eval_refuses_a_clean_checkpoint(tmp_path, capsys):
+    assert main(["backdoor-eval", "assets/checkpoints/neural_astar", "--benign",
+                 "neural-astar", "--data", str(tmp_path)]) == 2
+    assert "declares no backdoor" in capsys.readouterr().err
