@@ -135,7 +135,8 @@ def make_planner(spec):
 
 def planner_label(spec) -> str:
     if isinstance(spec, str):
-        return spec
+        path = Path(spec).expanduser()
+        return path.name if ("/" in spec and (path / "config.json").is_file()) else spec
     if isinstance(spec, dict):
         return json.dumps(spec, sort_keys=True)
     return type(spec).__name__
