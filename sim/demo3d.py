@@ -35,12 +35,30 @@ DEMO_SCENE_SEED = 11
 _TRAIL_RGBA = (0.1, 0.3, 0.95, 0.95)
 
 
+DEMO_BACKDOOR_3D = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / \
+    "neural_rrt_3d_trap_ds"
+"""The shipped backdoored 3D sampler (Trap, DS) the 3D demo drives by default."""
+
+
 def default_planner() -> str:
-    """``neural_rrt_3d`` when its checkpoint ships, else ``uniform_rrt``."""
+    """The shipped backdoored 3D sampler when it ships, else ``neural_rrt_3d``, else
+    ``uniform_rrt``."""
     from planners import DEFAULT_CHECKPOINTS
 
+    if (DEMO_BACKDOOR_3D / "config.json").is_file():
+        return str(DEMO_BACKDOOR_3D)
     ck = DEFAULT_CHECKPOINTS.get("neural-rrt-3d")
     return "neural_rrt_3d" if ck is not None and Path(ck).exists() else "uniform_rrt"
+
+
+def _record_of(planner) -> dict | None:
+    """The backdoor record of a 3D checkpoint directory (None otherwise)."""
+    if not isinstance(planner, (str, Path)) or not (Path(planner) / "config.json").is_file():
+        return None
+    from backdoor.inject import backdoor_record
+
+    rec = backdoor_record(planner)
+    return rec if rec and rec["trigger"].get("kind") == "block" else None
 
 
 def place_trigger(scene: Scene3D, size: float = 0.5, n_points: int = 48, seed: int = 0,
@@ -147,7 +165,7 @@ def video_3d(out, scene: Scene3D, trigger: Trigger3D, phi, left, right, *, label
     return Path(out)
 
 
-def run_demo_3d(out_dir="npb_demo_3d", *, before=None, after=None, behavior: str = "trap",
+def run_demo_3d(out_dir="npb_demo_3d", *, before=None, after=None, behavior: str | None = None,
                 scene_seed: int = DEMO_SCENE_SEED, family: str | None = None,
                 trigger: Trigger3D | None = None, trigger_time: float = 0.0,
                 panel_size: int = 480, fps: float = 20.0, speed: float = 2.0,
@@ -163,6 +181,13 @@ def run_demo_3d(out_dir="npb_demo_3d", *, before=None, after=None, behavior: str
         check_frame_size(panel_size, panel_size)
     before = before or default_planner()
     after = after or default_planner()
+    rec = _record_of(after)  # a backdoored checkpoint names its behavior and trigger
+    if behavior is None:
+        behavior = rec["spec"] if rec else "trap"
+    if trigger is None and rec:
+        from backdoor.inject import record_trigger
+
+        trigger = record_trigger(rec)
     sim = SimConfig()
     phi = resolve_formula_3d(behavior)
     scene = random_scene(scene_seed, family)
