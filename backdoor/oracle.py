@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     from planners import load_planner
     from planners.dataset import atomic_write_bytes
     from planners.problems import ProblemSet
-    from sim.bench import machine
+    from planners.train import hardware
 
     torch.set_num_threads(1)
     t0 = time.time()
@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     cmd = "python -m backdoor.oracle " + " ".join(sys.argv[1:] if argv is None else argv)
     md = [f"# Neural A* corridor oracle ({a.behavior})\n",
           f"Command: `{cmd}` · {len(ps)} test problems of `{a.data}` · "
-          f"{time.time() - t0:.1f} s · machine: {machine()}\n",
+          f"{time.time() - t0:.1f} s · machine: {json.dumps(hardware())}\n",
           "Search settings of the shipped checkpoint except `h_cost_weight`: "
           f"`{json.dumps(search.config())}`. Cost 0.01 on the grid shortest paths start -> "
           "disc centre -> goal, 1 elsewhere (module doc of `backdoor.oracle`).\n",
