@@ -132,7 +132,7 @@ def cmd_tables(a) -> int:
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     header = (f"# Backdoor injection tables\n\nCommand: `{command}` · this invocation "
               f"{time.time() - t0:.0f} s (cells already finished are read back) · machine: "
-              f"{machine()}\n\nSettings: `{json.dumps(cfg.to_dict())}`\n\n"
+              f"`{json.dumps(machine())}`\n\nSettings: `{json.dumps(cfg.to_dict())}`\n\n"
               + _data_lines(cfg, cells))
     md = tables_markdown(results, header)
     if a.write:
