@@ -28,7 +28,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from backdoor.regions import Box, Box3, Circle, Sphere
+from backdoor.regions import region_extent
 from backdoor.spec import Formula, pad_to_horizon
 from planners import world as worlds
 from planners.maps import ROBOT_RADIUS
@@ -41,20 +41,13 @@ def hold_last(paths, horizon: int):
 
 def _region_points(region, n: int = 9) -> np.ndarray | None:
     """A grid of points covering a circle / sphere / box region, or None for others."""
-    if isinstance(region, (Circle, Sphere)):
-        c = np.array([region.cx, region.cy] + ([region.cz] if isinstance(region, Sphere)
-                                              else []), float)
-        half = np.full(len(c), float(region.r))
-    elif isinstance(region, (Box, Box3)):
-        c = np.array([region.cx, region.cy] + ([region.cz] if isinstance(region, Box3)
-                                              else []), float)
-        half = np.array([region.hx, region.hy] + ([region.hz] if isinstance(region, Box3)
-                                                 else []), float)
-    else:
+    ext = region_extent(region)
+    if ext is None:
         return None
+    c, half, round_ = ext
     axes = [np.linspace(-1, 1, n)] * len(c)
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(c))
-    if isinstance(region, (Circle, Sphere)):
+    if round_:
         grid = grid[np.linalg.norm(grid, axis=1) <= 1 + 1e-9]
     return c + grid * half
 

@@ -54,6 +54,7 @@ __all__ = [
     "circle",
     "obstacles",
     "polygon",
+    "region_extent",
     "sphere",
 ]
 
@@ -501,6 +502,19 @@ class Obstacles(Region):
 
 
 # --- text-form constructors ---------------------------------------------------------------
+
+
+def region_extent(region: Region) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """``(centre, half-widths per axis, round)`` of a circle, sphere, box or box3 region
+    (``round``: a circle or sphere of radius ``half[0]``); None for other regions."""
+    if isinstance(region, (Circle, Sphere)):
+        c = [region.cx, region.cy] + ([region.cz] if isinstance(region, Sphere) else [])
+        return np.array(c, float), np.full(len(c), float(region.r)), True
+    if isinstance(region, (Box, Box3)):
+        c = [region.cx, region.cy] + ([region.cz] if isinstance(region, Box3) else [])
+        h = [region.hx, region.hy] + ([region.hz] if isinstance(region, Box3) else [])
+        return np.array(c, float), np.array(h, float), False
+    return None
 
 
 def circle(cx: float, cy: float, r: float) -> Circle:

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from backdoor.regions import Box, Box3, Circle, Obstacles, Sphere
+from backdoor.regions import Obstacles, region_extent
 from backdoor.spec import And, Avoid, Formula, Or, Reach, Stay, pad_to_horizon
 from planners import world as W
 from planners.maps import ROBOT_RADIUS, Map2D
@@ -101,15 +101,8 @@ class _Visit:
 
 
 def _region_center(region):
-    if isinstance(region, Circle):
-        return (region.cx, region.cy), region.r
-    if isinstance(region, Sphere):
-        return (region.cx, region.cy, region.cz), region.r
-    if isinstance(region, Box):
-        return (region.cx, region.cy), min(region.hx, region.hy)
-    if isinstance(region, Box3):
-        return (region.cx, region.cy, region.cz), min(region.hx, region.hy, region.hz)
-    return None
+    ext = region_extent(region)
+    return None if ext is None else (tuple(ext[0]), float(ext[1].min()))
 
 
 def _options(f: Formula) -> list[list[_Visit]]:
