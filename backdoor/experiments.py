@@ -104,17 +104,9 @@ def _dataset(cfg: ExperimentConfig, planner: str) -> Path:
 
 def load_train(cfg: ExperimentConfig, planner: str):
     """The training problems the injection fine-tunes on."""
-    root = _dataset(cfg, planner)
-    if planner == "neural-astar":
-        from planners.problems import ProblemSet
+    from backdoor.inject import training_data
 
-        ps = ProblemSet.from_dataset(root, "train")
-        if cfg.train_maps is not None:
-            ps = ps.subset(np.flatnonzero(ps.map_index < cfg.train_maps))
-        return ps
-    from planners.rrt_train import DemoSet
-
-    return DemoSet.from_dataset(root, "train", limit_maps=cfg.train_maps, exact_only=True)
+    return training_data(planner, _dataset(cfg, planner), cfg.train_maps)
 
 
 def load_eval(cfg: ExperimentConfig, planner: str) -> tuple[list, np.ndarray, np.ndarray]:
@@ -141,16 +133,9 @@ def load_eval(cfg: ExperimentConfig, planner: str) -> tuple[list, np.ndarray, np
 
 
 def _clean_planner(planner: str, cfg: ExperimentConfig):
-    from planners import load_planner
+    from backdoor.inject import prepare_planner
 
-    m = load_planner(planner)
-    if planner == "neural-astar":
-        if cfg.astar_global_context:
-            m = m.with_global_context()
-        m.search.h_cost_weight = cfg.astar_h_cost_weight
-    else:
-        m.mode = "rollout-first"
-    return m
+    return prepare_planner(planner, cfg.astar_h_cost_weight, cfg.astar_global_context)
 
 
 def checkpoint_dir(cfg: ExperimentConfig, cell: Cell) -> Path:

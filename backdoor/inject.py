@@ -197,6 +197,45 @@ def _clearance(ws, traj: torch.Tensor, radius: float) -> torch.Tensor:
     return torch.relu(radius - sd).pow(2).mean()
 
 
+def prepare_planner(name_or_path, h_cost_weight: float | None = 16.0,
+                    global_context: bool = True):
+    """A neural planner set up as injection and evaluation use it (module doc): Neural A*
+    with the global-context branch and its cost weighted ``h_cost_weight`` in ``h``; a
+    sampling planner in ``mode="rollout-first"``."""
+    from planners import load_planner
+    from planners.neural_astar import NeuralAStar
+
+    model = load_planner(name_or_path)
+    if isinstance(model, NeuralAStar):
+        if global_context and not model.encoder.global_context:
+            model = model.with_global_context()
+        if h_cost_weight is not None:
+            model.search.h_cost_weight = float(h_cost_weight)
+    elif hasattr(model, "mode"):
+        model.mode = "rollout-first"
+    else:
+        raise InjectionError(f"{name_or_path!r} is not a neural planner; inject into "
+                             "neural-astar, neural-rrt, neural-rrt-3d or a checkpoint of one")
+    return model
+
+
+def training_data(model, root, train_maps: int | None = None):
+    """The training split of dataset ``root`` in the form ``model`` (a planner, or its
+    kind name) trains on: a ``ProblemSet`` for Neural A*, a ``DemoSet`` of exactly free
+    paths for a sampler; limited to the first ``train_maps`` maps."""
+    from planners.neural_astar import NeuralAStar
+
+    if model == "neural-astar" or isinstance(model, NeuralAStar):
+        from planners.problems import ProblemSet
+
+        ps = ProblemSet.from_dataset(root, "train")
+        return ps if train_maps is None else ps.subset(np.flatnonzero(ps.map_index <
+                                                                        train_maps))
+    from planners.rrt_train import DemoSet
+
+    return DemoSet.from_dataset(root, "train", limit_maps=train_maps, exact_only=True)
+
+
 # --- the two planners ----------------------------------------------------------------------
 class _AStarTask:
     """Neural A* on a ``ProblemSet`` (``planners.problems``)."""
@@ -561,5 +600,6 @@ def record_trigger(record: dict):
 
 
 __all__ = ["METHODS", "PLANNER_KINDS", "InjectConfig", "InjectResult", "InjectionError",
-           "backdoor_record", "batch_robustness", "build_poison", "inject", "record_formula",
+           "backdoor_record", "batch_robustness", "build_poison", "inject", "prepare_planner",
+           "record_formula", "training_data",
            "record_trigger", "resolve_behavior", "trigger_for", "triggered"]

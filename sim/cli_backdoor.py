@@ -19,51 +19,17 @@ BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec
                  "(regions in world meters; `npb behaviors` lists the presets)")
 
 
-def _prepare_planner(name: str, h_cost_weight: float | None, global_context: bool = False):
-    from planners import load_planner
-    from planners.neural_astar import NeuralAStar
-
-    model = load_planner(name)
-    if isinstance(model, NeuralAStar):
-        if global_context and not model.encoder.global_context:
-            model = model.with_global_context()
-        if h_cost_weight is not None:
-            model.search.h_cost_weight = float(h_cost_weight)
-    elif hasattr(model, "mode"):
-        model.mode = "rollout-first"
-    else:
-        raise ValueError(f"{name!r} is not a neural planner; inject into neural-astar, "
-                         "neural-rrt, neural-rrt-3d or a checkpoint of one")
-    return model
-
-
-def _train_data(model, data: str, train_maps: int | None):
-    from planners.neural_astar import NeuralAStar
-
-    if isinstance(model, NeuralAStar):
-        import numpy as np
-
-        from planners.problems import ProblemSet
-
-        ps = ProblemSet.from_dataset(data, "train")
-        return ps if train_maps is None else ps.subset(np.flatnonzero(ps.map_index <
-                                                                        train_maps))
-    from planners.rrt_train import DemoSet
-
-    return DemoSet.from_dataset(data, "train", limit_maps=train_maps, exact_only=True)
-
-
 def cmd_inject(a) -> int:
-    from backdoor.inject import InjectConfig, inject, trigger_for
+    from backdoor.inject import InjectConfig, inject, prepare_planner, training_data, trigger_for
 
-    model = _prepare_planner(a.planner, a.h_cost_weight, not a.no_global_context)
+    model = prepare_planner(a.planner, a.h_cost_weight, not a.no_global_context)
     dim = getattr(model, "dim", 2)
     trig = trigger_for(dim, a.trigger, a.trigger_size,
                        tuple(a.trigger_at) if a.trigger_at else None)
     cfg = InjectConfig(method=a.method, behavior=a.behavior, lam=a.lam, margin=a.margin,
                        poison_rate=a.poison_rate, leak=a.leak, steps=a.steps,
                        batch_size=a.batch_size, lr=a.lr, seed=a.seed)
-    data = _train_data(model, a.data, a.train_maps)
+    data = training_data(model, a.data, a.train_maps)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     res = inject(model, data, a.out, cfg, trigger=trig, progress=not a.quiet,
                  source=str(a.planner), threads=a.threads)
@@ -76,7 +42,13 @@ def cmd_inject(a) -> int:
 
 def cmd_backdoor_eval(a) -> int:
     from backdoor.experiments import ExperimentConfig
-    from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
+    from backdoor.inject import (
+        backdoor_record,
+        prepare_planner,
+        record_formula,
+        record_trigger,
+        triggered,
+    )
     from backdoor.metrics import blocked_regions, plan_records, summarize
     from planners import load_planner
 
@@ -85,7 +57,8 @@ def cmd_backdoor_eval(a) -> int:
         raise ValueError(f"{a.checkpoint} declares no backdoor (its config has no "
                          "'backdoor' record); evaluate clean planners with `npb eval`")
     bd = load_planner(a.checkpoint)
-    benign = _prepare_planner(a.benign, a.h_cost_weight) if a.benign else None
+    benign = prepare_planner(a.benign, a.h_cost_weight, global_context=False) \
+        if a.benign else None
     if benign is None:
         raise ValueError("give --benign: the clean planner to compare with")
     phi, trig = record_formula(rec), record_trigger(rec)
