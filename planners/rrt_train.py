@@ -37,17 +37,15 @@ from planners.checkpoint import CheckpointError
 from planners.dataset import (
     SPLITS,
     DatasetConfig,
-    atomic_write_json,
     load_manifest,
     read_shard,
     scene_from_shard,
     unpack_occupancy,
 )
 from planners.maps import ROBOT_RADIUS, Map2D
-from planners.train import TrainConfig, _apply_state, _read_state, _save_state, hardware
+from planners.train import TrainConfig, _apply_state, _read_state, end_epoch, hardware
 
 STATE_NAME = "train_state.safetensors"
-HISTORY_NAME = "history.json"
 
 
 @dataclass(eq=False)
@@ -348,15 +346,7 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
             meta["best"] = {"epoch": epoch, "score": score, "select": select, **val_stats,
                             **{k: v for k, v in row.items() if k.startswith("val_plan_")}}
             model.save(out, info=_info(info, cfg, meta, train, val))
-        if epoch - meta["best"]["epoch"] >= cfg.patience:
-            log(f"early stop: no better validation {select} score for {cfg.patience} epochs")
-            meta["finished"] = True
-        if epoch >= cfg.epochs:
-            meta["finished"] = True
-        _save_state(state_path, model, opt, meta)
-        atomic_write_json(out / HISTORY_NAME, {k: meta[k] for k in
-                                               ("history", "best", "finished", "epoch")})
-        if meta["finished"]:
+        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, f"{select} score"):
             break
     return meta
 

@@ -227,19 +227,27 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
         if val["hmean"] > meta["best"]["hmean"]:
             meta["best"] = {"hmean": val["hmean"], "epoch": epoch, **val}
             model.save(out, info=_info(info, cfg, meta, train_set, val_set))
-        if epoch - meta["best"]["epoch"] >= cfg.patience:
-            log(f"early stop: no better validation Hmean for {cfg.patience} epochs")
-            meta["finished"] = True
-        if epoch >= cfg.epochs:
-            meta["finished"] = True
-        _save_state(state_path, model, opt, meta)
-        from planners.dataset import atomic_write_json
-
-        atomic_write_json(out / HISTORY_NAME, {k: meta[k] for k in
-                                               ("history", "best", "finished", "epoch")})
-        if meta["finished"]:
+        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, "Hmean"):
             break
     return meta
+
+
+def end_epoch(meta: dict, epoch: int, cfg: TrainConfig, out: Path, state_path: Path, model,
+              opt, log, score_name: str) -> bool:
+    """The bookkeeping every trainer does after an epoch: early stop after ``patience``
+    epochs without a better score, stop at ``epochs``, write the resumable state and the
+    history. Returns whether training is finished."""
+    from planners.dataset import atomic_write_json
+
+    if epoch - meta["best"]["epoch"] >= cfg.patience:
+        log(f"early stop: no better validation {score_name} for {cfg.patience} epochs")
+        meta["finished"] = True
+    if epoch >= cfg.epochs:
+        meta["finished"] = True
+    _save_state(state_path, model, opt, meta)
+    atomic_write_json(out / HISTORY_NAME, {k: meta[k] for k in
+                                           ("history", "best", "finished", "epoch")})
+    return bool(meta["finished"])
 
 
 def _info(info, cfg, meta, train_set, val_set) -> dict:
