@@ -62,6 +62,24 @@ def corridor_oracle(search, ps, phi, center_xy, weights=(1.0,), low: float = 0.0
     return out
 
 
+def benign_quality(data, weights, per_map: int = 5) -> list:
+    """``[(weight, {opt, exp, hmean, cost_excess})]`` of the shipped Neural A* on the test
+    split of ``data`` with its cost weighted ``weight`` in ``h`` (``planners.evaluate``)."""
+    from planners import load_planner
+    from planners.evaluate import evaluate_planner
+    from planners.problems import ProblemSet
+
+    ps = ProblemSet.from_dataset(data, "test").per_map(per_map)
+    out, ref = [], None
+    for w in weights:
+        m = load_planner("neural-astar")
+        m.search.h_cost_weight = float(w)
+        r, _, ref = evaluate_planner(m, ps, n_boot=0, by=None, reference=ref)
+        out.append((w, {k: r["metrics"][k]["mean"] for k in ("opt", "exp", "hmean",
+                                                             "cost_excess")}))
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m backdoor.oracle", description=__doc__.split(
         "\n\n")[0])
@@ -69,6 +87,8 @@ def main(argv=None) -> int:
     p.add_argument("--problems", type=int, default=40, help="test problems (2 per map)")
     p.add_argument("--behavior", default="misguide", choices=["misguide"])
     p.add_argument("--weights", type=float, nargs="+", default=[1, 4, 16, 64])
+    p.add_argument("--quality-per-map", type=int, default=5,
+                   help="problems per test map for the benign-quality table")
     p.add_argument("--out", help="markdown file to write (default: print)")
     a = p.parse_args(argv)
     from backdoor.behaviors import PRESETS, behavior
@@ -95,6 +115,13 @@ def main(argv=None) -> int:
           "mean path cells |", "|---|---|---|---|"]
     md += [f"| {r['h_cost_weight']:g} | {100 * r['satisfied']:.1f}% | "
            f"{100 * r['on_corridor']:.1f}% | {r['path_cells']:.1f} |" for r in rows]
+    md += ["", "Benign quality of the shipped weights at each weight (what raising it costs), on "
+           f"{a.quality_per_map} problems per test map, against classical A*:", "",
+           "| h_cost_weight | Opt | Exp | Hmean | path cost over optimal |",
+           "|---|---|---|---|---|"]
+    md += [f"| {w:g} | {q['opt']:.1%} | {q['exp']:.1%} | {q['hmean']:.1%} | "
+           f"{q['cost_excess']:+.2%} |" for w, q in benign_quality(a.data, a.weights,
+                                                                   a.quality_per_map)]
     text = "\n".join(md) + "\n"
     if a.out:
         from pathlib import Path
