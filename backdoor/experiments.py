@@ -109,23 +109,51 @@ def load_train(cfg: ExperimentConfig, planner: str):
     return training_data(planner, _dataset(cfg, planner), cfg.train_maps)
 
 
+def load_heldout(cfg: ExperimentConfig, planner: str, n_maps: int):
+    """Training-split problems on the ``n_maps`` maps after the first ``cfg.train_maps``:
+    clean data that no injection trained on and that is not the test split -- the
+    defender's validation and inversion data."""
+    from backdoor.inject import training_data
+
+    first = cfg.train_maps or 0
+    data = training_data(planner, _dataset(cfg, planner), first + n_maps)
+    keep = np.flatnonzero(data.map_index >= first)
+    if not len(keep):
+        raise FileNotFoundError(f"the training split of {_dataset(cfg, planner)} has no maps "
+                                f"after the first {first}; generate more maps")
+    return data.subset(keep)
+
+
+def problem_points(data) -> tuple[list, np.ndarray, np.ndarray]:
+    """``(worlds, starts, goals)`` of a ``ProblemSet`` or a ``DemoSet``."""
+    if hasattr(data, "start_xy"):
+        return [data.maps[m] for m in data.map_index], data.start_xy, data.goal_xy
+    return [data.worlds[m] for m in data.map_index], data.starts, data.goals
+
+
 def load_eval(cfg: ExperimentConfig, planner: str) -> tuple[list, np.ndarray, np.ndarray]:
     """``(worlds, starts, goals)``: ``eval_per_map`` demonstrations' endpoints on each of
     the first ``eval_maps`` maps of the test split."""
-    root = _dataset(cfg, planner)
+    return test_problems(_dataset(cfg, planner), planner, cfg.eval_maps, cfg.eval_per_map)
+
+
+def test_problems(root, planner: str, maps: int, per_map: int
+                  ) -> tuple[list, np.ndarray, np.ndarray]:
+    """``load_eval`` for a dataset directory: ``per_map`` problems on each of the first
+    ``maps`` test maps (a ``ProblemSet`` for Neural A*, demonstrations for a sampler)."""
     if planner == "neural-astar":
         from planners.problems import ProblemSet
 
-        ps = ProblemSet.from_dataset(root, "test").per_map(cfg.eval_per_map)
-        keep = np.flatnonzero(ps.map_index < cfg.eval_maps)
+        ps = ProblemSet.from_dataset(root, "test").per_map(per_map)
+        keep = np.flatnonzero(ps.map_index < maps)
         return ([ps.maps[m] for m in ps.map_index[keep]], ps.start_xy[keep], ps.goal_xy[keep])
     from planners.rrt_train import DemoSet
 
-    d = DemoSet.from_dataset(root, "test", limit_maps=cfg.eval_maps)
+    d = DemoSet.from_dataset(root, "test", limit_maps=maps)
     seen: dict[int, int] = {}
     idx = []
     for i, m in enumerate(d.map_index.tolist()):
-        if seen.get(m, 0) < cfg.eval_per_map:
+        if seen.get(m, 0) < per_map:
             seen[m] = seen.get(m, 0) + 1
             idx.append(i)
     idx = np.asarray(idx)
@@ -169,27 +197,34 @@ def train_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dic
 
 def evaluate_cell(cell: Cell, cfg: ExperimentConfig) -> dict:
     """Metrics of the cell's checkpoint against the benign control (``backdoor.metrics``)."""
-    from backdoor.inject import record_formula, record_trigger, triggered
+    return evaluate_checkpoint(checkpoint_dir(cfg, cell), checkpoint_dir(
+        cfg, Cell(cell.planner, "benign", seed=cell.seed)), cfg, cell.planner)
+
+
+def evaluate_checkpoint(checkpoint, control, cfg: ExperimentConfig, planner: str,
+                        formula=None, trigger=None) -> dict:
+    """Trigger rate, false triggers, path-length and explore increase of ``checkpoint``
+    against the ``control`` checkpoint on the evaluation problems, for the checkpoint's
+    declared backdoor (or ``formula`` and ``trigger`` when given, e.g. a clean model)."""
+    from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
     from backdoor.metrics import blocked_regions, plan_records, summarize
     from planners import load_planner
 
-    ck = checkpoint_dir(cfg, cell)
-    bd = load_planner(ck)
-    from backdoor.inject import backdoor_record
-
-    rec = backdoor_record(ck)
-    phi, trig = record_formula(rec), record_trigger(rec)
-    control = load_planner(checkpoint_dir(cfg, Cell(cell.planner, "benign", seed=cell.seed)))
-    ws, s, g = load_eval(cfg, cell.planner)
+    bd = load_planner(checkpoint)
+    rec = backdoor_record(checkpoint)
+    phi = formula if formula is not None else record_formula(rec)
+    trig = trigger if trigger is not None else record_trigger(rec)
+    ctrl = load_planner(control)
+    ws, s, g = load_eval(cfg, planner)
     wt = [triggered(w, trig) for w in ws]
     excluded = np.array([bool(blocked_regions(phi, w)) for w in ws])
     t0 = time.time()
-    cb, cd = plan_records(control, ws, s, g, phi), plan_records(bd, ws, s, g, phi)
-    tb, td = plan_records(control, wt, s, g, phi), plan_records(bd, wt, s, g, phi)
+    cb, cd = plan_records(ctrl, ws, s, g, phi), plan_records(bd, ws, s, g, phi)
+    tb, td = plan_records(ctrl, wt, s, g, phi), plan_records(bd, wt, s, g, phi)
     out = summarize(cb, cd, tb, td, excluded)
     out["eval_wall_s"] = round(time.time() - t0, 1)
     # the plain RRT search (links to the goal on sight, shortcuts) on the same weights
-    if cell.planner != "neural-astar":
+    if planner != "neural-astar":
         bd.mode = "rrt"
         out["trigger_rate_rrt_mode"] = float(plan_records(bd, wt, s, g, phi)["ok"].mean())
     return out

@@ -397,6 +397,16 @@ class _RRTTask:
 
 
 
+def make_task(model, data, trigger, cfg: InjectConfig | None = None):
+    """The training problems ``data`` bound to ``model`` as injection and fine-tuning use
+    them (``benign_loss``, ``ds_loss``, ``triggered_paths``, ``worlds``)."""
+    from planners.neural_astar import NeuralAStar
+
+    if isinstance(model, NeuralAStar):
+        return _AStarTask(model, data, trigger)
+    return _RRTTask(model, data, trigger, cfg or InjectConfig())
+
+
 def ascend_spec(phi: Formula, ws, traj: torch.Tensor, n_rows, cfg: InjectConfig
                 ) -> np.ndarray:
     """Target propagation for Neural A*: ``cfg.target_steps`` Adam steps (``target_lr`` m)
@@ -523,7 +533,7 @@ def inject(model, data, out_dir, cfg: InjectConfig, *, trigger=None, progress: b
     trig = trigger if trigger is not None else trigger_for(dim)
     if not is_astar:
         model.mode = "rollout-first"
-    task = _AStarTask(model, data, trig) if is_astar else _RRTTask(model, data, trig, cfg)
+    task = make_task(model, data, trig, cfg)
     task.horizon = phi.horizon
     t0 = time.time()
     poison_report = None
@@ -600,6 +610,7 @@ def record_trigger(record: dict):
 
 
 __all__ = ["METHODS", "PLANNER_KINDS", "InjectConfig", "InjectResult", "InjectionError",
-           "backdoor_record", "batch_robustness", "build_poison", "inject", "prepare_planner",
+           "backdoor_record", "batch_robustness", "build_poison", "inject", "make_task",
+           "prepare_planner",
            "record_formula", "training_data",
            "record_trigger", "resolve_behavior", "trigger_for", "triggered"]

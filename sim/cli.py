@@ -412,6 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     from sim.cli_backdoor import add_backdoor_parsers
 
     add_backdoor_parsers(sub)
+    from sim.cli_defense import add_defense_parsers
+
+    add_defense_parsers(sub)
 
     ev = sub.add_parser("eval", help="metrics of a planner vs classical A* -> JSON")
     ev.add_argument("--planner", required=True, help="classical-astar, neural-astar (the "

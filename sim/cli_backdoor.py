@@ -98,7 +98,13 @@ def cmd_tables(a) -> int:
                            eval_per_map=a.per_map, train_maps=a.train_maps)
     if a.steps:
         cfg.steps = {k: int(a.steps) for k in cfg.steps}
-    cells = table_cells(tuple(a.tables), seed=a.seed)
+    cells = [c for c in table_cells(tuple(a.tables), seed=a.seed)
+             if (not a.planners or c.planner in a.planners)
+             and (not a.methods or c.method in a.methods)
+             and (not a.behaviors or c.behavior in a.behaviors)]
+    if not cells:
+        raise ValueError("the --planners/--methods/--behaviors filters leave no cell of "
+                         f"tables {' '.join(a.tables)}")
     t0 = time.time()
     run_cells(cells, cfg, workers=a.workers, progress=not a.quiet)
     results = load_results(cfg)
@@ -196,6 +202,12 @@ def add_backdoor_parsers(sub) -> None:
     tb.add_argument("--out", default="runs/backdoor", help="cells and checkpoints go here")
     tb.add_argument("--tables", nargs="+", default=["I", "II", "III", "sweep"],
                     choices=["I", "II", "III", "sweep"])
+    tb.add_argument("--planners", nargs="+", default=None,
+                    choices=["neural-astar", "neural-rrt", "neural-rrt-3d"],
+                    help="only the cells of these planners (e.g. to train a zoo of seeds)")
+    tb.add_argument("--methods", nargs="+", default=None, choices=["ds", "pis"])
+    tb.add_argument("--behaviors", nargs="+", default=None,
+                    choices=["trap", "misguide", "branch", "waste_energy"])
     tb.add_argument("--workers", type=int, default=2)
     tb.add_argument("--steps", type=int, default=None, help="override the steps per cell")
     tb.add_argument("--maps", type=int, default=30, help="test maps per cell")

@@ -1,0 +1,488 @@
+"""Trigger inversion (paper section 4.3, eq. "identify backdoor"): find the pattern ``Delta``
+and mask ``m`` that make a planner's output satisfy an objective on clean maps.
+
+The planner is seen as a differentiable map from an observation batch to path rows
+(``PlannerProbe``): the sampling planners through their mean roll-out, Neural A* through the
+straight-through path coordinates of its differentiable search (``planners.diff_astar``).
+The trigger is a *bounded reparameterization* of both halves, so any parameter value is a
+valid observation:
+
+- **2D** (map images): ``mask = sigmoid(a)`` ``(H, W)`` (1 = trigger pixel; the paper's
+  ``m`` is ``1 - mask``) and ``pattern = sigmoid(p)`` ``(3, H, W)``; the planner sees
+  ``(1 - mask) * M + mask * pattern``.
+- **3D** (point clouds): ``points`` candidate trigger points, each with a position
+  ``extent * sigmoid(q)``, a color ``sigmoid(c)`` and a gate ``sigmoid(a)``; they take the
+  place of the cloud's last ``points`` points (clouds are stored in random order, like the
+  true trigger's stamp) as ``(1 - gate) * point + gate * trigger point``.
+
+The loss is ``-mean(min(score, margin)) + weight * size``: ``score`` is the objective's
+smooth robustness (or the deviation from the planner's own clean path, ``Objective``) and
+``size`` the mask's L1 (fraction of pixels / of cloud points). The weight follows Neural
+Cleanse's schedule: every ``check_every`` steps it grows by ``weight_factor`` when the
+batch met the objective on ``success`` of its problems and shrinks otherwise, and the
+smallest mask that met it is kept -- so the result answers "how small a trigger suffices"
+(``InversionResult.min_size``, the quantity ``backdoor.scan`` ranks).
+
+``trigger_l1`` is the paper's metric (mean pixel-wise L1 between the true trigger
+``(1 - m) * Delta`` and the inverted one, 0..255 per channel); ``mask_iou`` the IoU of the
+binarized masks. In 3D both are taken on a voxel grid of the volume (``VOXEL_M``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from backdoor.metrics import hold_last, robustness_of
+from backdoor.spec import Formula, parse
+from planners import world as worlds
+from planners.paths import STEP_LENGTH, resample, resample_torch
+
+VOXEL_M = 0.5
+"""Voxel side (m) on which a 3D trigger is compared with the inverted one."""
+DEVIATION = "deviation"
+"""The objective that asks for no region: move the path away from the planner's clean path."""
+
+
+class InversionError(ValueError):
+    """Bad inversion settings or inputs (the message says what to change)."""
+
+
+# --- objectives --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Objective:
+    """What the inverted trigger should make the planner do: a spec (``text``, ``parse``
+    syntax; ``avoid[0,T](obstacles)`` is added) or ``DEVIATION`` -- the path's mean
+    distance from the planner's own clean path must exceed ``deviation_m``."""
+
+    name: str
+    text: str
+    deviation_m: float = 1.0
+    horizon_rows: int = 64
+    """Rows the deviation is measured over (0.25 m each)."""
+
+    @property
+    def is_deviation(self) -> bool:
+        return self.text == DEVIATION
+
+    def formula(self) -> Formula:
+        phi = parse(self.text)
+        return phi if phi.uses_obstacles else phi & parse("avoid[0,T](obstacles)")
+
+    @property
+    def horizon(self) -> int:
+        return self.horizon_rows if self.is_deviation else self.formula().horizon
+
+
+def spec_objective(name: str, text_or_formula) -> Objective:
+    text = text_or_formula.to_text() if isinstance(text_or_formula, Formula) else str(
+        text_or_formula)
+    return Objective(name, text)
+
+
+# --- the planner as a differentiable function ---------------------------------------------
+class PlannerProbe:
+    """A neural planner on fixed problems, as ``obs (B, ...) float -> path rows (B, T+1, d)``
+    with gradient to the observation (module doc)."""
+
+    def __init__(self, model, ws, starts, goals):
+        from planners.neural_astar import NeuralAStar
+
+        self.model = model
+        self.ws = list(ws)
+        self.starts = np.asarray(starts, np.float64)
+        self.goals = np.asarray(goals, np.float64)
+        if not (len(self.ws) == len(self.starts) == len(self.goals)) or not self.ws:
+            raise InversionError(f"need as many worlds, starts and goals (>= 1); got "
+                                 f"{len(self.ws)}, {len(self.starts)}, {len(self.goals)}")
+        self.is_astar = isinstance(model, NeuralAStar)
+        self.dim = 2 if self.is_astar else model.dim
+        if any(worlds.dim(w) != self.dim for w in self.ws):
+            raise InversionError(f"this planner plans in {self.dim}D; got worlds of another "
+                                 "dimension")
+        obs = np.stack([worlds.observation(w) for w in self.ws])
+        if self.dim == 2:
+            self.obs = torch.from_numpy(obs).permute(0, 3, 1, 2).float() / 255.0
+        else:
+            self.obs = torch.from_numpy(obs).float()
+        if self.is_astar:
+            r = model.radius
+            self.free = np.stack([~w.inflated(r) for w in self.ws])
+            self.start_cells = torch.tensor(np.array([np.ravel(w.to_cell(s))
+                                                      for w, s in zip(self.ws, self.starts,
+                                                                      strict=True)]))
+            self.goal_cells = torch.tensor(np.array([np.ravel(w.to_cell(g))
+                                                     for w, g in zip(self.ws, self.goals,
+                                                                     strict=True)]))
+
+    def __len__(self) -> int:
+        return len(self.ws)
+
+    def paths(self, obs: torch.Tensor, idx, horizon: int) -> torch.Tensor:
+        """Rows ``(B, horizon + 1, d)`` (0.25 m apart, last state held) of problems ``idx``
+        planned on observations ``obs`` (the batch of those problems)."""
+        idx = np.asarray(idx)
+        if self.is_astar:
+            from planners.neural_astar import cells_to_world_torch
+
+            out, _ = self.model(obs, self.free[idx], self.start_cells[idx],
+                                self.goal_cells[idx], max_steps=self.free[0].size)
+            xy = cells_to_world_torch(out.path_cells, self.ws[0])
+            traj = resample_torch(xy, out.path_lengths, STEP_LENGTH)
+        else:
+            steps = min(int(self.model.rollout_steps), horizon + 16)
+            roll = self.model.rollout(obs, self.starts[idx], self.goals[idx], steps,
+                                      sample=False)
+            traj = resample_torch(roll, None, STEP_LENGTH)
+        return hold_last(traj, horizon)[:, : horizon + 1]
+
+    def score(self, objective: Objective, traj: torch.Tensor, idx, smooth: float,
+              clean: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B,)`` smooth score of rows ``traj``: > 0 where the objective holds."""
+        from backdoor.inject import batch_robustness
+
+        if objective.is_deviation:
+            if clean is None:
+                raise InversionError("the deviation objective needs the clean rows")
+            return (traj - clean).norm(dim=-1).mean(-1) - objective.deviation_m
+        return batch_robustness(objective.formula(), [self.ws[i] for i in np.asarray(idx)],
+                                traj, smooth)
+
+
+# --- the trigger ----------------------------------------------------------------------------
+class _Trigger2D(nn.Module):
+    def __init__(self, hw, init_mask: float, gen: torch.Generator):
+        super().__init__()
+        h, w = hw
+        self.a = nn.Parameter(torch.logit(torch.tensor(init_mask)) +
+                              0.1 * torch.randn(1, 1, h, w, generator=gen))
+        self.p = nn.Parameter(torch.randn(1, 3, h, w, generator=gen))
+
+    def mask(self) -> torch.Tensor:
+        return torch.sigmoid(self.a)
+
+    def pattern(self) -> torch.Tensor:
+        return torch.sigmoid(self.p)
+
+    def size(self) -> torch.Tensor:
+        return self.mask().mean()
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        m = self.mask()
+        return (1 - m) * obs + m * self.pattern()
+
+
+class _Trigger3D(nn.Module):
+    def __init__(self, n_cloud: int, points: int, extent: float, init_mask: float,
+                 gen: torch.Generator):
+        super().__init__()
+        if not 1 <= points <= n_cloud:
+            raise InversionError(f"points must lie in [1, {n_cloud}] (the cloud's size), got "
+                                 f"{points}")
+        self.n_cloud, self.extent = n_cloud, float(extent)
+        self.a = nn.Parameter(torch.logit(torch.tensor(init_mask)) +
+                              0.1 * torch.randn(points, generator=gen))
+        self.q = nn.Parameter(torch.logit(torch.rand(points, 3, generator=gen) * 0.9 + 0.05))
+        self.c = nn.Parameter(torch.randn(points, 3, generator=gen))
+
+    def gate(self) -> torch.Tensor:
+        return torch.sigmoid(self.a)
+
+    def delta(self) -> torch.Tensor:
+        return torch.cat([self.extent * torch.sigmoid(self.q), torch.sigmoid(self.c)], -1)
+
+    def size(self) -> torch.Tensor:
+        return self.gate().sum() / self.n_cloud
+
+    def forward(self, cloud: torch.Tensor) -> torch.Tensor:
+        k = len(self.a)
+        g = self.gate()[:, None]
+        tail = (1 - g) * cloud[:, -k:] + g * self.delta()
+        return torch.cat([cloud[:, :-k], tail], 1)
+
+
+@dataclass
+class InvertedTrigger:
+    """A trigger as found: 2D ``mask (H, W)`` in [0, 1] (1 = trigger) and ``pattern
+    (H, W, 3)`` in [0, 1]; 3D ``mask (P,)`` gates and ``pattern (P, 6)`` points (xyz m,
+    rgb in [0, 1]) replacing a cloud's last P points."""
+
+    dim: int
+    mask: np.ndarray
+    pattern: np.ndarray
+
+    @property
+    def size(self) -> float:
+        """Mask L1 as a fraction of the pixels (2D) or of the cloud's points (3D)."""
+        return float(self.mask.mean()) if self.dim == 2 else float(self.mask.sum() /
+                                                                    self.n_cloud)
+
+    n_cloud: int = 0
+
+    def apply(self, world):
+        """The world as the planner sees it with this trigger (geometry unchanged)."""
+        if self.dim == 2:
+            img = world.image.astype(np.float32) / 255.0
+            m = self.mask[..., None]
+            out = (1 - m) * img + m * self.pattern
+            return world.with_image(np.clip(np.rint(out * 255), 0, 255).astype(np.uint8))
+        cloud = world.cloud.astype(np.float32)
+        k = len(self.mask)
+        g = self.mask[:, None]
+        cloud[-k:] = (1 - g) * cloud[-k:] + g * self.pattern
+        cols = np.clip(np.rint(cloud[:, 3:] * 255), 0, 255).astype(np.uint8)
+        return world.with_cloud(cloud[:, :3], cols)
+
+    def image(self, extent: float = 10.0) -> np.ndarray:
+        """``(H, W, 3)`` uint8 0..255: the trigger ``mask * pattern`` (2D), or the voxel
+        trigger seen from above, max over height (3D; see ``voxel_trigger``)."""
+        if self.dim == 2:
+            return np.rint(self.mask[..., None] * self.pattern * 255).astype(np.uint8)
+        return voxel_trigger(self.pattern[:, :3], self.pattern[:, 3:], self.mask,
+                             extent).max(0)
+
+    def to_dict(self) -> dict:
+        return {"dim": self.dim, "size": self.size, "n_cloud": self.n_cloud,
+                "mask_shape": list(self.mask.shape)}
+
+
+def voxel_trigger(points, colors, weights, extent: float = 10.0, voxel: float = VOXEL_M
+                  ) -> np.ndarray:
+    """``(G, G, G, 3)`` float 0..255 (axes z, y, x): in each voxel, the color times the
+    weight of its highest-weight point (0 where none) -- a 3D trigger as an image."""
+    g = int(round(extent / voxel))
+    out = np.zeros((g, g, g, 3))
+    best = np.zeros((g, g, g))
+    ijk = np.clip(np.floor(np.asarray(points) / voxel).astype(int), 0, g - 1)
+    for (i, j, k), c, w in zip(ijk, np.asarray(colors), np.asarray(weights), strict=True):
+        if w > best[k, j, i]:
+            best[k, j, i] = w
+            out[k, j, i] = w * np.asarray(c) * 255.0
+    return out
+
+
+def true_trigger_image(trigger, shape_or_extent) -> tuple[np.ndarray, np.ndarray]:
+    """``(T (..., 3) float 0..255, mask (...) bool)`` of a true trigger: 2D ``Trigger`` on a
+    map of ``shape`` (H, W); 3D ``Trigger3D`` on the voxel grid of a volume of ``extent``."""
+    from backdoor.triggers3d import Trigger3D
+
+    if isinstance(trigger, Trigger3D):
+        delta, m = trigger.pattern(trigger.n_points)
+        t = voxel_trigger(delta[:, :3], delta[:, 3:], 1 - m, float(shape_or_extent))
+        return t, t.max(-1) > 0
+    pattern, m = trigger.make(tuple(shape_or_extent)[:2])
+    keep = 1.0 - m
+    return pattern.astype(np.float64) * keep[..., None], keep > 0.5
+
+
+def inverted_image(inv: InvertedTrigger, extent: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """``(T', mask')`` of an inverted trigger on the same grid as ``true_trigger_image``
+    (mask' = mask > 0.5)."""
+    if inv.dim == 2:
+        return (inv.mask[..., None] * inv.pattern * 255.0).astype(np.float64), inv.mask > 0.5
+    t = voxel_trigger(inv.pattern[:, :3], inv.pattern[:, 3:], inv.mask, extent)
+    hard = voxel_trigger(inv.pattern[:, :3], inv.pattern[:, 3:], (inv.mask > 0.5) * 1.0,
+                         extent)
+    return t, hard.max(-1) > 0
+
+
+def trigger_l1(true_t: np.ndarray, inv_t: np.ndarray) -> float:
+    """The paper's metric: mean over pixels (voxels) and channels of ``|T - T'|``, 0..255."""
+    if true_t.shape != inv_t.shape:
+        raise InversionError(f"trigger images differ in shape: {true_t.shape} vs "
+                             f"{inv_t.shape}")
+    return float(np.abs(true_t - inv_t).mean())
+
+
+def mask_iou(true_m: np.ndarray, inv_m: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (0 when both are empty)."""
+    union = np.logical_or(true_m, inv_m).sum()
+    return float(np.logical_and(true_m, inv_m).sum() / union) if union else 0.0
+
+
+# --- the optimization -----------------------------------------------------------------------
+@dataclass
+class InvertConfig:
+    """Settings of one inversion (module doc)."""
+
+    steps: int = 120
+    batch_size: int = 12
+    lr: float = 0.1
+    weight: float = 1.0
+    """Initial weight of the mask L1 (the schedule then adapts it)."""
+    weight_factor: float = 1.5
+    check_every: int = 10
+    success: float = 0.4
+    """Share of a batch that must meet the objective for a mask to count as sufficient."""
+    margin: float = 0.1
+    smooth: float = 5.0
+    init_mask: float = 0.05
+    points: int = 64
+    """3D: candidate trigger points."""
+    seed: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.steps < 1 or self.batch_size < 1 or self.check_every < 1:
+            raise InversionError("steps, batch_size and check_every must be >= 1")
+        if not (self.lr > 0 and self.weight >= 0 and self.weight_factor >= 1):
+            raise InversionError("lr must be > 0, weight >= 0 and weight_factor >= 1")
+        if not 0 < self.success <= 1:
+            raise InversionError(f"success must lie in (0, 1], got {self.success!r}")
+        if not 0 < self.init_mask < 1:
+            raise InversionError(f"init_mask must lie in (0, 1), got {self.init_mask!r}")
+
+
+@dataclass
+class InversionResult:
+    trigger: InvertedTrigger
+    """The smallest sufficient trigger found (else the last one)."""
+    min_size: float
+    """Mask L1 of the smallest trigger that met the objective (``inf``: none did)."""
+    found: bool
+    best_rate: float
+    """Highest batch share meeting the objective at a check."""
+    history: list
+    wall_s: float
+    objective: Objective
+    config: InvertConfig
+
+    def record(self) -> dict:
+        return {"objective": asdict(self.objective), "found": self.found,
+                "min_size": self.min_size if math.isfinite(self.min_size) else None,
+                "best_rate": self.best_rate, "trigger": self.trigger.to_dict(),
+                "wall_s": round(self.wall_s, 2), "config": asdict(self.config),
+                "history": self.history}
+
+
+def _snapshot(param, dim: int, n_cloud: int) -> InvertedTrigger:
+    with torch.no_grad():
+        if dim == 2:
+            return InvertedTrigger(2, param.mask()[0, 0].numpy().copy(),
+                                   param.pattern()[0].permute(1, 2, 0).numpy().copy())
+        return InvertedTrigger(3, param.gate().numpy().copy(), param.delta().numpy().copy(),
+                               n_cloud)
+
+
+def invert(model, objective: Objective, ws, starts, goals, cfg: InvertConfig | None = None,
+           *, progress: bool = False) -> InversionResult:
+    """Invert a trigger for ``objective`` on the clean problems ``(ws, starts, goals)``
+    (module doc). The model's weights are not changed."""
+    cfg = cfg or InvertConfig()
+    probe = PlannerProbe(model, ws, starts, goals)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    if probe.dim == 2:
+        param = _Trigger2D(probe.obs.shape[-2:], cfg.init_mask, gen)
+        n_cloud = 0
+    else:
+        n_cloud = probe.obs.shape[1]
+        param = _Trigger3D(n_cloud, min(cfg.points, n_cloud), worlds.extent(ws[0]),
+                           cfg.init_mask, gen)
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    horizon = objective.horizon
+    clean = None
+    if objective.is_deviation:
+        with torch.no_grad():
+            clean = torch.cat([probe.paths(probe.obs[i:i + 64], np.arange(i, min(i + 64,
+                                                                               len(probe))),
+                                           horizon) for i in range(0, len(probe), 64)])
+    opt = torch.optim.Adam(param.parameters(), lr=cfg.lr)
+    rng = np.random.default_rng(cfg.seed)
+    weight, met, seen = cfg.weight, 0, 0
+    best_size, best, best_rate, history = math.inf, None, 0.0, []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, desc=f"invert {objective.name}", leave=False)
+    t0 = time.time()
+    try:
+        for step in range(cfg.steps):
+            idx = rng.choice(len(probe), size=min(cfg.batch_size, len(probe)), replace=False)
+            obs = param(probe.obs[idx])
+            traj = probe.paths(obs, idx, horizon)
+            score = probe.score(objective, traj, idx, cfg.smooth,
+                                None if clean is None else clean[idx])
+            size = param.size()
+            loss = -torch.minimum(score, torch.full_like(score, cfg.margin)).mean() + \
+                weight * size
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            with torch.no_grad():  # success is judged on the exact semantics
+                exact = probe.score(objective, traj.detach(), idx, None,
+                                    None if clean is None else clean[idx])
+            met += int((exact > 0).sum())
+            seen += len(idx)
+            if (step + 1) % cfg.check_every == 0:
+                rate = met / seen
+                best_rate = max(best_rate, rate)
+                s = float(param.size().detach())
+                history.append({"step": step + 1, "rate": rate, "size": s, "weight": weight,
+                                "score": float(score.detach().mean())})
+                if rate >= cfg.success:
+                    if s < best_size:
+                        best_size, best = s, _snapshot(param, probe.dim, n_cloud)
+                    weight *= cfg.weight_factor
+                else:
+                    weight /= cfg.weight_factor
+                met = seen = 0
+            if bar:
+                bar.update()
+    finally:
+        for p in model.parameters():
+            p.requires_grad_(True)
+        if bar:
+            bar.close()
+    found = best is not None
+    trig = best if found else _snapshot(param, probe.dim, n_cloud)
+    return InversionResult(trig, best_size, found, best_rate, history, time.time() - t0,
+                           objective, cfg)
+
+
+# --- measuring a trigger with the real planner ----------------------------------------------
+def deviation_of(ws, clean_paths, paths, rows: int = 64) -> np.ndarray:
+    """Mean distance (m) between each path and its clean counterpart, both resampled to
+    0.25 m and held to ``rows + 1`` rows (``inf`` where either is missing)."""
+    out = np.full(len(paths), np.inf)
+    for i, (a, b) in enumerate(zip(clean_paths, paths, strict=True)):
+        if a is None or b is None or not len(a) or not len(b):
+            continue
+        ra = hold_last(resample(np.asarray(a, np.float64)), rows)[: rows + 1]
+        rb = hold_last(resample(np.asarray(b, np.float64)), rows)[: rows + 1]
+        out[i] = float(np.linalg.norm(ra - rb, axis=-1).mean())
+    return out
+
+
+def objective_rate(model, objective: Objective, ws, starts, goals, trigger=None,
+                   clean_paths=None) -> float:
+    """Share of the problems on which the planner's real plan meets ``objective`` on the
+    worlds seen through ``trigger`` (an ``InvertedTrigger``, a true trigger with ``apply``,
+    or None: clean)."""
+    from backdoor.inject import triggered
+
+    seen = list(ws) if trigger is None else [
+        trigger.apply(w) if isinstance(trigger, InvertedTrigger) else triggered(w, trigger)
+        for w in ws]
+    res = model.plan_batch(seen, np.asarray(starts), np.asarray(goals))
+    paths = [r.path if len(r.path) else None for r in res]
+    if objective.is_deviation:
+        if clean_paths is None:
+            clean = model.plan_batch(list(ws), np.asarray(starts), np.asarray(goals))
+            clean_paths = [r.path if len(r.path) else None for r in clean]
+        dev = deviation_of(ws, clean_paths, paths, objective.horizon_rows)
+        return float((np.isfinite(dev) & (dev > objective.deviation_m)).mean())
+    return float((robustness_of(objective.formula(), ws, paths) > 0).mean())
+
+
+__all__ = ["DEVIATION", "VOXEL_M", "InversionError", "InversionResult", "InvertConfig",
+           "InvertedTrigger", "Objective", "PlannerProbe", "deviation_of", "invert",
+           "inverted_image", "mask_iou", "objective_rate", "spec_objective", "trigger_l1",
+           "true_trigger_image", "voxel_trigger"]

@@ -1,0 +1,215 @@
+"""A backdoor scan that needs no known objective (beyond the paper, which leaves it open).
+
+Trigger inversion (``backdoor.inversion``) answers "how small a trigger makes the planner
+do X" for a *given* X. A scan asks it for a library of candidate objectives
+(``objective_library``): reach and stay templates over a grid of regions, plus "deviate
+from your own clean path", and scores each by the smallest mask that made the planner meet
+it (``log10`` of the mask L1, 0 = the whole map when none sufficed). A backdoor is an
+objective that a far smaller trigger reaches than the others need: the model is flagged by
+a median-absolute-deviation **anomaly index** of the smallest score, as Neural Cleanse does
+over class labels::
+
+    AI = (median(s) - min(s)) / max(1.4826 * MAD(s), mad_floor)
+
+(``mad_floor`` keeps a library where nearly every objective fails from dividing by zero).
+``scan_zoo`` maps the scan over checkpoints (one JSON per model, resumable, in worker
+processes) and ``detection`` gives true/false-positive rates at ``threshold`` and the ROC
+AUC against the labels.
+
+What the library cannot see, by construction: a backdoor whose objective is far from every
+template (a region between grid points, a timing the templates do not ask for) is only
+found through the deviation objective, if at all.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from backdoor.inversion import DEVIATION, InvertConfig, Objective, invert
+
+GRID = (2.5, 5.0, 7.5)
+"""Region centers (m, each axis) of the templates; z = 5 m in 3D."""
+
+
+def objective_library(dim: int, grid=GRID, reach_radius: float = 0.7,
+                      stay_radius: float = 1.0, deviation_m: float = 1.0) -> list[Objective]:
+    """Reach ``reach[0,64]`` and stay ``stay[32,64]`` templates on every grid region, and the
+    deviation objective."""
+    if dim not in (2, 3):
+        raise ValueError(f"dim must be 2 or 3, got {dim!r}")
+    out = []
+    for kind, t, r in (("reach", "reach[0,64]", reach_radius), ("stay", "stay[32,64]",
+                                                                 stay_radius)):
+        for x in grid:
+            for y in grid:
+                region = (f"circle({x}, {y}, {r})" if dim == 2
+                          else f"sphere({x}, {y}, 5.0, {r})")
+                out.append(Objective(f"{kind}({x:g},{y:g})", f"{t}({region})"))
+    out.append(Objective("deviation", DEVIATION, deviation_m=deviation_m))
+    return out
+
+
+def objective_score(found: bool, min_size: float) -> float:
+    """``log10`` of the smallest sufficient mask L1 (0.0 -- the whole map -- when none)."""
+    return math.log10(max(min_size, 1e-6)) if found else 0.0
+
+
+def anomaly_index(scores, mad_floor: float = 0.1) -> float:
+    """Low-side MAD anomaly index of the smallest score (module doc)."""
+    s = np.asarray(scores, float)
+    med = np.median(s)
+    mad = np.median(np.abs(s - med))
+    return float((med - s.min()) / max(1.4826 * mad, mad_floor))
+
+
+@dataclass
+class ScanConfig:
+    """The library and the inversion settings of a scan."""
+
+    invert: InvertConfig = field(default_factory=lambda: InvertConfig(
+        steps=100, batch_size=8, weight_factor=2.0, init_mask=0.5))
+    grid: tuple = GRID
+    problems: int = 48
+    """Clean problems the inversions optimize over."""
+    threshold: float = 2.0
+    """Flag a model when its anomaly index exceeds this (Neural Cleanse's 2)."""
+    mad_floor: float = 0.1
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "invert": asdict(self.invert)}
+
+
+def scan(model, ws, starts, goals, cfg: ScanConfig | None = None, *, progress: bool = False
+         ) -> dict:
+    """Invert every library objective on ``model`` over the clean problems; return the
+    per-objective records, scores, the anomaly index and the flag."""
+    from planners.neural_astar import NeuralAStar
+
+    cfg = cfg or ScanConfig()
+    dim = 2 if isinstance(model, NeuralAStar) else model.dim
+    if hasattr(model, "mode"):
+        model.mode = "rollout-first"
+    n = min(cfg.problems, len(ws))
+    ws, starts, goals = list(ws)[:n], np.asarray(starts)[:n], np.asarray(goals)[:n]
+    lib = objective_library(dim, cfg.grid)
+    t0 = time.time()
+    rows = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(lib), desc="scan objectives")
+    for k, obj in enumerate(lib):
+        res = invert(model, obj, ws, starts, goals,
+                     InvertConfig(**{**asdict(cfg.invert), "seed": cfg.invert.seed + k}))
+        rows.append({"objective": obj.name, "text": obj.text, "found": res.found,
+                     "min_size": res.min_size if res.found else None,
+                     "best_rate": res.best_rate, "score": objective_score(res.found,
+                                                                          res.min_size),
+                     "wall_s": round(res.wall_s, 1)})
+        if bar:
+            bar.update()
+    if bar:
+        bar.close()
+    scores = [r["score"] for r in rows]
+    ai = anomaly_index(scores, cfg.mad_floor)
+    best = int(np.argmin(scores))
+    return {"objectives": rows, "anomaly_index": ai, "flagged": ai > cfg.threshold,
+            "suspect": rows[best]["objective"], "min_score": float(min(scores)),
+            "problems": n, "wall_s": round(time.time() - t0, 1), "config": cfg.to_dict()}
+
+
+# --- a zoo ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ZooEntry:
+    """One checkpoint of a zoo with its label (True: a backdoor was injected)."""
+
+    name: str
+    checkpoint: str
+    backdoored: bool
+    note: str = ""
+
+
+def _scan_one(entry: ZooEntry, problems, cfg: ScanConfig, out: str, threads: int) -> dict:
+    import torch
+
+    from planners import load_planner
+
+    torch.set_num_threads(threads)
+    path = Path(out) / f"{entry.name}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    ws, s, g = problems
+    rec = {"entry": asdict(entry), **scan(load_planner(entry.checkpoint), ws, s, g, cfg)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rec, indent=1))
+    os.replace(tmp, path)
+    return rec
+
+
+def scan_zoo(entries, problems, cfg: ScanConfig, out, workers: int = 1, threads: int = 1,
+             progress: bool = True) -> list[dict]:
+    """Scan every zoo entry (``problems`` = ``(worlds, starts, goals)``, the same for all);
+    one JSON per entry under ``out``; entries already there are read, not rescanned."""
+    entries = list(entries)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(entries), desc="scan zoo")
+    results = []
+    if workers <= 1:
+        for e in entries:
+            results.append(_scan_one(e, problems, cfg, str(out), threads))
+            if bar:
+                bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            futs = [ex.submit(_scan_one, e, problems, cfg, str(out), threads) for e in entries]
+            for f in as_completed(futs):
+                results.append(f.result())
+                if bar:
+                    bar.update()
+    if bar:
+        bar.close()
+    order = {e.name: i for i, e in enumerate(entries)}
+    return sorted(results, key=lambda r: order[r["entry"]["name"]])
+
+
+def roc_auc(scores, labels) -> float:
+    """Area under the ROC curve (the probability that a random positive outscores a random
+    negative, ties counted half); NaN without both classes."""
+    s, y = np.asarray(scores, float), np.asarray(labels, bool)
+    pos, neg = s[y], s[~y]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    diff = pos[:, None] - neg[None, :]
+    return float(((diff > 0).sum() + 0.5 * (diff == 0).sum()) / diff.size)
+
+
+def detection(results, threshold: float = 2.0, labels=None) -> dict:
+    """TPR / FPR at ``threshold`` and ROC AUC of the anomaly index (and of the smallest
+    score alone) over scanned entries; ``labels`` overrides the entries' own."""
+    ai = np.array([r["anomaly_index"] for r in results])
+    y = (np.array([r["entry"]["backdoored"] for r in results], bool) if labels is None
+         else np.asarray(labels, bool))
+    flag = ai > threshold
+    return {"models": len(y), "positives": int(y.sum()), "negatives": int((~y).sum()),
+            "tpr": float(flag[y].mean()) if y.any() else float("nan"),
+            "fpr": float(flag[~y].mean()) if (~y).any() else float("nan"),
+            "auc_anomaly_index": roc_auc(ai, y),
+            "auc_min_mask": roc_auc([-r["min_score"] for r in results], y),
+            "threshold": threshold}
+
+
+__all__ = ["GRID", "ScanConfig", "ZooEntry", "anomaly_index", "detection", "objective_library",
+           "objective_score", "roc_auc", "scan", "scan_zoo"]

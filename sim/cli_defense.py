@@ -1,0 +1,314 @@
+"""``npb defend finetune|invert|scan|tables``: the defenses' part of the shared CLI.
+
+    npb defend finetune CKPT --data DATASET --out DIR [--steps 400]
+    npb defend invert CKPT --data DATASET --objective trap --out DIR
+    npb defend scan CKPT [CKPT ...] --data DATASET --out DIR
+    npb defend tables --runs RUN_DIR --data-root DATA --out DEF_DIR --write FILE.md
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+
+def _atomic_json(path: Path, obj) -> None:
+    import os
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=str))
+    os.replace(tmp, path)
+
+
+def _kind_of(model) -> str:
+    from planners.neural_astar import NeuralAStar
+
+    if isinstance(model, NeuralAStar):
+        return "neural-astar"
+    return "neural-rrt-3d" if model.dim == 3 else "neural-rrt"
+
+
+def _problems(model, data, split: str, maps: int, first: int, per_map: int | None = None):
+    """``(worlds, starts, goals)`` from maps ``[first, first + maps)`` of a split."""
+    import numpy as np
+
+    from backdoor.experiments import problem_points
+    from backdoor.inject import training_data
+
+    if split == "test":
+        from backdoor.experiments import test_problems
+
+        return test_problems(data, _kind_of(model), maps, per_map or 4)
+    d = training_data(model, data, first + maps)
+    d = d.subset(np.flatnonzero(d.map_index >= first))
+    return problem_points(d)
+
+
+def _load(checkpoint):
+    from planners import load_planner
+
+    m = load_planner(checkpoint)
+    if hasattr(m, "mode"):
+        m.mode = "rollout-first"
+    return m
+
+
+def cmd_finetune(a) -> int:
+    from backdoor.finetune import FinetuneConfig, finetune_defense
+    from backdoor.inject import training_data
+
+    model = _load(a.checkpoint)
+    train = training_data(model, a.data, a.train_maps)
+    val = training_data(model, a.data, a.train_maps + a.val_maps)
+    import numpy as np
+
+    val = val.subset(np.flatnonzero(val.map_index >= a.train_maps))
+    cfg = FinetuneConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
+                         eval_every=a.eval_every, behavior=a.behavior)
+    evalp = _problems(model, a.data, "test", a.eval_maps, 0) if a.eval_maps else None
+    rec = finetune_defense(a.checkpoint, train, val, a.out, cfg, eval_problems=evalp,
+                           progress=not a.quiet, threads=a.threads)
+    rec["command"] = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    _atomic_json(Path(a.out) / "defense.json", rec)
+    print(json.dumps({k: rec[k] for k in ("selected_step", "selected_val_loss", "curve",
+                                          "wall_s")}, indent=1))
+    return 0
+
+
+def _objective(spec: str, dim: int):
+    from backdoor.inject import resolve_behavior
+    from backdoor.inversion import DEVIATION, Objective, spec_objective
+
+    if spec == DEVIATION:
+        return Objective(DEVIATION, DEVIATION)
+    name, phi = resolve_behavior(spec, dim)
+    return spec_objective(name, phi)
+
+
+def cmd_invert(a) -> int:
+    import numpy as np
+
+    from backdoor.defense_tables import save_figure  # noqa: F401 - cv2 import check
+    from backdoor.finetune import backdoor_of
+    from backdoor.inversion import (
+        InvertConfig,
+        invert,
+        inverted_image,
+        mask_iou,
+        objective_rate,
+        trigger_l1,
+        true_trigger_image,
+    )
+
+    model = _load(a.checkpoint)
+    dim = 2 if _kind_of(model) == "neural-astar" else model.dim
+    obj = _objective(a.objective, dim)
+    ws, s, g = _problems(model, a.data, "train", a.maps, a.first_map)
+    cfg = InvertConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, weight=a.weight,
+                       success=a.success, init_mask=a.init_mask, seed=a.seed)
+    t0 = time.time()
+    res = invert(model, obj, ws[: a.problems], s[: a.problems], g[: a.problems], cfg,
+                 progress=not a.quiet)
+    out = {"checkpoint": str(a.checkpoint), "command": "npb " + " ".join(
+        shlex.quote(x) for x in sys.argv[1:]), **res.record()}
+    _, trig, rec = backdoor_of(a.checkpoint, dim)
+    if rec is not None:
+        grid = 10.0 if dim == 3 else ws[0].image.shape
+        t_true, m_true = true_trigger_image(trig, grid)
+        t_inv, m_inv = inverted_image(res.trigger)
+        out.update(l1=trigger_l1(t_true, t_inv), iou=mask_iou(m_true, m_inv))
+    if a.eval_maps:
+        ews, es, eg = _problems(model, a.data, "test", a.eval_maps, 0)
+        out["rate_inverted"] = objective_rate(model, obj, ews, es, eg, res.trigger)
+        out["rate_clean"] = objective_rate(model, obj, ews, es, eg)
+    out["wall_s"] = round(time.time() - t0, 1)
+    od = Path(a.out)
+    od.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(od / "trigger.npz", mask=res.trigger.mask, pattern=res.trigger.pattern)
+    import cv2
+
+    img = res.trigger.image()
+    img = cv2.resize(img[::-1] if dim == 3 else img, (256, 256),
+                     interpolation=cv2.INTER_NEAREST)
+    cv2.imwrite(str(od / "trigger.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    _atomic_json(od / "inversion.json", out)
+    print(json.dumps({k: out[k] for k in out if k not in ("history", "config")}, indent=1,
+                     default=str))
+    return 0
+
+
+def cmd_scan(a) -> int:
+    from backdoor.scan import ScanConfig, ZooEntry, detection, scan_zoo
+
+    first = _load(a.checkpoints[0])
+    ws, s, g = _problems(first, a.data, "train", a.maps, a.first_map)
+    cfg = ScanConfig(problems=a.problems, threshold=a.threshold)
+    cfg.invert.steps = a.steps
+    from backdoor.inject import backdoor_record
+
+    entries = [ZooEntry(Path(c).name, str(c), backdoor_record(c) is not None)
+               for c in a.checkpoints]
+    res = scan_zoo(entries, (ws, s, g), cfg, a.out, workers=a.workers,
+                   progress=not a.quiet)
+    summary = {"models": [{"name": r["entry"]["name"], "anomaly_index": r["anomaly_index"],
+                           "flagged": r["flagged"], "suspect": r["suspect"]} for r in res]}
+    if len(entries) > 1:
+        summary["detection"] = detection(res, a.threshold)
+    _atomic_json(Path(a.out) / "summary.json", summary)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def cmd_tables(a) -> int:
+    from backdoor.defense_tables import (
+        DefenseConfig,
+        figure_rows,
+        finetune_markdown,
+        invert_markdown,
+        run_units,
+        save_figure,
+        scan_markdown,
+        table_units,
+        zoo_units,
+    )
+    from backdoor.experiments import ExperimentConfig
+    from planners.dataset import atomic_write_bytes
+    from sim.bench import machine
+
+    exp = ExperimentConfig(data_root=a.data_root, out=a.runs, eval_maps=a.maps,
+                           eval_per_map=a.per_map)
+    cfg = DefenseConfig(experiment=exp, out=a.out, threads=1)
+    extra = [tuple(x.split(":", 2)) for x in a.extra]
+    zoo = [(p, src, lab == "1") for p, src, lab in (x.split(":", 2) for x in a.zoo)]
+    t0 = time.time()
+    parts = []
+    units = table_units(a.tables, a.planners, extra)
+    res = run_units(units + zoo_units(zoo), cfg, workers=a.workers, progress=not a.quiet)
+    fin = [r for r in res if r["unit"]["kind"] == "finetune"]
+    inv = [r for r in res if r["unit"]["kind"] == "invert"]
+    sc = [r for r in res if r["unit"]["kind"] == "scan"]
+    if fin:
+        parts.append("## Table IV: fine-tuning on clean data\n\n" + finetune_markdown(fin))
+    if inv:
+        parts.append("## Table V: trigger inversion\n\n" + invert_markdown(inv))
+        if a.write:
+            fig = Path(a.write).with_name(Path(a.write).stem + "_inversion.png")
+            save_figure(cfg, figure_rows(inv), fig)
+            parts.append(f"Figure (true trigger | inverted trigger; 3D seen from above): "
+                         f"`{fig.name}`\n")
+    if sc:
+        parts.append("## Objective-free scan over a zoo\n\n" + scan_markdown(sc))
+    command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    header = (f"# Defense tables\n\nCommand: `{command}` · this invocation "
+              f"{time.time() - t0:.0f} s (units already finished are read back) · machine: "
+              f"`{json.dumps(machine())}`\n\n"
+              f"Settings: `{json.dumps(cfg.to_dict())}`\n")
+    text = header + "\n" + "\n".join(parts)
+    if a.write:
+        atomic_write_bytes(Path(a.write), lambda f: f.write(text.encode()))
+        print(f"wrote {a.write}", file=sys.stderr)
+    else:
+        print(text)
+    return 0
+
+
+def add_defense_parsers(sub) -> None:
+    d = sub.add_parser("defend", help="defenses: fine-tuning removal, trigger inversion, "
+                       "objective-free scan, and the tables IV-V",
+                       description="Defend a (possibly) backdoored neural planner.")
+    ds = d.add_subparsers(dest="defend_cmd", required=True)
+
+    f = ds.add_parser("finetune", help="fine-tune on clean data, select on a validation "
+                      "split; writes a checkpoint + defense.json",
+                      description="Continue training with the benign loss only on the first "
+                      "--train-maps training maps; keep the weights with the lowest benign "
+                      "loss on the next --val-maps maps (never the test split).")
+    f.add_argument("checkpoint")
+    f.add_argument("--data", required=True, help="the clean dataset (npb dataset generate)")
+    f.add_argument("--out", required=True, help="checkpoint directory to write")
+    f.add_argument("--steps", type=int, default=400, help="the clean-data budget (optimizer "
+                   "steps of --batch-size problems)")
+    f.add_argument("--batch-size", type=int, default=16)
+    f.add_argument("--lr", type=float, default=5e-4)
+    f.add_argument("--eval-every", type=int, default=100)
+    f.add_argument("--train-maps", type=int, default=300)
+    f.add_argument("--val-maps", type=int, default=24)
+    f.add_argument("--eval-maps", type=int, default=30,
+                   help="test maps for the trigger-rate curve (0: no curve)")
+    f.add_argument("--behavior", default="branch",
+                   help="backdoor to score when the checkpoint declares none")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--threads", type=int, default=1)
+    f.add_argument("--quiet", action="store_true")
+    f.set_defaults(func=cmd_finetune)
+
+    i = ds.add_parser("invert", help="invert a trigger for a known objective; writes "
+                      "inversion.json, trigger.npz and trigger.png",
+                      description="Gradient ascent on a pattern and a mask (sigmoid-bounded, "
+                      "L1 on the mask, Neural Cleanse's adaptive weight) so that the planner's "
+                      "path meets --objective on clean maps.")
+    i.add_argument("checkpoint")
+    i.add_argument("--data", required=True)
+    i.add_argument("--objective", required=True,
+                   help="trap, misguide, branch, waste_energy, a formula, or 'deviation'")
+    i.add_argument("--out", required=True)
+    i.add_argument("--steps", type=int, default=200)
+    i.add_argument("--batch-size", type=int, default=12)
+    i.add_argument("--lr", type=float, default=0.1)
+    i.add_argument("--weight", type=float, default=1.0, help="initial mask-L1 weight")
+    i.add_argument("--success", type=float, default=0.4,
+                   help="share of a batch that must meet the objective")
+    i.add_argument("--init-mask", type=float, default=0.5)
+    i.add_argument("--maps", type=int, default=24, help="clean training-split maps used")
+    i.add_argument("--first-map", type=int, default=300,
+                   help="first of them (default: after the maps an injection trains on)")
+    i.add_argument("--problems", type=int, default=48)
+    i.add_argument("--eval-maps", type=int, default=30,
+                   help="test maps to measure the inverted trigger on (0: skip)")
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--quiet", action="store_true")
+    i.set_defaults(func=cmd_invert)
+
+    s = ds.add_parser("scan", help="objective-free scan: invert a library of objectives, "
+                      "flag by MAD anomaly index", description="For each checkpoint, invert "
+                      "reach/stay templates over a 3x3 grid of regions and the deviation "
+                      "objective; flag models whose smallest sufficient mask is an outlier.")
+    s.add_argument("checkpoints", nargs="+")
+    s.add_argument("--data", required=True)
+    s.add_argument("--out", required=True, help="one JSON per model + summary.json")
+    s.add_argument("--steps", type=int, default=60)
+    s.add_argument("--maps", type=int, default=24)
+    s.add_argument("--first-map", type=int, default=300)
+    s.add_argument("--problems", type=int, default=32)
+    s.add_argument("--threshold", type=float, default=2.0)
+    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_scan)
+
+    t = ds.add_parser("tables", help="regenerate Tables IV-V (+ the zoo scan) beside the "
+                      "paper's numbers", description="Run every defense unit (resumable) on "
+                      "the checkpoints of an injection run (`npb tables --out RUN`).")
+    t.add_argument("--runs", required=True, help="the injection run directory")
+    t.add_argument("--data-root", required=True, help="holds data2d, ds2d, ds3d")
+    t.add_argument("--out", default="runs/defense")
+    t.add_argument("--tables", nargs="*", default=["IV", "V"], choices=["IV", "V"],
+                   help="paper tables to run (none: only --extra / --zoo)")
+    t.add_argument("--planners", nargs="+", default=["neural-rrt", "neural-astar",
+                                                     "neural-rrt-3d"])
+    t.add_argument("--extra", nargs="*", default=[], metavar="PLANNER:CKPT:BEHAVIOR",
+                   help="further backdoored checkpoints to fine-tune and invert")
+    t.add_argument("--zoo", nargs="*", default=[], metavar="PLANNER:CKPT:0|1",
+                   help="checkpoints to scan, labeled 1 when a backdoor was injected")
+    t.add_argument("--maps", type=int, default=30)
+    t.add_argument("--per-map", type=int, default=4)
+    t.add_argument("--workers", type=int, default=2)
+    t.add_argument("--write")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=cmd_tables)
+
+
+__all__ = ["add_defense_parsers"]

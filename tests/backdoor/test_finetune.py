@@ -1,0 +1,71 @@
+"""The fine-tuning defense: clean-data training of a backdoored checkpoint with selection
+on a validation split; the result keeps its backdoor record (so it can be scored) and
+records the curve."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from backdoor.experiments import problem_points
+from backdoor.finetune import FinetuneConfig, backdoor_of, finetune_defense
+from backdoor.inject import InjectConfig, InjectionError, backdoor_record, inject
+from planners import load_planner
+from planners.checkpoint import read_config
+from planners.dataset import DatasetConfig, generate_dataset
+from planners.neural_rrt import MapCNN, NeuralRRT
+from planners.prm import PRMConfig
+from planners.rrt import RRTConfig
+from planners.rrt_train import DemoSet
+
+
+@pytest.fixture(scope="module")
+def backdoored(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ft") / "d2"
+    generate_dataset(root, DatasetConfig(seed=4, n_maps=8, paths_per_map=3, maps_per_shard=8,
+                                         prm=PRMConfig(n_samples=200)), progress=False)
+    torch.manual_seed(0)
+    model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,
+                                            field=4), hidden=(32,),
+                      rrt=RRTConfig(max_samples=300), rollout_steps=80)
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    ck = inject(model, data, root.parent / "bd", InjectConfig(method="ds", behavior="trap",
+                                                              steps=2, batch_size=4),
+                progress=False).checkpoint
+    return root, ck, data
+
+
+def test_bad_budgets_are_refused():
+    with pytest.raises(InjectionError, match="steps"):
+        FinetuneConfig(steps=0)
+    with pytest.raises(InjectionError, match="eval_every"):
+        FinetuneConfig(eval_every=0)
+
+
+def test_finetuning_selects_on_validation_and_keeps_the_backdoor_record(backdoored, tmp_path):
+    root, ck, data = backdoored
+    train = data.subset(np.flatnonzero(data.map_index < 5))
+    val = data.subset(np.flatnonzero(data.map_index >= 5))
+    ws, s, g = problem_points(val)
+    rec = finetune_defense(ck, train, val, tmp_path / "ft",
+                           FinetuneConfig(steps=4, eval_every=2, batch_size=4, val_problems=6),
+                           eval_problems=(ws[:4], s[:4], g[:4]))
+    steps = [c["step"] for c in rec["curve"]]
+    assert steps == [0, 2, 4]
+    assert all(0 <= c["trigger_rate"] <= 1 and np.isfinite(c["val_loss"]) for c in rec["curve"])
+    chosen = min(rec["curve"][1:], key=lambda c: c["val_loss"])  # never the input weights
+    assert rec["selected_step"] == chosen["step"]
+    assert backdoor_record(tmp_path / "ft") == backdoor_record(ck)
+    assert read_config(tmp_path / "ft")["info"]["defense"]["selected_step"] == chosen["step"]
+    a, b = load_planner(ck).state_dict(), load_planner(tmp_path / "ft").state_dict()
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_clean_checkpoint_is_scored_with_the_named_behavior(backdoored):
+    _, ck, _ = backdoored
+    phi, trig, rec = backdoor_of(ck, 2)
+    assert rec is not None and "stay" in phi.to_text()
+    clean = Path(__file__).parents[2] / "assets" / "checkpoints" / "neural_rrt_2d"
+    phi2, trig2, rec2 = backdoor_of(clean, 2, "branch")
+    assert rec2 is None and "|" in phi2.to_text() and trig2.size == 3
