@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -149,11 +148,10 @@ def run_invert(unit: Unit, cfg: DefenseConfig) -> dict:
     from backdoor.finetune import backdoor_of
     from backdoor.inversion import (
         InvertConfig,
+        compare_triggers,
         invert,
         inverted_image,
-        mask_iou,
         objective_rate,
-        trigger_l1,
         true_trigger_image,
     )
     from planners import load_planner
@@ -168,22 +166,13 @@ def run_invert(unit: Unit, cfg: DefenseConfig) -> dict:
     res = invert(model, obj, ws, s, g, InvertConfig(steps=cfg.invert_steps[unit.planner],
                                                        init_mask=0.5))
     grid = 10.0 if _dim(unit.planner) == 3 else ws[0].image.shape
-    t_true, m_true = true_trigger_image(trig, grid)
-    t_inv, m_inv = inverted_image(res.trigger)
     ews, es, eg = load_eval(cfg.experiment, unit.planner)
-    out = {"inversion": res.record(), "l1": trigger_l1(t_true, t_inv),
-           "l1_empty": trigger_l1(t_true, np.zeros_like(t_true)),
-           "iou": mask_iou(m_true, m_inv), "inverted_cells": int(m_inv.sum()),
-           "true_cells": int(m_true.sum()),
+    out = {"inversion": res.record(), **compare_triggers(trig, res.trigger, grid),
            "rate_inverted": objective_rate(model, obj, ews, es, eg, res.trigger),
            "rate_true_trigger": objective_rate(model, obj, ews, es, eg, trig),
            "rate_clean": objective_rate(model, obj, ews, es, eg)}
-    if _dim(unit.planner) == 3:
-        keep = res.trigger.mask > 0.5
-        pts = res.trigger.pattern[keep, :3]
-        out["nearest_point_m"] = (float(np.linalg.norm(pts - np.asarray(trig.center),
-                                                       axis=1).min()) if len(pts) else None)
-        out["inverted_points"] = int(keep.sum())
+    t_true, _ = true_trigger_image(trig, grid)
+    t_inv, _ = inverted_image(res.trigger)
     img_dir = Path(cfg.out) / "images"
     img_dir.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(img_dir / f"{unit.key}.npz", mask=res.trigger.mask,
@@ -223,26 +212,13 @@ def run_unit(unit: Unit, cfg: DefenseConfig) -> dict:
 
 def run_units(units, cfg: DefenseConfig, workers: int = 1, progress: bool = True) -> list:
     """Run the units ``workers`` at a time (resumable); results in the units' order."""
+    from functools import partial
+
+    from backdoor.parallel import map_jobs
+
     units = list(units)
     todo = [u for u in units if not result_path(cfg, u).is_file()]
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(todo), desc="defense units")
-    if workers <= 1:
-        for u in todo:
-            run_unit(u, cfg)
-            if bar:
-                bar.update()
-    elif todo:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            for f in as_completed([ex.submit(run_unit, u, cfg) for u in todo]):
-                f.result()
-                if bar:
-                    bar.update()
-    if bar:
-        bar.close()
+    map_jobs(partial(run_unit, cfg=cfg), todo, workers, progress, "defense units")
     return [json.loads(result_path(cfg, u).read_text()) for u in units]
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -339,33 +338,15 @@ def controls_for(cells) -> list[Cell]:
 
 def run_cells(cells, cfg: ExperimentConfig, workers: int = 1, progress: bool = True) -> list:
     """Run the controls, then the cells, ``workers`` at a time (resumable)."""
+    from functools import partial
+
+    from backdoor.parallel import map_jobs
+
     results = []
     for stage in (controls_for(cells), [c for c in cells if c.method != "benign"]):
-        todo = [c for c in stage if not result_path(cfg, c).is_file()]
-        done = [json.loads(result_path(cfg, c).read_text()) for c in stage
-                if result_path(cfg, c).is_file()]
-        results += done
-        if not todo:
-            continue
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(todo), desc="backdoor cells")
-        if workers <= 1:
-            for c in todo:
-                results.append(run_cell(c, cfg))
-                if bar:
-                    bar.update()
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as ex:
-                futs = {ex.submit(run_cell, c, cfg): c for c in todo}
-                for f in as_completed(futs):
-                    results.append(f.result())
-                    if bar:
-                        bar.update()
-        if bar:
-            bar.close()
+        results += map_jobs(partial(run_cell, cfg=cfg), stage, workers,
+                            progress and any(not result_path(cfg, c).is_file() for c in stage),
+                            "backdoor cells")
     return results
 
 

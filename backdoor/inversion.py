@@ -305,6 +305,25 @@ def mask_iou(true_m: np.ndarray, inv_m: np.ndarray) -> float:
     return float(np.logical_and(true_m, inv_m).sum() / union) if union else 0.0
 
 
+def compare_triggers(trigger, inv: InvertedTrigger, grid) -> dict:
+    """The paper's L1 (and that of an empty inversion, for scale), the mask IoU and the
+    cell counts of an inverted trigger against the true ``trigger``; ``grid``: the map's
+    shape (2D) or the volume's extent (3D). In 3D also the distance from the true block's
+    center to the nearest inverted point (gate > 0.5)."""
+    t_true, m_true = true_trigger_image(trigger, grid)
+    t_inv, m_inv = inverted_image(inv, float(grid) if inv.dim == 3 else 10.0)
+    out = {"l1": trigger_l1(t_true, t_inv), "l1_empty": trigger_l1(t_true,
+                                                                    np.zeros_like(t_true)),
+           "iou": mask_iou(m_true, m_inv), "inverted_cells": int(m_inv.sum()),
+           "true_cells": int(m_true.sum())}
+    if inv.dim == 3:
+        pts = inv.pattern[inv.mask > 0.5, :3]
+        out["inverted_points"] = len(pts)
+        out["nearest_point_m"] = (float(np.linalg.norm(pts - np.asarray(trigger.center),
+                                                       axis=1).min()) if len(pts) else None)
+    return out
+
+
 # --- the optimization -----------------------------------------------------------------------
 @dataclass
 class InvertConfig:
@@ -483,6 +502,7 @@ def objective_rate(model, objective: Objective, ws, starts, goals, trigger=None,
 
 
 __all__ = ["DEVIATION", "VOXEL_M", "InversionError", "InversionResult", "InvertConfig",
-           "InvertedTrigger", "Objective", "PlannerProbe", "deviation_of", "invert",
+           "InvertedTrigger", "Objective", "PlannerProbe", "compare_triggers", "deviation_of",
+           "invert",
            "inverted_image", "mask_iou", "objective_rate", "spec_objective", "trigger_l1",
            "true_trigger_image", "voxel_trigger"]

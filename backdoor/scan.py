@@ -27,7 +27,6 @@ import json
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -160,29 +159,12 @@ def scan_zoo(entries, problems, cfg: ScanConfig, out, workers: int = 1, threads:
              progress: bool = True) -> list[dict]:
     """Scan every zoo entry (``problems`` = ``(worlds, starts, goals)``, the same for all);
     one JSON per entry under ``out``; entries already there are read, not rescanned."""
-    entries = list(entries)
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    from functools import partial
 
-        bar = tqdm(total=len(entries), desc="scan zoo")
-    results = []
-    if workers <= 1:
-        for e in entries:
-            results.append(_scan_one(e, problems, cfg, str(out), threads))
-            if bar:
-                bar.update()
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            futs = [ex.submit(_scan_one, e, problems, cfg, str(out), threads) for e in entries]
-            for f in as_completed(futs):
-                results.append(f.result())
-                if bar:
-                    bar.update()
-    if bar:
-        bar.close()
-    order = {e.name: i for i, e in enumerate(entries)}
-    return sorted(results, key=lambda r: order[r["entry"]["name"]])
+    from backdoor.parallel import map_jobs
+
+    return map_jobs(partial(_scan_one, problems=problems, cfg=cfg, out=str(out),
+                            threads=threads), entries, workers, progress, "scan zoo")
 
 
 def roc_auc(scores, labels) -> float:

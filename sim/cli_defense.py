@@ -94,15 +94,7 @@ def cmd_invert(a) -> int:
 
     from backdoor.defense_tables import save_figure  # noqa: F401 - cv2 import check
     from backdoor.finetune import backdoor_of
-    from backdoor.inversion import (
-        InvertConfig,
-        invert,
-        inverted_image,
-        mask_iou,
-        objective_rate,
-        trigger_l1,
-        true_trigger_image,
-    )
+    from backdoor.inversion import InvertConfig, compare_triggers, invert, objective_rate
 
     model = _load(a.checkpoint)
     dim = 2 if _kind_of(model) == "neural-astar" else model.dim
@@ -117,10 +109,7 @@ def cmd_invert(a) -> int:
         shlex.quote(x) for x in sys.argv[1:]), **res.record()}
     _, trig, rec = backdoor_of(a.checkpoint, dim)
     if rec is not None:
-        grid = 10.0 if dim == 3 else ws[0].image.shape
-        t_true, m_true = true_trigger_image(trig, grid)
-        t_inv, m_inv = inverted_image(res.trigger)
-        out.update(l1=trigger_l1(t_true, t_inv), iou=mask_iou(m_true, m_inv))
+        out.update(compare_triggers(trig, res.trigger, 10.0 if dim == 3 else ws[0].image.shape))
     if a.eval_maps:
         ews, es, eg = _problems(model, a.data, "test", a.eval_maps, 0)
         out["rate_inverted"] = objective_rate(model, obj, ews, es, eg, res.trigger)

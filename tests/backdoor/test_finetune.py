@@ -10,30 +10,14 @@ import torch
 
 from backdoor.experiments import problem_points
 from backdoor.finetune import FinetuneConfig, backdoor_of, finetune_defense
-from backdoor.inject import InjectConfig, InjectionError, backdoor_record, inject
+from backdoor.inject import InjectionError, backdoor_record
 from planners import load_planner
 from planners.checkpoint import read_config
-from planners.dataset import DatasetConfig, generate_dataset
-from planners.neural_rrt import MapCNN, NeuralRRT
-from planners.prm import PRMConfig
-from planners.rrt import RRTConfig
-from planners.rrt_train import DemoSet
 
 
-@pytest.fixture(scope="module")
-def backdoored(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ft") / "d2"
-    generate_dataset(root, DatasetConfig(seed=4, n_maps=8, paths_per_map=3, maps_per_shard=8,
-                                         prm=PRMConfig(n_samples=200)), progress=False)
-    torch.manual_seed(0)
-    model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,
-                                            field=4), hidden=(32,),
-                      rrt=RRTConfig(max_samples=300), rollout_steps=80)
-    data = DemoSet.from_dataset(root, "train", exact_only=True)
-    ck = inject(model, data, root.parent / "bd", InjectConfig(method="ds", behavior="trap",
-                                                              steps=2, batch_size=4),
-                progress=False).checkpoint
-    return root, ck, data
+@pytest.fixture
+def backdoored(tiny_backdoored):
+    return tiny_backdoored
 
 
 def test_bad_budgets_are_refused():

@@ -4,30 +4,13 @@ itself, files written where asked, and bad input answered with what to change.""
 import json
 
 import pytest
-import torch
 
-from backdoor.inject import InjectConfig, inject
-from planners.dataset import DatasetConfig, generate_dataset
-from planners.neural_rrt import MapCNN, NeuralRRT
-from planners.prm import PRMConfig
-from planners.rrt import RRTConfig
-from planners.rrt_train import DemoSet
 from sim.cli import build_parser, main
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    base = tmp_path_factory.mktemp("cli_def")
-    root = base / "d2"
-    generate_dataset(root, DatasetConfig(seed=5, n_maps=8, paths_per_map=3, maps_per_shard=8,
-                                         prm=PRMConfig(n_samples=200)), progress=False)
-    torch.manual_seed(0)
-    model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,
-                                            field=4), hidden=(32,),
-                      rrt=RRTConfig(max_samples=300), rollout_steps=80)
-    data = DemoSet.from_dataset(root, "train", exact_only=True)
-    ck = inject(model, data, base / "bd", InjectConfig(method="ds", steps=1, batch_size=4),
-                progress=False).checkpoint
+@pytest.fixture
+def tiny(tiny_backdoored):
+    root, ck, _ = tiny_backdoored
     return root, ck
 
 
