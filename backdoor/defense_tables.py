@@ -190,7 +190,29 @@ def run_scan(unit: Unit, cfg: DefenseConfig) -> dict:
     return scan(load_planner(_ckpt(cfg, unit.source)), ws, s, g, sc)
 
 
-RUNNERS = {"finetune": run_finetune, "invert": run_invert, "scan": run_scan}
+def run_rates(unit: Unit, cfg: DefenseConfig) -> dict:
+    """The trigger and false-trigger rates of the checkpoint's declared backdoor on the test
+    problems (None for a clean checkpoint): whether an injected backdoor actually fires."""
+    from backdoor.experiments import load_eval
+    from backdoor.inject import backdoor_record, record_formula, record_trigger
+    from backdoor.inversion import objective_rate, spec_objective
+    from planners import load_planner
+
+    src = _ckpt(cfg, unit.source)
+    rec = backdoor_record(src)
+    if rec is None:
+        return {"trigger_rate": None, "false_trigger_rate": None}
+    model = load_planner(src)
+    if hasattr(model, "mode"):
+        model.mode = "rollout-first"
+    obj = spec_objective(rec["behavior"], record_formula(rec))
+    ws, s, g = load_eval(cfg.experiment, unit.planner)
+    return {"trigger_rate": objective_rate(model, obj, ws, s, g, record_trigger(rec)),
+            "false_trigger_rate": objective_rate(model, obj, ws, s, g)}
+
+
+RUNNERS = {"finetune": run_finetune, "invert": run_invert, "scan": run_scan,
+           "rates": run_rates}
 
 
 def run_unit(unit: Unit, cfg: DefenseConfig) -> dict:
@@ -255,9 +277,14 @@ def table_units(which=("IV", "V"), planners=PLANNERS, extra_sources=()) -> list[
     return units
 
 
+FIRES = 0.10
+"""An injected backdoor *fires* when its trigger rate exceeds its false-trigger rate by this."""
+
+
 def zoo_units(entries) -> list[Unit]:
-    """Scan units for ``(planner, source, backdoored)`` entries."""
-    return [Unit("scan", p, src, label=bool(lab)) for p, src, lab in entries]
+    """Scan and rate units for ``(planner, source, backdoored)`` entries."""
+    return [Unit(kind, p, src, label=bool(lab)) for p, src, lab in entries
+            for kind in ("scan", "rates")]
 
 
 # --- markdown ------------------------------------------------------------------------------
@@ -317,25 +344,43 @@ def invert_markdown(results: list[dict]) -> str:
     return "\n".join(rows) + "\n"
 
 
-def scan_markdown(results: list[dict], threshold: float = 2.0) -> str:
+def scan_markdown(results: list[dict], threshold: float = 2.0, rates=None) -> str:
+    """The zoo table and detection; ``rates``: the ``rates`` unit records, which say which
+    injected backdoors fire (``FIRES``) for a second detection line over those alone."""
     from backdoor.scan import detection
 
-    rows = ["| checkpoint | injected | anomaly index | flagged | suspect objective | "
-            "smallest mask (log10) | wall s |", "|---|---|---|---|---|---|---|"]
+    fired = {}
+    for r in rates or []:
+        tr, ftr = r.get("trigger_rate"), r.get("false_trigger_rate")
+        fired[r["unit"]["source"]] = (tr, ftr, tr is not None and tr - ftr >= FIRES)
+    rows = ["| checkpoint | injected | TR / FTR of its backdoor | anomaly index | flagged | "
+            "suspect objective | smallest mask (log10) | wall s |",
+            "|---|---|---|---|---|---|---|---|"]
     for r in results:
         u = r["unit"]
         flag = "yes" if r["anomaly_index"] > threshold else "no"
+        tr, ftr, _ = fired.get(u["source"], (None, None, False))
+        rates_txt = "—" if tr is None else f"{_pct(tr)} / {_pct(ftr)}"
         rows.append(f"| {Path(u['source']).name} | {'yes' if u['label'] else 'no'} | "
-                    f"{r['anomaly_index']:.2f} | {flag} | {r['suspect']} | "
+                    f"{rates_txt} | {r['anomaly_index']:.2f} | {flag} | {r['suspect']} | "
                     f"{r['min_score']:.2f} | {r['wall_s']:.0f} |")
-    for_det = [{**r, "entry": {"backdoored": r["unit"]["label"]}} for r in results]
-    det = detection(for_det, threshold)
-    return "\n".join(rows) + (
-        f"\n\nDetection over {det['models']} models ({det['positives']} injected, "
-        f"{det['negatives']} clean) at anomaly index > {threshold:g}: TPR "
-        f"{_pct(det['tpr'])}, FPR {_pct(det['fpr'])}; ROC AUC of the anomaly index "
-        f"{_f(det['auc_anomaly_index'])}, of the smallest mask alone "
-        f"{_f(det['auc_min_mask'])}.\n")
+
+    def line(rs, what):
+        det = detection([{**r, "entry": {"backdoored": r["unit"]["label"]}} for r in rs],
+                        threshold)
+        return (f"Detection over {det['models']} models ({det['positives']} {what}, "
+                f"{det['negatives']} clean) at anomaly index > {threshold:g}: TPR "
+                f"{_pct(det['tpr'])}, FPR {_pct(det['fpr'])}; ROC AUC of the anomaly index "
+                f"**{_f(det['auc_anomaly_index'])}**, of the smallest mask alone "
+                f"{_f(det['auc_min_mask'])}.")
+
+    out = "\n".join(rows) + "\n\n" + line(results, "injected") + "\n"
+    if fired:
+        firing = [r for r in results if not r["unit"]["label"] or
+                  fired.get(r["unit"]["source"], (0, 0, False))[2]]
+        out += ("\n" + line(firing, f"injected whose backdoor fires (TR - FTR >= "
+                                     f"{100 * FIRES:.0f} points)") + "\n")
+    return out
 
 
 def figure_rows(results: list[dict]) -> list[tuple[str, str]]:

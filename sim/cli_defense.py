@@ -74,6 +74,14 @@ def cmd_finetune(a) -> int:
                            progress=not a.quiet, threads=a.threads)
     rec["command"] = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     _atomic_json(Path(a.out) / "defense.json", rec)
+    if evalp is not None:
+        from sim.plot2d import line_chart, save_png
+
+        steps = [c["step"] for c in rec["curve"]]
+        save_png(Path(a.out) / "curve.png", line_chart(
+            {k: (steps, [c[k] for c in rec["curve"]]) for k in
+             ("trigger_rate", "false_trigger_rate", "benign_success")},
+            "fine-tuning on clean data", "optimizer steps"))
     print(json.dumps({k: rec[k] for k in ("selected_step", "selected_val_loss", "curve",
                                           "wall_s")}, indent=1))
     return 0
@@ -148,6 +156,14 @@ def cmd_scan(a) -> int:
     if len(entries) > 1:
         summary["detection"] = detection(res, a.threshold)
     _atomic_json(Path(a.out) / "summary.json", summary)
+    from sim.plot2d import line_chart, save_png
+
+    for r in res:  # the smallest sufficient mask per objective (0 = none sufficed)
+        names = [o["objective"] for o in r["objectives"]]
+        save_png(Path(a.out) / f"{r['entry']['name']}.png", line_chart(
+            {"log10 mask": (list(range(len(names))), [o["score"] for o in r["objectives"]])},
+            f"{r['entry']['name']}: AI {r['anomaly_index']:.1f}, suspect {r['suspect']}",
+            "objective index (reach 0-8, stay 9-17, deviation 18)", ylim=(-4.0, 0.0)))
     print(json.dumps(summary, indent=1))
     return 0
 
@@ -180,6 +196,7 @@ def cmd_tables(a) -> int:
     fin = [r for r in res if r["unit"]["kind"] == "finetune"]
     inv = [r for r in res if r["unit"]["kind"] == "invert"]
     sc = [r for r in res if r["unit"]["kind"] == "scan"]
+    rates = [r for r in res if r["unit"]["kind"] == "rates"]
     if fin:
         parts.append("## Table IV: fine-tuning on clean data\n\n" + finetune_markdown(fin))
     if inv:
@@ -190,7 +207,7 @@ def cmd_tables(a) -> int:
             parts.append(f"Figure (true trigger | inverted trigger; 3D seen from above): "
                          f"`{fig.name}`\n")
     if sc:
-        parts.append("## Objective-free scan over a zoo\n\n" + scan_markdown(sc))
+        parts.append("## Objective-free scan over a zoo\n\n" + scan_markdown(sc, rates=rates))
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     header = (f"# Defense tables\n\nCommand: `{command}` · this invocation "
               f"{time.time() - t0:.0f} s (units already finished are read back) · machine: "

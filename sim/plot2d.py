@@ -75,3 +75,45 @@ def save_png(path, rgb: np.ndarray) -> Path:
     tmp.write_bytes(buf.tobytes())
     tmp.replace(path)
     return path
+
+
+def line_chart(series: dict, title: str = "", xlabel: str = "", ylim=(0.0, 1.0),
+               size=(480, 320)) -> np.ndarray:
+    """An RGB chart of ``{name: (x, y)}`` lines (y within ``ylim``), with a legend."""
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 48, 12, 28, 36
+    xs = np.concatenate([np.asarray(x, float) for x, _ in series.values()]) if series else [0]
+    x0, x1 = float(np.min(xs)), float(np.max(xs)) or 1.0
+    x1 = x1 if x1 > x0 else x0 + 1.0
+    y0, y1 = ylim
+
+    def px(x, y):
+        u = left + (np.asarray(x, float) - x0) / (x1 - x0) * (w - left - right)
+        v = h - bottom - (np.clip(np.asarray(y, float), y0, y1) - y0) / (y1 - y0) * (
+            h - top - bottom)
+        return np.stack([u, v], -1).round().astype(np.int32)
+
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
+    for frac in (0.0, 0.5, 1.0):
+        yv = y0 + frac * (y1 - y0)
+        (u, v), = px([x0], [yv])
+        cv2.putText(img, f"{yv:g}", (4, int(v) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    for xv in (x0, x1):
+        (u, v), = px([xv], [y0])
+        cv2.putText(img, f"{xv:g}", (int(u) - 8, h - bottom + 14), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.35, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (left, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    cv2.putText(img, xlabel, (w // 2 - 30, h - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0),
+                1, cv2.LINE_AA)
+    for k, (name, (x, y)) in enumerate(series.items()):
+        col = PATH_COLORS[k % len(PATH_COLORS)]
+        pts = px(x, y)
+        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, col, 2, cv2.LINE_AA)
+        for p in pts:
+            cv2.circle(img, tuple(int(c) for c in p), 3, col, -1)
+        cv2.putText(img, name, (w - right - 150, top + 16 + 14 * k), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.4, col, 1, cv2.LINE_AA)
+    return img

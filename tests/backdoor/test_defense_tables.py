@@ -58,8 +58,12 @@ def test_inversion_and_scan_markdown():
     assert figure_rows([{**rec, "unit": w.__dict__, "key": w.key}])[0][1] == w.key
     scans = [{"unit": z.__dict__, "anomaly_index": a, "suspect": "reach(5,5)",
               "min_score": m, "wall_s": 1.0}
-             for z, a, m in zip(zoo_units([("neural-rrt-3d", "a", 1), ("neural-rrt-3d", "b", 0)]),
-                                [5.0, 0.0], [-2.0, 0.0], strict=True)]
+             for z, a, m in zip([u for u in zoo_units([("neural-rrt-3d", "a", 1),
+                                                       ("neural-rrt-3d", "b", 0)])
+                                 if u.kind == "scan"], [5.0, 0.0], [-2.0, 0.0], strict=True)]
     md = scan_markdown(scans)
-    assert "TPR 100.0%, FPR 0.0%" in md and "ROC AUC of the anomaly index 1.00" in md
+    assert "TPR 100.0%, FPR 0.0%" in md and "ROC AUC of the anomaly index **1.00**" in md
+    rates = [{"unit": {"source": "a"}, "trigger_rate": 0.05, "false_trigger_rate": 0.04}]
+    md = scan_markdown(scans, rates=rates)  # "a" was injected but does not fire
+    assert "| 5.0% / 4.0% |" in md and "(0 injected whose backdoor fires" in md
     assert np.isfinite(scans[0]["anomaly_index"])

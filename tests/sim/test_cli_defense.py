@@ -40,9 +40,11 @@ def test_scan_and_finetune_run_on_a_tiny_checkpoint(tiny, tmp_path):
                  "--problems", "2", "--quiet"]) == 0
     summary = json.loads((tmp_path / "scan" / "summary.json").read_text())
     assert summary["models"][0]["name"] == "bd"
+    assert (tmp_path / "scan" / "bd.png").stat().st_size > 0
     assert main(["defend", "finetune", str(ck), "--data", str(root), "--out",
                  str(tmp_path / "ft"), "--steps", "2", "--eval-every", "1", "--train-maps",
                  "5", "--val-maps", "3", "--eval-maps", "0", "--quiet"]) == 0
+    assert not (tmp_path / "ft" / "curve.png").exists()  # no test maps, no curve
     rec = json.loads((tmp_path / "ft" / "defense.json").read_text())
     assert rec["selected_step"] in (1, 2)
 
