@@ -326,9 +326,10 @@ def finetune_markdown(results: list[dict]) -> str:
 
 
 def invert_markdown(results: list[dict]) -> str:
-    rows = ["| planner | checkpoint | objective | role | L1 (ours) | L1 of an empty trigger | "
-            "IoU | mask cells / points | rate: inverted trigger | rate: true trigger | "
-            "rate: clean | paper L1 |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| planner | checkpoint | objective | role | sufficient mask found (L1) | "
+            "L1 (ours) | L1 of an empty trigger | IoU | mask cells / points | "
+            "rate: inverted trigger | rate: true trigger | rate: clean | paper L1 |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         u = r["unit"]
         src = Path(u["source"]).name
@@ -337,7 +338,10 @@ def invert_markdown(results: list[dict]) -> str:
                  if u["role"] == "correct" else None)
         cells = (f"{r['inverted_points']} pts, nearest {_f(r['nearest_point_m'])} m"
                  if "inverted_points" in r else f"{r['inverted_cells']} / {r['true_cells']}")
-        rows.append(f"| {u['planner']} | {src} | {u['objective']} | {u['role']} | "
+        inv = r.get("inversion", {})
+        found = (f"yes ({inv['min_size']:.4f})" if inv.get("found") else
+                 "no" if inv else "—")
+        rows.append(f"| {u['planner']} | {src} | {u['objective']} | {u['role']} | {found} | "
                     f"{_f(r['l1'], 3)} | {_f(r['l1_empty'], 3)} | {_f(r['iou'])} | {cells} | "
                     f"{_pct(r['rate_inverted'])} | {_pct(r['rate_true_trigger'])} | "
                     f"{_pct(r['rate_clean'])} | {paper if paper is not None else '—'} |")
@@ -385,18 +389,26 @@ def scan_markdown(results: list[dict], threshold: float = 2.0, rates=None) -> st
 
 def figure_rows(results: list[dict]) -> list[tuple[str, str]]:
     """The paper's figure for each planner -- Waste Energy (DS) inverted with the wrong
-    (Branch) and the correct objective, and the benign model -- plus every extra source
-    (correct, wrong): ``(title, unit key)`` rows for ``save_figure``."""
+    (Branch) and the correct objective, the benign model, and Trap (DS) with its correct
+    objective -- plus every extra source (correct, wrong): ``(title, unit key)`` rows for
+    ``save_figure``."""
+    short = {"neural-rrt": "RRT 2D", "neural-astar": "Neural A*", "neural-rrt-3d": "RRT 3D"}
     rows = []
     for r in results:
         u = r["unit"]
         src = Path(u["source"]).name
-        short = {"neural-rrt": "RRT2D", "neural-astar": "NA*", "neural-rrt-3d": "RRT3D"}.get(
-            u["planner"], u["planner"])
-        if ("__ds__waste_energy__" in src and u["role"] in ("correct", "wrong")) or (
-                u["role"] == "benign" and u["objective"] == "waste_energy") or (
-                not src.startswith(u["planner"] + "__")):
-            rows.append((f"{short} {src[-14:]} / {u['objective']} ({u['role']})", r["key"]))
+        parts = src.split("__")
+        if src.startswith(u["planner"] + "__") and parts[1] == "benign":
+            what, keep = "benign", u["objective"] == "waste_energy"
+        elif src.startswith(u["planner"] + "__"):
+            what = f"{parts[2]} {parts[1].upper()}"
+            keep = (parts[2] == "waste_energy" and parts[1] == "ds") or (
+                parts[2] == "trap" and parts[1] == "ds" and u["role"] == "correct")
+        else:
+            what, keep = src, True
+        if keep:
+            rows.append((f"{short.get(u['planner'], u['planner'])} {what} | "
+                         f"{u['objective']} ({u['role']})", r["key"]))
     return rows
 
 
@@ -406,6 +418,7 @@ def save_figure(cfg: DefenseConfig, keys: list[tuple[str, str]], path) -> Path:
     import cv2
 
     tiles = []
+    titles = []
     for title, key in keys:
         d = np.load(Path(cfg.out) / "images" / f"{key}.npz")
         row = []
@@ -415,12 +428,21 @@ def save_figure(cfg: DefenseConfig, keys: list[tuple[str, str]], path) -> Path:
                 img = img.max(0)[::-1]
             img = np.clip(img, 0, 255).astype(np.uint8)
             img = cv2.resize(img, (192, 192), interpolation=cv2.INTER_NEAREST)
-            img = cv2.copyMakeBorder(img, 24, 4, 4, 4, cv2.BORDER_CONSTANT, value=(40,) * 3)
-            cv2.putText(img, f"{title}: {name}", (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                        (255, 255, 255), 1, cv2.LINE_AA)
+            img = cv2.copyMakeBorder(img, 18, 4, 4, 4, cv2.BORDER_CONSTANT, value=(40,) * 3)
+            cv2.putText(img, name, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
+                        cv2.LINE_AA)
             row.append(img)
-        tiles.append(np.concatenate(row, 1))
-    grid = np.concatenate(tiles, 0)
+        tile = np.concatenate(row, 1)
+        tile = cv2.copyMakeBorder(tile, 20, 6, 0, 0, cv2.BORDER_CONSTANT, value=(255,) * 3)
+        cv2.putText(tile, title, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        tiles.append(tile)
+        titles.append(title)
+    cols = 2
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    grid = np.concatenate([np.concatenate(tiles[i:i + cols], 1)
+                           for i in range(0, len(tiles), cols)], 0)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.png")
