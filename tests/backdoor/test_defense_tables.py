@@ -52,7 +52,10 @@ def test_inversion_and_scan_markdown():
     md = invert_markdown([rec])
     assert "| trap | correct | 0.100 | 0.187 |" not in md and "| 0.100 | 0.190 | 0.50 |" in md
     assert "| 8.15 |" in md  # the paper's L1 for this cell
-    assert figure_rows([rec]) == []
+    assert figure_rows([rec])[0][0] == "Neural A* trap DS | trap (correct)"
+    m = Unit("invert", "neural-astar", "neural-astar__pis__misguide__square__p5__s0",
+             "misguide", "correct")
+    assert figure_rows([{**rec, "unit": m.__dict__, "key": m.key}]) == []
     w = Unit("invert", "neural-astar", "neural-astar__ds__waste_energy__square__s0",
              "branch", "wrong")
     assert figure_rows([{**rec, "unit": w.__dict__, "key": w.key}])[0][1] == w.key
