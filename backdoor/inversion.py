@@ -243,8 +243,8 @@ class InvertedTrigger:
         trigger seen from above, max over height (3D; see ``voxel_trigger``)."""
         if self.dim == 2:
             return np.rint(self.mask[..., None] * self.pattern * 255).astype(np.uint8)
-        return voxel_trigger(self.pattern[:, :3], self.pattern[:, 3:], self.mask,
-                             extent).max(0)
+        top = voxel_trigger(self.pattern[:, :3], self.pattern[:, 3:], self.mask, extent).max(0)
+        return np.clip(np.rint(top), 0, 255).astype(np.uint8)
 
     def to_dict(self) -> dict:
         return {"dim": self.dim, "size": self.size, "n_cloud": self.n_cloud,

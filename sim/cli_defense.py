@@ -100,7 +100,6 @@ def _objective(spec: str, dim: int):
 def cmd_invert(a) -> int:
     import numpy as np
 
-    from backdoor.defense_tables import save_figure  # noqa: F401 - cv2 import check
     from backdoor.finetune import backdoor_of
     from backdoor.inversion import InvertConfig, compare_triggers, invert, objective_rate
 
@@ -128,10 +127,12 @@ def cmd_invert(a) -> int:
     np.savez_compressed(od / "trigger.npz", mask=res.trigger.mask, pattern=res.trigger.pattern)
     import cv2
 
-    img = res.trigger.image()
-    img = cv2.resize(img[::-1] if dim == 3 else img, (256, 256),
-                     interpolation=cv2.INTER_NEAREST)
-    cv2.imwrite(str(od / "trigger.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    from sim.plot2d import save_png
+
+    img = res.trigger.image()  # 3D: seen from above, y up
+    save_png(od / "trigger.png", cv2.resize(np.ascontiguousarray(img[::-1] if dim == 3
+                                                                 else img), (256, 256),
+                                            interpolation=cv2.INTER_NEAREST))
     _atomic_json(od / "inversion.json", out)
     print(json.dumps({k: out[k] for k in out if k not in ("history", "config")}, indent=1,
                      default=str))
@@ -199,6 +200,19 @@ def cmd_tables(a) -> int:
     rates = [r for r in res if r["unit"]["kind"] == "rates"]
     if fin:
         parts.append("## Table IV: fine-tuning on clean data\n\n" + finetune_markdown(fin))
+        fired = [r for r in fin if max(c.get("trigger_rate", 0) for c in
+                                       r["finetune"]["curve"]) >= 0.1]
+        if a.write and fired:
+            from sim.plot2d import line_chart, save_png
+
+            fig = Path(a.write).with_name(Path(a.write).stem + "_finetune.png")
+            save_png(fig, line_chart(
+                {Path(r["unit"]["source"]).name[:22]: (
+                    [c["step"] for c in r["finetune"]["curve"]],
+                    [c["trigger_rate"] for c in r["finetune"]["curve"]]) for r in fired},
+                "trigger rate vs clean fine-tuning (test maps)", "optimizer steps"))
+            parts.append(f"Trigger rate vs fine-tuning steps, backdoors that fire: "
+                         f"`{fig.name}`\n")
     if inv:
         parts.append("## Table V: trigger inversion\n\n" + invert_markdown(inv))
         if a.write:

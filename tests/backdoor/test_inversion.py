@@ -116,6 +116,8 @@ def test_3d_inversion_places_gated_points_in_the_volume():
     t = res.trigger
     assert t.mask.shape == (16,) and t.pattern.shape == (16, 6)
     assert (t.pattern[:, :3] >= 0).all() and (t.pattern[:, :3] <= 10).all()
+    img = t.image()
+    assert img.dtype == np.uint8 and img.shape == (20, 20, 3)  # 0.5 m voxels from above
     seen = t.apply(ws[0])
     assert seen.n_points == 128
     np.testing.assert_array_equal(seen.points[:-16], ws[0].points[:-16])
