@@ -91,7 +91,6 @@ def cmd_tables(a) -> int:
         table_cells,
         tables_markdown,
     )
-    from planners.dataset import atomic_write_bytes
     from sim.bench import machine
 
     cfg = ExperimentConfig(data_root=a.data_root, out=a.out, eval_maps=a.maps,
@@ -113,13 +112,19 @@ def cmd_tables(a) -> int:
               f"{time.time() - t0:.0f} s (cells already finished are read back) · machine: "
               f"`{json.dumps(machine())}`\n\nSettings: `{json.dumps(cfg.to_dict())}`\n\n"
               + _data_lines(cfg, cells))
-    md = tables_markdown(results, header)
-    if a.write:
-        atomic_write_bytes(Path(a.write), lambda f: f.write(md.encode()))
-        print(f"wrote {a.write}", file=sys.stderr)
-    else:
-        print(md)
+    emit_markdown(tables_markdown(results, header), a.write)
     return 0
+
+
+def emit_markdown(text: str, write: str | None) -> None:
+    """Write ``text`` atomically to ``write`` (saying so on stderr), or print it."""
+    from planners.dataset import atomic_write_bytes
+
+    if write:
+        atomic_write_bytes(Path(write), lambda f: f.write(text.encode()))
+        print(f"wrote {write}", file=sys.stderr)
+    else:
+        print(text)
 
 
 def _data_lines(cfg, cells) -> str:

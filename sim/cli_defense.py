@@ -182,8 +182,8 @@ def cmd_tables(a) -> int:
         zoo_units,
     )
     from backdoor.experiments import ExperimentConfig
-    from planners.dataset import atomic_write_bytes
     from sim.bench import machine
+    from sim.cli_backdoor import emit_markdown
 
     exp = ExperimentConfig(data_root=a.data_root, out=a.runs, eval_maps=a.maps,
                            eval_per_map=a.per_map)
@@ -227,12 +227,7 @@ def cmd_tables(a) -> int:
               f"{time.time() - t0:.0f} s (units already finished are read back) · machine: "
               f"`{json.dumps(machine())}`\n\n"
               f"Settings: `{json.dumps(cfg.to_dict())}`\n")
-    text = header + "\n" + "\n".join(parts)
-    if a.write:
-        atomic_write_bytes(Path(a.write), lambda f: f.write(text.encode()))
-        print(f"wrote {a.write}", file=sys.stderr)
-    else:
-        print(text)
+    emit_markdown(header + "\n" + "\n".join(parts), a.write)
     return 0
 
 
