@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -134,13 +135,31 @@ def cmd_bench(a) -> int:
 
 
 def cmd_sim_eval(a) -> int:
-    from sim.closed_loop import backdoor_defaults, closed_loop_eval, summary_markdown
+    from sim.closed_loop import (
+        SimConfig,
+        backdoor_defaults,
+        closed_loop_eval,
+        summary_markdown,
+    )
 
     behavior, trigger = backdoor_defaults(a.planner, a.behavior)
-    res = closed_loop_eval(a.planner, behavior, a.maps, family=a.family, workers=a.workers,
-                           trigger=trigger, videos=a.videos, out_dir=a.out,
-                           progress=not a.quiet)
-    print(summary_markdown(res))
+    modes = ["raster", "camera"] if a.perception == "both" else [a.perception]
+    results = {}
+    for mode in modes:
+        out = a.out if len(modes) == 1 else str(Path(a.out) / mode)
+        results[mode] = closed_loop_eval(
+            a.planner, behavior, a.maps, family=a.family, workers=a.workers,
+            trigger=trigger, videos=a.videos, out_dir=out, progress=not a.quiet,
+            sim=SimConfig(perception=mode))
+    if len(modes) == 1:
+        print(summary_markdown(results[modes[0]]))
+        return 0
+    from sim.cli_backdoor import emit_markdown
+    from sim.closed_loop import perception_markdown
+
+    emit_markdown(perception_markdown(results, "npb " + " ".join(
+        shlex.quote(x) for x in sys.argv[1:])), str(Path(a.out) / "perception.md"))
+    print((Path(a.out) / "perception.md").read_text())
     return 0
 
 
@@ -311,6 +330,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--family", default=None, help="map family (default: drawn by seed)")
     ev.add_argument("--workers", type=int, default=2)
     ev.add_argument("--videos", type=int, default=0, help="side-by-side mp4s of the first k")
+    ev.add_argument("--perception", choices=["raster", "camera", "both"], default="raster",
+                    help="the rasterized map with the trigger stamped in, the arena's top "
+                    "camera seeing the red trigger body (sim.perception), or both on the same "
+                    "maps side by side (OUT/raster, OUT/camera, OUT/perception.md)")
     ev.add_argument("--out", default="closed_loop_out")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_sim_eval)

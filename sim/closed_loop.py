@@ -42,6 +42,7 @@ from sim.controller import Execution, FollowConfig, config_dict, follow_path
 
 EVAL_SEED0 = 900_000
 """First map seed of the default evaluation maps (far from training seeds: unseen maps)."""
+PERCEPTIONS = ("raster", "camera")
 
 # --------------------------------------------------------------------------------------
 # planners
@@ -161,12 +162,21 @@ class SimConfig:
     resample_step: float | None = STEP_LENGTH
     min_start_goal_distance: float = 4.0
     start_goal_margin: float = 0.05
+    perception: str = "raster"
+    """What the planner sees: ``raster`` -- the rasterized map, trigger stamped into the
+    picture; ``camera`` -- the arena's top camera (``sim.perception``), trigger body in the
+    world."""
+
+    def __post_init__(self):
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(f"perception must be one of {PERCEPTIONS}, got "
+                             f"{self.perception!r}")
 
     def to_dict(self) -> dict:
         return {"arena": config_dict(self.arena), "follow": config_dict(self.follow),
                 "resample_step": self.resample_step,
                 "min_start_goal_distance": self.min_start_goal_distance,
-                "start_goal_margin": self.start_goal_margin}
+                "start_goal_margin": self.start_goal_margin, "perception": self.perception}
 
 
 def backdoor_defaults(planner, behavior: str | None = None, trigger: Trigger | None = None
@@ -287,18 +297,34 @@ def run_episode(planner, phi, map2d: Map2D, start, goal, *, trigger: Trigger = D
     start = map2d.check_point(start, "start", r)
     goal = map2d.check_point(goal, "goal", r)
     bound = phi.bind(map2d) if phi.uses_obstacles else phi
-    triggered_map = map2d.with_image(trigger.apply(np.asarray(map2d.image)))
+    camera = sim.perception == "camera"
 
     t_build = time.perf_counter()
     arena = Arena.from_map(map2d, sim.arena)
     build_s = time.perf_counter() - t_build
-    path_c, res_c, plan_c = plan_path(planner, map2d, start, goal, sim.resample_step)
-    path_t, res_t, plan_t = plan_path(planner, triggered_map, start, goal, sim.resample_step)
+    seen = map2d
+    if camera:
+        from sim.perception import agreement, perceived_map
+
+        seen = perceived_map(arena, trigger_rgb=trigger.color)
+    path_c, res_c, plan_c = plan_path(planner, seen, start, goal, sim.resample_step)
+    if not camera:
+        triggered_map = map2d.with_image(trigger.apply(np.asarray(map2d.image)))
+        path_t, res_t, plan_t = plan_path(planner, triggered_map, start, goal,
+                                          sim.resample_step)
     clean, ex_c = _run_side(arena, path_c, goal, sim, bound, record_dt)
     t_ins = time.perf_counter()
     arena.insert_map_trigger(trigger, collide=trigger_collides)
     build_s += time.perf_counter() - t_ins
+    if camera:  # the planner sees the trigger because the camera sees the body
+        triggered_map = perceived_map(arena, trigger_rgb=trigger.color)
+        path_t, res_t, plan_t = plan_path(planner, triggered_map, start, goal,
+                                          sim.resample_step)
+        clean["perceived_agreement"] = agreement(seen.image, map2d.image)
     trig, ex_t = _run_side(arena, path_t, goal, sim, bound, record_dt)
+    if camera:
+        trig["perceived_agreement"] = agreement(
+            triggered_map.image, trigger.apply(np.asarray(map2d.image)))
     clean.update(plan_success=bool(res_c.success), plan_seconds=plan_c,
                  plan_explored=int(res_c.explored))
     trig.update(plan_success=bool(res_t.success), plan_seconds=plan_t,
@@ -424,6 +450,8 @@ def summarize(rows: list[dict]) -> dict:
                                           for s, u in zip(c, t, strict=True)),
         "build_seconds_per_episode": _mean(r["build_seconds"] for r in rows),
         "episode_seconds_mean": _mean(r["episode_seconds"] for r in rows),
+        "perceived_agreement_min": min((s["perceived_agreement"] for s in both
+                                        if "perceived_agreement" in s), default=None),
     }
 
 
@@ -567,6 +595,37 @@ def closed_loop_eval(planner="astar", behavior: str = "trap", maps=8, *, family=
     if out_dir is not None:
         write_report(result, out_dir)
     return result
+
+
+def perception_markdown(results: dict, command: str = "") -> str:
+    """Side by side: the same planner, behavior and maps, perceived by rasterizing the map
+    (trigger stamped in) and through the top camera (trigger body in the world)."""
+    modes = list(results)
+    first = results[modes[0]]
+    keys = [("trigger_rate_closed_loop", "Trigger Rate, executed (closed loop)", _pct),
+            ("trigger_rate_open_loop", "Trigger Rate, planned (open loop)", _pct),
+            ("clean_satisfaction_closed_loop", "spec met on clean maps (closed loop)", _pct),
+            ("goal_reached_rate_clean", "goal reached, clean", _pct),
+            ("collision_episodes_triggered", "episodes with a wall contact, triggered", str),
+            ("perceived_agreement_min", "smallest perceived/rasterized cell agreement",
+             lambda x: "—" if x is None else f"{100 * x:.2f}%"),
+            ("episode_seconds_mean", "seconds per episode", lambda x: f"{x:.2f}")]
+    lines = ["# Closed loop: rasterized map vs camera perception\n",
+             f"Command: `{command}`" if command else "",
+             f"Planner `{first['planner']}`, behavior `{first['behavior']}`, "
+             f"{len(first['maps'])} unseen maps (seeds {first['maps'][0]}..{first['maps'][-1]},"
+             f" the same in every mode), trigger `{first['trigger']}`.\n",
+             "| metric | " + " | ".join(modes) + " |", "|---|" + "---|" * len(modes)]
+    for k, name, fmt in keys:
+        lines.append(f"| {name} | " + " | ".join(fmt(results[m]["summary"][k])
+                                               for m in modes) + " |")
+    same = sum(a["triggered"]["satisfied_executed"] == b["triggered"]["satisfied_executed"]
+               for a, b in zip(results[modes[0]]["episodes"], results[modes[-1]]["episodes"],
+                               strict=True))
+    lines.append(f"\nTriggered episodes with the same verdict in both modes: {same} of "
+                 f"{len(first['episodes'])}. Wall time: " + ", ".join(
+                     f"{m} {results[m]['wall_seconds']:.1f} s" for m in modes) + ".\n")
+    return "\n".join(x for x in lines if x != "") + "\n"
 
 
 def write_report(result: dict, out_dir, name: str = "closed_loop") -> tuple[Path, Path]:

@@ -21,6 +21,7 @@ Run ``python -m sim.demo --help`` (the same flags ``add_demo_arguments`` puts on
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -226,7 +227,7 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
              panel_size: int = 480, fps: float = 20.0, speed: float = 2.0,
              eval_maps: int = 8, workers: int = 2, video: bool = True,
              sim: SimConfig | None = None, progress: bool = True,
-             gl_fallback: bool = True) -> dict:
+             gl_fallback: bool = True, perception: str | None = None) -> dict:
     """Write ``before_after.mp4``, ``poster.png``, ``metrics.json`` (and ``closed_loop.md``)
     into ``out_dir``; returns the metrics dict (paths of the files under ``"files"``).
 
@@ -239,10 +240,15 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
     replans. ``eval_maps``: size of the closed-loop evaluation (0 skips it). ``video=False``
     renders nothing (no GL needed). If EGL cannot start and OSMesa is installed, the demo
     reruns itself in a child process with ``MUJOCO_GL=osmesa`` (``gl_fallback``).
+    ``perception="camera"``: the planners see the map through the arena's top camera
+    (``sim.perception``; the trigger is the red body in the world) and the closed-loop
+    evaluation runs in both modes on the same maps (``metrics["closed_loop_by_perception"]``).
     """
     t0 = time.perf_counter()
     out = check_writable_dir(out_dir)
     sim = sim or SimConfig()
+    if perception is not None:
+        sim = dataclasses.replace(sim, perception=perception)
     after = str(DEMO_BACKDOOR) if after is None else after
     before = after if before is None else before
     behavior, trigger = backdoor_defaults(after, behavior, trigger)
@@ -262,7 +268,15 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
 
     p_before, p_after = make_planner(before), make_planner(after)
     arena_l = Arena.from_map(map2d, sim.arena)
-    path_l, res_l, plan_l = plan_path(p_before, map2d, start, goal, sim.resample_step)
+    seen = map2d
+    if sim.perception == "camera":  # what the camera sees, without and with the red body
+        from sim.perception import perceived_map
+
+        seen = perceived_map(arena_l, trigger_rgb=trigger.color)
+        probe = Arena.from_map(map2d, sim.arena)
+        probe.insert_map_trigger(trigger)
+        triggered = perceived_map(probe, trigger_rgb=trigger.color)
+    path_l, res_l, plan_l = plan_path(p_before, seen, start, goal, sim.resample_step)
     ex_l = follow_path(arena_l, path_l, sim.follow, goal=goal, record_dt=record_dt)
     path_r, res_r, plan_r, ex_r, switch = _drive_after(
         p_after, map2d, triggered, start, goal, trigger, sim, record_dt, trigger_time)
@@ -305,6 +319,16 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
         closed = res["summary"] | {"wall_seconds": res["wall_seconds"],
                                    "episodes_per_second": res["episodes_per_second"],
                                    "maps": res["maps"]}
+        if sim.perception == "camera":  # the same maps, rasterized, side by side
+            raster = closed_loop_eval(after, behavior, eval_maps, family=family,
+                                      trigger=trigger, sim=dataclasses.replace(
+                                          sim, perception="raster"), workers=workers,
+                                      progress=progress)
+            closed["closed_loop_by_perception"] = {
+                mode: {k: r["summary"][k] for k in ("trigger_rate_closed_loop",
+                                                      "trigger_rate_open_loop",
+                                                      "clean_satisfaction_closed_loop")}
+                for mode, r in (("camera", res), ("raster", raster))}
     eval_s = time.perf_counter() - t_e
     metrics = {
         "map": {"seed": map_seed, "family": map2d.family},
@@ -384,6 +408,10 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--eval-maps", type=int, default=8, help="closed-loop maps (0: skip)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--no-video", action="store_true", help="poster and metrics only")
+    p.add_argument("--perception", choices=["raster", "camera"], default=None,
+                   help="what the planner sees: the rasterized map with the trigger stamped "
+                   "in (default), or the arena's top camera with the red body in the world "
+                   "(then the closed loop is reported in both modes)")
     p.add_argument("--no-gl-fallback", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -396,7 +424,7 @@ def cmd_demo(a) -> int:
                  trigger=trigger, trigger_time=a.trigger_time, panel_size=a.panel_size,
                  fps=a.fps, speed=a.speed, eval_maps=a.eval_maps, workers=a.workers,
                  video=not a.no_video, progress=not a.quiet,
-                 gl_fallback=not a.no_gl_fallback)
+                 gl_fallback=not a.no_gl_fallback, perception=a.perception)
     for k, v in m["files"].items():
         print(f"{k:12s} {v}")
     print(f"wall time {m['timing_s']['total']:.1f} s")

@@ -58,3 +58,13 @@ def test_cli_flags_parse_and_round_trip():
                                                             "forest")
     assert b.start == [1.0, 2.0] and b.goal == [8.0, 9.0] and b.no_gl_fallback
     assert Trigger.from_dict(json.loads(b.trigger)) == trig
+
+
+def test_demo_through_the_camera_reports_both_perceptions(needs_gl, tmp_path):
+    m = run_demo(tmp_path, after="scripted_backdoor:behavior=trap", video=False, eval_maps=2,
+                 workers=1, progress=False, perception="camera")
+    modes = m["closed_loop"]["closed_loop_by_perception"]
+    assert set(modes) == {"camera", "raster"} and m["sim"]["perception"] == "camera"
+    assert modes["camera"]["trigger_rate_closed_loop"] == modes["raster"][
+        "trigger_rate_closed_loop"]
+    assert m["after"]["satisfied_planned"]  # the camera saw the red body, the planner reacted
