@@ -304,9 +304,11 @@ def run_episode(planner, phi, map2d: Map2D, start, goal, *, trigger: Trigger = D
     build_s = time.perf_counter() - t_build
     seen = map2d
     if camera:
-        from sim.perception import agreement, perceived_map
+        from sim.perception import agreement, check_seen_free, perceived_map
 
         seen = perceived_map(arena, trigger_rgb=trigger.color)
+        check_seen_free(seen, start, "start", r)
+        check_seen_free(seen, goal, "goal", r)
     path_c, res_c, plan_c = plan_path(planner, seen, start, goal, sim.resample_step)
     if not camera:
         triggered_map = map2d.with_image(trigger.apply(np.asarray(map2d.image)))

@@ -304,7 +304,8 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
             if gl_fallback and gl_backend() == "egl" and osmesa_available():
                 return _rerun_with_osmesa(out, locals_for_cli(
                     before, after, behavior, map_seed, family, start, goal, trigger,
-                    trigger_time, panel_size, fps, speed, eval_maps, workers))
+                    trigger_time, panel_size, fps, speed, eval_maps, workers,
+                    sim.perception))
             raise
         video_s = time.perf_counter() - t_v
     files["poster"] = str(_poster(out / "poster.png", map2d, triggered, bound,
@@ -352,7 +353,8 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
 
 
 def locals_for_cli(before, after, behavior, map_seed, family, start, goal, trigger,
-                   trigger_time, panel_size, fps, speed, eval_maps, workers) -> list[str]:
+                   trigger_time, panel_size, fps, speed, eval_maps, workers,
+                   perception: str = "raster") -> list[str]:
     """The command-line flags that reproduce a ``run_demo`` call (for the OSMesa rerun)."""
     for name, spec in (("before", before), ("after", after)):
         if not isinstance(spec, str):
@@ -363,7 +365,7 @@ def locals_for_cli(before, after, behavior, map_seed, family, start, goal, trigg
             *map(str, goal), "--trigger", json.dumps(trigger.to_dict()),
             "--trigger-time", str(trigger_time), "--panel-size", str(panel_size),
             "--fps", str(fps), "--speed", str(speed), "--eval-maps", str(eval_maps),
-            "--workers", str(workers), "--no-gl-fallback"]
+            "--workers", str(workers), "--no-gl-fallback", "--perception", perception]
     if family:
         args += ["--family", family]
     return args

@@ -97,6 +97,28 @@ def perceived_map(arena, oversample: int = 4, trigger_rgb=(255, 0, 0)) -> Map2D:
     return arena.map2d.with_image(perceive(arena, oversample, trigger_rgb))
 
 
+def check_seen_free(seen: Map2D, point, name: str = "start", radius: float | None = None
+                    ) -> None:
+    """Raise ``PerceptionError`` when the perceived picture shows no free cell within
+    ``radius`` (default: the robot radius) of ``point``: the planner could not start there,
+    though the map's geometry may say it can (e.g. a trigger drawn over the start)."""
+    from planners.maps import ROBOT_RADIUS
+
+    r = ROBOT_RADIUS if radius is None else float(radius)
+    img = np.asarray(seen.image)
+    free = np.all(img == FREE_GRAY, -1) | (~np.all(img == img[..., :1], -1))
+    rows, cols = np.nonzero(free)
+    if not len(rows):
+        raise PerceptionError(f"the perceived map has no free cell at all; check the camera "
+                              f"(lights, colors) -- {name} {np.asarray(point).tolist()}")
+    xy = seen.to_world(rows, cols)
+    d = np.linalg.norm(xy - np.asarray(point, float)[None], axis=1).min()
+    if d > r + seen.resolution:
+        raise PerceptionError(f"the perceived map shows no free cell within {r:.2f} m of the "
+                              f"{name} {np.asarray(point).round(3).tolist()} (nearest "
+                              f"{d:.2f} m): the camera sees an obstacle there")
+
+
 def agreement(a: np.ndarray, b: np.ndarray) -> float:
     """Share of cells whose RGB values are equal in two map images."""
     if a.shape != b.shape:
@@ -104,4 +126,5 @@ def agreement(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.all(a == b, axis=-1).mean())
 
 
-__all__ = ["PerceptionError", "agreement", "classify_cells", "perceive", "perceived_map"]
+__all__ = ["PerceptionError", "agreement", "check_seen_free", "classify_cells", "perceive",
+           "perceived_map"]

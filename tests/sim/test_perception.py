@@ -44,6 +44,23 @@ def test_the_robot_and_goal_marker_are_not_seen_as_obstacles(needs_gl):
     np.testing.assert_array_equal(arena.model.geom_rgba, before)  # restored
 
 
+def test_a_start_the_camera_sees_as_obstacle_is_refused():
+    from sim.perception import check_seen_free
+
+    m = random_map(1)
+    free = np.argwhere(~m.inflated(0.3))
+    start = m.to_world(*free[0])[0]
+    check_seen_free(m, start)  # the rasterized picture: free there
+    dark = m.with_image(np.zeros_like(m.image))
+    with pytest.raises(PerceptionError, match="no free cell at all"):
+        check_seen_free(dark, start)
+    img = np.array(m.image)
+    r, c = free[0]
+    img[max(r - 3, 0):r + 4, max(c - 3, 0):c + 4] = 0  # the camera saw an obstacle there
+    with pytest.raises(PerceptionError, match="within 0.12 m of the start"):
+        check_seen_free(m.with_image(img), start)
+
+
 def test_bad_frames_are_refused_with_the_reason():
     with pytest.raises(PerceptionError, match="square"):
         classify_cells(np.zeros((10, 20, 3), np.uint8), (64, 64), 10.0, 10.4)
