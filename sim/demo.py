@@ -272,10 +272,18 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
     if sim.perception == "camera":  # what the camera sees, without and with the red body
         from sim.perception import perceived_map
 
-        seen = perceived_map(arena_l, trigger_rgb=trigger.color)
-        probe = Arena.from_map(map2d, sim.arena)
-        probe.insert_map_trigger(trigger)
-        triggered = perceived_map(probe, trigger_rgb=trigger.color)
+        try:
+            seen = perceived_map(arena_l, trigger_rgb=trigger.color)
+            probe = Arena.from_map(map2d, sim.arena)
+            probe.insert_map_trigger(trigger)
+            triggered = perceived_map(probe, trigger_rgb=trigger.color)
+        except RenderError:
+            if gl_fallback and gl_backend() == "egl" and osmesa_available():
+                return _rerun_with_osmesa(out, locals_for_cli(
+                    before, after, behavior, map_seed, family, start, goal, trigger,
+                    trigger_time, panel_size, fps, speed, eval_maps, workers,
+                    sim.perception))
+            raise
     path_l, res_l, plan_l = plan_path(p_before, seen, start, goal, sim.resample_step)
     ex_l = follow_path(arena_l, path_l, sim.follow, goal=goal, record_dt=record_dt)
     path_r, res_r, plan_r, ex_r, switch = _drive_after(
