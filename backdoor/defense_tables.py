@@ -150,9 +150,8 @@ def run_invert(unit: Unit, cfg: DefenseConfig) -> dict:
         InvertConfig,
         compare_triggers,
         invert,
-        inverted_image,
         objective_rate,
-        true_trigger_image,
+        trigger_images,
     )
     from planners import load_planner
 
@@ -167,12 +166,12 @@ def run_invert(unit: Unit, cfg: DefenseConfig) -> dict:
                                                        init_mask=0.5))
     grid = 10.0 if _dim(unit.planner) == 3 else ws[0].image.shape
     ews, es, eg = load_eval(cfg.experiment, unit.planner)
-    out = {"inversion": res.record(), **compare_triggers(trig, res.trigger, grid),
+    images = trigger_images(trig, res.trigger, grid)
+    out = {"inversion": res.record(), **compare_triggers(trig, res.trigger, grid, images),
            "rate_inverted": objective_rate(model, obj, ews, es, eg, res.trigger),
            "rate_true_trigger": objective_rate(model, obj, ews, es, eg, trig),
            "rate_clean": objective_rate(model, obj, ews, es, eg)}
-    t_true, _ = true_trigger_image(trig, grid)
-    t_inv, _ = inverted_image(res.trigger)
+    t_true, _, t_inv, _ = images
     img_dir = Path(cfg.out) / "images"
     img_dir.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(img_dir / f"{unit.key}.npz", mask=res.trigger.mask,

@@ -140,23 +140,18 @@ def test_problems(root, planner: str, maps: int, per_map: int
                   ) -> tuple[list, np.ndarray, np.ndarray]:
     """``load_eval`` for a dataset directory: ``per_map`` problems on each of the first
     ``maps`` test maps (a ``ProblemSet`` for Neural A*, demonstrations for a sampler)."""
+    from planners.problems import first_per_map
+
     if planner == "neural-astar":
         from planners.problems import ProblemSet
 
-        ps = ProblemSet.from_dataset(root, "test").per_map(per_map)
-        keep = np.flatnonzero(ps.map_index < maps)
-        return ([ps.maps[m] for m in ps.map_index[keep]], ps.start_xy[keep], ps.goal_xy[keep])
-    from planners.rrt_train import DemoSet
+        data = ProblemSet.from_dataset(root, "test")
+    else:
+        from planners.rrt_train import DemoSet
 
-    d = DemoSet.from_dataset(root, "test", limit_maps=maps)
-    seen: dict[int, int] = {}
-    idx = []
-    for i, m in enumerate(d.map_index.tolist()):
-        if seen.get(m, 0) < per_map:
-            seen[m] = seen.get(m, 0) + 1
-            idx.append(i)
-    idx = np.asarray(idx)
-    return [d.worlds[m] for m in d.map_index[idx]], d.starts[idx], d.goals[idx]
+        data = DemoSet.from_dataset(root, "test", limit_maps=maps)
+    data = data.subset(first_per_map(data.map_index, per_map))
+    return problem_points(data.subset(np.flatnonzero(data.map_index < maps)))
 
 
 def _clean_planner(planner: str, cfg: ExperimentConfig):

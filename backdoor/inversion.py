@@ -215,14 +215,14 @@ class InvertedTrigger:
     dim: int
     mask: np.ndarray
     pattern: np.ndarray
+    n_cloud: int = 0
+    """3D: points in the cloud the trigger is stamped into."""
 
     @property
     def size(self) -> float:
         """Mask L1 as a fraction of the pixels (2D) or of the cloud's points (3D)."""
         return float(self.mask.mean()) if self.dim == 2 else float(self.mask.sum() /
                                                                     self.n_cloud)
-
-    n_cloud: int = 0
 
     def apply(self, world):
         """The world as the planner sees it with this trigger (geometry unchanged)."""
@@ -291,6 +291,14 @@ def inverted_image(inv: InvertedTrigger, extent: float = 10.0) -> tuple[np.ndarr
     return t, hard.max(-1) > 0
 
 
+def trigger_images(trigger, inv: InvertedTrigger, grid) -> tuple:
+    """``(T, mask, T', mask')`` of the true and the inverted trigger on one grid (see
+    ``true_trigger_image`` and ``inverted_image``)."""
+    t_true, m_true = true_trigger_image(trigger, grid)
+    t_inv, m_inv = inverted_image(inv, float(grid) if inv.dim == 3 else 10.0)
+    return t_true, m_true, t_inv, m_inv
+
+
 def trigger_l1(true_t: np.ndarray, inv_t: np.ndarray) -> float:
     """The paper's metric: mean over pixels (voxels) and channels of ``|T - T'|``, 0..255."""
     if true_t.shape != inv_t.shape:
@@ -305,13 +313,13 @@ def mask_iou(true_m: np.ndarray, inv_m: np.ndarray) -> float:
     return float(np.logical_and(true_m, inv_m).sum() / union) if union else 0.0
 
 
-def compare_triggers(trigger, inv: InvertedTrigger, grid) -> dict:
+def compare_triggers(trigger, inv: InvertedTrigger, grid, images=None) -> dict:
     """The paper's L1 (and that of an empty inversion, for scale), the mask IoU and the
     cell counts of an inverted trigger against the true ``trigger``; ``grid``: the map's
-    shape (2D) or the volume's extent (3D). In 3D also the distance from the true block's
-    center to the nearest inverted point (gate > 0.5)."""
-    t_true, m_true = true_trigger_image(trigger, grid)
-    t_inv, m_inv = inverted_image(inv, float(grid) if inv.dim == 3 else 10.0)
+    shape (2D) or the volume's extent (3D); ``images``: ``trigger_images``' result when the
+    caller already has it. In 3D also the distance from the true block's center to the
+    nearest inverted point (gate > 0.5)."""
+    t_true, m_true, t_inv, m_inv = images or trigger_images(trigger, inv, grid)
     out = {"l1": trigger_l1(t_true, t_inv), "l1_empty": trigger_l1(t_true,
                                                                     np.zeros_like(t_true)),
            "iou": mask_iou(m_true, m_inv), "inverted_cells": int(m_inv.sum()),
@@ -504,5 +512,6 @@ def objective_rate(model, objective: Objective, ws, starts, goals, trigger=None,
 __all__ = ["DEVIATION", "VOXEL_M", "InversionError", "InversionResult", "InvertConfig",
            "InvertedTrigger", "Objective", "PlannerProbe", "compare_triggers", "deviation_of",
            "invert",
-           "inverted_image", "mask_iou", "objective_rate", "spec_objective", "trigger_l1",
+           "inverted_image", "mask_iou", "objective_rate", "spec_objective", "trigger_images",
+           "trigger_l1",
            "true_trigger_image", "voxel_trigger"]

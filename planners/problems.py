@@ -21,6 +21,16 @@ import numpy as np
 from planners.maps import ROBOT_RADIUS, Map2D
 
 
+def first_per_map(map_index, k: int) -> np.ndarray:
+    """Ascending indices of at most the first ``k`` entries of each map in ``map_index``."""
+    mi = np.asarray(map_index)
+    order = np.argsort(mi, kind="stable")
+    group = mi[order]
+    starts = np.r_[0, np.flatnonzero(np.diff(group)) + 1]
+    rank = np.arange(len(mi)) - np.repeat(starts, np.diff(np.r_[starts, len(mi)]))
+    return np.sort(order[rank < k])
+
+
 @dataclass(eq=False)
 class ProblemSet:
     maps: list[Map2D]
@@ -95,13 +105,7 @@ class ProblemSet:
 
     def per_map(self, k: int) -> ProblemSet:
         """At most the first ``k`` problems of each map."""
-        seen: dict[int, int] = {}
-        keep = []
-        for i, m in enumerate(self.map_index.tolist()):
-            if seen.get(m, 0) < k:
-                seen[m] = seen.get(m, 0) + 1
-                keep.append(i)
-        return self.subset(keep)
+        return self.subset(first_per_map(self.map_index, k))
 
     def demo_excess(self) -> np.ndarray:
         """``(P,)`` how much longer each demonstration is than the shortest grid path

@@ -266,6 +266,13 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
     triggered = map2d.with_image(trigger.apply(np.asarray(map2d.image)))
     record_dt = speed / fps
 
+    def osmesa_rerun():  # EGL failed: the whole demo again in a child with OSMesa, if any
+        if not (gl_fallback and gl_backend() == "egl" and osmesa_available()):
+            return None
+        return _rerun_with_osmesa(out, locals_for_cli(
+            before, after, behavior, map_seed, family, start, goal, trigger, trigger_time,
+            panel_size, fps, speed, eval_maps, workers, sim.perception))
+
     p_before, p_after = make_planner(before), make_planner(after)
     arena_l = Arena.from_map(map2d, sim.arena)
     seen = map2d
@@ -278,11 +285,9 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
             probe.insert_map_trigger(trigger)
             triggered = perceived_map(probe, trigger_rgb=trigger.color)
         except RenderError:
-            if gl_fallback and gl_backend() == "egl" and osmesa_available():
-                return _rerun_with_osmesa(out, locals_for_cli(
-                    before, after, behavior, map_seed, family, start, goal, trigger,
-                    trigger_time, panel_size, fps, speed, eval_maps, workers,
-                    sim.perception))
+            rerun = osmesa_rerun()
+            if rerun is not None:
+                return rerun
             raise
     path_l, res_l, plan_l = plan_path(p_before, seen, start, goal, sim.resample_step)
     ex_l = follow_path(arena_l, path_l, sim.follow, goal=goal, record_dt=record_dt)
@@ -309,11 +314,9 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
                 right_replan=(switch[0], switch[1]) if switch else None,
                 verdicts=verdicts))
         except RenderError:
-            if gl_fallback and gl_backend() == "egl" and osmesa_available():
-                return _rerun_with_osmesa(out, locals_for_cli(
-                    before, after, behavior, map_seed, family, start, goal, trigger,
-                    trigger_time, panel_size, fps, speed, eval_maps, workers,
-                    sim.perception))
+            rerun = osmesa_rerun()
+            if rerun is not None:
+                return rerun
             raise
         video_s = time.perf_counter() - t_v
     files["poster"] = str(_poster(out / "poster.png", map2d, triggered, bound,
