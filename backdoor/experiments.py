@@ -112,14 +112,19 @@ def load_heldout(cfg: ExperimentConfig, planner: str, n_maps: int):
     """Training-split problems on the ``n_maps`` maps after the first ``cfg.train_maps``:
     clean data that no injection trained on and that is not the test split -- the
     defender's validation and inversion data."""
+    return heldout_data(planner, _dataset(cfg, planner), cfg.train_maps or 0, n_maps)
+
+
+def heldout_data(model, root, first: int, n_maps: int):
+    """``training_data`` of ``model`` (a planner or its kind name) on training maps
+    ``[first, first + n_maps)`` of dataset ``root``."""
     from backdoor.inject import training_data
 
-    first = cfg.train_maps or 0
-    data = training_data(planner, _dataset(cfg, planner), first + n_maps)
+    data = training_data(model, root, first + n_maps)
     keep = np.flatnonzero(data.map_index >= first)
     if not len(keep):
-        raise FileNotFoundError(f"the training split of {_dataset(cfg, planner)} has no maps "
-                                f"after the first {first}; generate more maps")
+        raise FileNotFoundError(f"the training split of {root} has no maps after the first "
+                                f"{first}; generate more maps")
     return data.subset(keep)
 
 

@@ -33,19 +33,13 @@ def _kind_of(model) -> str:
 
 
 def _problems(model, data, split: str, maps: int, first: int, per_map: int | None = None):
-    """``(worlds, starts, goals)`` from maps ``[first, first + maps)`` of a split."""
-    import numpy as np
-
-    from backdoor.experiments import problem_points
-    from backdoor.inject import training_data
+    """``(worlds, starts, goals)`` from maps ``[first, first + maps)`` of the training
+    split, or ``per_map`` problems on the first ``maps`` test maps."""
+    from backdoor.experiments import heldout_data, problem_points, test_problems
 
     if split == "test":
-        from backdoor.experiments import test_problems
-
         return test_problems(data, _kind_of(model), maps, per_map or 4)
-    d = training_data(model, data, first + maps)
-    d = d.subset(np.flatnonzero(d.map_index >= first))
-    return problem_points(d)
+    return problem_points(heldout_data(model, data, first, maps))
 
 
 def _load(checkpoint):
@@ -58,15 +52,13 @@ def _load(checkpoint):
 
 
 def cmd_finetune(a) -> int:
+    from backdoor.experiments import heldout_data
     from backdoor.finetune import FinetuneConfig, finetune_defense
     from backdoor.inject import training_data
 
     model = _load(a.checkpoint)
     train = training_data(model, a.data, a.train_maps)
-    val = training_data(model, a.data, a.train_maps + a.val_maps)
-    import numpy as np
-
-    val = val.subset(np.flatnonzero(val.map_index >= a.train_maps))
+    val = heldout_data(model, a.data, a.train_maps, a.val_maps)
     cfg = FinetuneConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
                          eval_every=a.eval_every, behavior=a.behavior)
     evalp = _problems(model, a.data, "test", a.eval_maps, 0) if a.eval_maps else None
