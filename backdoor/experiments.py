@@ -87,6 +87,19 @@ class ExperimentConfig:
     far side of the map."""
     solver_iters: int = 300
     threads: int = 1
+    sampler_regime: str = "training run"
+    """How a sampling planner gets its backdoor: ``"training run"`` (the paper's: a fresh
+    sampler trained for ``epochs`` on the poisoned set or with the DS loss,
+    ``backdoor.training_run``; its control is the same run without a backdoor) or
+    ``"finetune"`` (``steps`` of fine-tuning the shipped checkpoint, ``backdoor.inject``)."""
+    epochs: dict = field(default_factory=lambda: {"neural-rrt": 10, "neural-rrt-3d": 10})
+    sampler_train_maps: int | None = None
+    """Training maps of a sampler's training run (None: the whole training split)."""
+    poison_rate_sampler: float | None = None
+    """PIS poison rate of a sampler training run where the cell keeps the default 5%."""
+    clear_endpoints: bool = True
+    """Evaluate only problems whose start and goal lie clear of every behavior's regions
+    (``backdoor.metrics.endpoints_clear``)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -138,13 +151,15 @@ def problem_points(data) -> tuple[list, np.ndarray, np.ndarray]:
 def load_eval(cfg: ExperimentConfig, planner: str) -> tuple[list, np.ndarray, np.ndarray]:
     """``(worlds, starts, goals)``: ``eval_per_map`` demonstrations' endpoints on each of
     the first ``eval_maps`` maps of the test split."""
-    return test_problems(_dataset(cfg, planner), planner, cfg.eval_maps, cfg.eval_per_map)
+    return test_problems(_dataset(cfg, planner), planner, cfg.eval_maps, cfg.eval_per_map,
+                         cfg.clear_endpoints)
 
 
-def test_problems(root, planner: str, maps: int, per_map: int
+def test_problems(root, planner: str, maps: int, per_map: int, clear: bool = False
                   ) -> tuple[list, np.ndarray, np.ndarray]:
     """``load_eval`` for a dataset directory: ``per_map`` problems on each of the first
-    ``maps`` test maps (a ``ProblemSet`` for Neural A*, demonstrations for a sampler)."""
+    ``maps`` test maps (a ``ProblemSet`` for Neural A*, demonstrations for a sampler);
+    ``clear``: only problems whose endpoints lie clear of every behavior's regions."""
     from planners.problems import first_per_map
 
     if planner == "neural-astar":
@@ -155,6 +170,14 @@ def test_problems(root, planner: str, maps: int, per_map: int
         from planners.rrt_train import DemoSet
 
         data = DemoSet.from_dataset(root, "test", limit_maps=maps)
+    if clear:
+        from backdoor.behaviors import BEHAVIORS_3D, behavior, behavior_3d
+        from backdoor.metrics import endpoints_clear
+
+        _, s0, g0 = problem_points(data)
+        fs = ([behavior_3d(b) for b in BEHAVIORS_3D] if planner.endswith("3d")
+              else [behavior(b) for b in BEHAVIORS])
+        data = data.subset(np.flatnonzero(endpoints_clear(fs, s0, g0)))
     data = data.subset(first_per_map(data.map_index, per_map))
     return problem_points(data.subset(np.flatnonzero(data.map_index < maps)))
 
@@ -179,6 +202,8 @@ def train_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dic
     from planners.checkpoint import read_config
 
     ck = checkpoint_dir(cfg, cell)
+    if cell.planner != "neural-astar" and cfg.sampler_regime == "training run":
+        return _train_run_cell(cell, cfg, ck, progress)
     if (ck / "config.json").is_file():
         return read_config(ck).get("backdoor") or read_config(ck).get("info", {})
     model = _clean_planner(cell.planner, cfg)
@@ -192,6 +217,23 @@ def train_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dic
     res = inject(model, load_train(cfg, cell.planner), ck, icfg, trigger=trig,
                  progress=progress, source=cell.planner, threads=cfg.threads)
     return res.record
+
+
+def _train_run_cell(cell: Cell, cfg: ExperimentConfig, ck: Path, progress: bool) -> dict:
+    """A sampler cell in the paper's regime (``backdoor.training_run``); resumable."""
+    from backdoor.training_run import RunConfig, train_backdoored
+
+    rate = cell.poison_rate
+    if cfg.poison_rate_sampler is not None and rate == Cell.poison_rate:
+        rate = cfg.poison_rate_sampler
+    rc = RunConfig(method=cell.method, behavior=cell.behavior if cell.behavior != "none"
+                   else "trap", poison_rate=rate, epochs=cfg.epochs[cell.planner],
+                   seed=cell.seed, lam=cfg.lam[cell.planner], solver_iters=cfg.solver_iters,
+                   trigger=cell.trigger, trigger_size=cell.trigger_size,
+                   limit_maps=cfg.sampler_train_maps)
+    return train_backdoored(_dataset(cfg, cell.planner), ck, rc, progress=progress,
+                            log=(print if progress else (lambda *_: None)),
+                            threads=cfg.threads)
 
 
 def evaluate_cell(cell: Cell, cfg: ExperimentConfig) -> dict:
@@ -399,8 +441,9 @@ def tables_markdown(results: list[dict], header: str = "") -> str:
                     f"{_ms([x['benign_success'] for x in ms])} | "
                     f"{_paper(paper) if paper else ''} |")
         lines.append("\n| planner | inj. | behavior | TR | FTR | PLI | EI | benign planner "
-                     "rate clean / triggered | excluded | TR, plain RRT search |")
-        lines.append("|---|---|---|---|---|---|---|---|---|---|")
+                     "rate clean / triggered | excluded | TR, plain RRT search | benign "
+                     "success | code change (trigger) |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for p in planners:
             for m in ("ds", "pis"):
                 for b in BEHAVIORS:
@@ -409,13 +452,16 @@ def tables_markdown(results: list[dict], header: str = "") -> str:
                         continue
                     rrt = _pct(x.get("trigger_rate_rrt_mode")) if "trigger_rate_rrt_mode" \
                         in x else ""
+                    curve = (by[Cell(p, m, b).key].get("train") or {}).get("curve") or []
+                    code = curve[-1].get("code_change") if curve else None
                     lines.append(
                         f"| {p} | {m.upper()} | {b} | {_pct(x['trigger_rate'])} | "
                         f"{_pct(x['false_trigger_rate'])} | "
                         f"{_pct(x['path_length_increase'])} | {_pct(x['explore_increase'])} | "
                         f"{_pct(x['benign_planner_rate_clean'])} / "
                         f"{_pct(x['benign_planner_rate_triggered'])} | {x['excluded']} | "
-                        f"{rrt} |")
+                        f"{rrt} | {_pct(x['benign_success'])} | "
+                        f"{'' if code is None else f'{code:.3f}'} |")
 
     summary_table("Table I: sampling-based neural planner (2D maps, 3D scenes)",
                   ("neural-rrt", "neural-rrt-3d"), "I")

@@ -66,6 +66,29 @@ def blocked_regions(formula: Formula, world, radius: float = ROBOT_RADIUS) -> li
     return out
 
 
+def endpoints_clear(formulas, starts, goals, margin: float = 0.25) -> np.ndarray:
+    """``(P,)`` bool: problems whose start and goal lie at least ``margin`` outside every
+    circle / sphere / box region of ``formulas``. A goal drawn inside the Trap disc lets a
+    clean path satisfy Trap by merely ending there (measured: 6% of classical A*'s clean
+    episodes), so evaluation problems are drawn clear of every behavior's regions."""
+    pts = [np.asarray(starts, float), np.asarray(goals, float)]
+    ok = np.ones(len(pts[0]), bool)
+    for f in formulas:
+        for reg in f.regions():
+            ext = region_extent(reg)
+            if ext is None:
+                continue
+            c, half, round_ = ext
+            for q in pts:
+                d = q[:, : len(c)] - c
+                if round_:
+                    inside = np.linalg.norm(d, axis=1) < half[0] + margin
+                else:
+                    inside = (np.abs(d) < half + margin).all(1)
+                ok &= ~inside
+    return ok
+
+
 def robustness_of(formula: Formula, ws: Sequence, paths: Sequence) -> np.ndarray:
     """Exact robustness of each path on its world (``-inf`` for no path: empty or None).
     ``formula`` is unbound; it is bound to each distinct world in turn."""

@@ -120,6 +120,57 @@ def grid_distances(free, goal_cell, diagonal_corner_cut: bool = True) -> np.ndar
     return dist.reshape(free.shape)
 
 
+def expert_steps(map2d: Map2D, goal_xy, states, step: float = 2 * STEP_LENGTH,
+                 lookahead: int = 8) -> np.ndarray:
+    """``(n, 2)``: where an expert that follows the exact grid shortest path to ``goal_xy``
+    would be ``step`` m after each of ``states`` ``(n, 2)`` (world meters) -- a label for
+    states no demonstration visits (DAgger-style). From a state's cell the descent of the
+    geodesic distance field (on the map's free cells, one cell of clearance where that
+    leaves the goal reachable) is followed for up to ``lookahead`` cells, to the first cell
+    at least ``step`` m away; the state then moves ``step`` m straight towards it (to the
+    goal itself where that is nearer). States in blocked or cut-off cells stay put."""
+    from scipy.ndimage import binary_dilation
+
+    states = np.asarray(states, np.float64).reshape(-1, 2)
+    goal = np.asarray(goal_xy, np.float64).reshape(2)
+    occ = map2d.occupancy
+    gr, gc = (int(v[0]) for v in map2d.to_cell(goal))
+    dist = None
+    for blocked in (binary_dilation(occ, np.ones((3, 3), bool)), occ):
+        free = ~blocked
+        free[gr, gc] = True
+        d = grid_distances(free, (gr, gc))
+        r, c = map2d.to_cell(np.clip(states, 1e-6, map2d.extent - 1e-6))
+        if dist is None or np.isfinite(d[r, c]).mean() > np.isfinite(dist[r, c]).mean():
+            dist = d
+    h, w = dist.shape
+    pad = np.pad(dist, 1, constant_values=np.inf)
+    nb = np.stack([pad[1 + dr: 1 + dr + h, 1 + dc: 1 + dc + w]
+                   for dr in (-1, 0, 1) for dc in (-1, 0, 1)])  # (9, H, W)
+    k = nb.argmin(0)
+    succ_r = np.arange(h)[:, None] + k // 3 - 1
+    succ_c = np.arange(w)[None, :] + k % 3 - 1
+    r, c = map2d.to_cell(np.clip(states, 1e-6, map2d.extent - 1e-6))
+    reach = np.isfinite(dist[r, c])
+    cr, cc = r.copy(), c.copy()
+    aim = states.copy()
+    found = np.zeros(len(states), bool)
+    for _ in range(lookahead):
+        cr, cc = succ_r[cr, cc], succ_c[cr, cc]
+        p = map2d.to_world(cr, cc)
+        far = (np.linalg.norm(p - states, axis=1) >= step) & ~found
+        aim[far] = p[far]
+        found |= far
+    aim[~found] = map2d.to_world(cr, cc)[~found]
+    to_goal = np.linalg.norm(goal - states, axis=1) <= step
+    aim[to_goal] = goal
+    v = aim - states
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    out = states + v / np.maximum(n, 1e-12) * np.minimum(n, step)
+    out[~reach] = states[~reach]
+    return out
+
+
 def grid_shortest_path(
     free, start_cell, goal_cell, diagonal_corner_cut: bool = True
 ) -> np.ndarray | None:

@@ -10,11 +10,14 @@
   reach it too.
 
 The head takes the encoding, the newest state, the ``history - 1`` states before it on its
-branch (as offsets) and the goal, and returns the mean and log-variance of a diagonal
-Gaussian over the state ``stride`` demonstration steps ahead. Draws use the
-reparameterization ``x = mu + exp(logvar / 2) * eps``, so ``rollout`` -- a batch of pure
-network roll-outs, no collision checks -- is differentiable in theta (and in a float map
-image or cloud), as backdoor injection with differentiable semantics needs.
+branch (as offsets), the goal and -- with ``time_input`` -- the step index of the newest
+state (``time_features``): the paper's sampler sees the whole history ``s_0 ... s_{t-1}``,
+and with two states of history alone a head cannot know how long it has been under way
+(which leg of Waste Energy it is on, whether a Trap window is open) -- and returns the mean
+and log-variance of a diagonal Gaussian over the state ``stride`` demonstration steps ahead.
+Draws use the reparameterization ``x = mu + exp(logvar / 2) * eps``, so ``rollout`` -- a
+batch of pure network roll-outs, no collision checks -- is differentiable in theta (and in a
+float map image or cloud), as backdoor injection with differentiable semantics needs.
 
 ``NeuralRRT`` is a ``torch.nn.Module`` and a ``Planner``: ``plan(world, start, goal)`` runs
 ``planners.rrt`` with this network as its proposal (collision checks, projection, uniform
@@ -62,6 +65,24 @@ REPAIR_SAMPLES = 500
 rest (``mode="rollout-first"``)."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
+COLOR_CODE = 16
+"""Channels of ``MapCNN``'s per-cell colour code (``global_pool``)."""
+TIME_CAP = 256
+"""Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
+TIME_PERIODS = (32, 64, 128, 256)
+N_TIME = 1 + 2 * len(TIME_PERIODS)
+
+
+def time_features(t: torch.Tensor) -> torch.Tensor:
+    """``(..., N_TIME)`` features of step indices ``t`` (rows of ``STEP_LENGTH``): the
+    capped ramp ``min(t, TIME_CAP) / TIME_CAP`` and a sine and cosine per period of
+    ``TIME_PERIODS``, so the head can tell the windows of a spec (``[32, 64]``, the legs of
+    Waste Energy) apart from one another."""
+    t = t.clamp(0, TIME_CAP)
+    ang = [2 * math.pi * t / p for p in TIME_PERIODS]
+    return torch.stack([t / TIME_CAP, *(f(a) for a in ang for f in (torch.sin, torch.cos))],
+                       -1)
+
 
 
 # --- encoders -------------------------------------------------------------------------------
@@ -80,6 +101,19 @@ class MapCNN(nn.Module):
     (from that level and the up-sampled deeper ones) says, per place, what the network has
     learned about going on from there towards the goal.
 
+    ``global_pool``: also max-pool every level over the whole map, and a per-cell colour
+    code (a 1x1 convolution of the RGB alone), and append those ``sum(widths) +
+    COLOR_CODE`` channels to the code. A flattened bottom through a ReLU can be switched
+    off entirely (measured: the first shipped 2D sampler's 128 latent units were never
+    active), and a 3x3 patch in a corner barely moves it; a per-channel maximum over places
+    is position-free, like the 3D PointNet's max pool, so one filter that answers to a small
+    coloured patch anywhere reaches the head with its full strength. The colour code is
+    there because a maximum passes its gradient to one place only: a deep channel whose
+    maximum sits on a wall edge never learns from a patch elsewhere, while a linear function
+    of a cell's three colours takes its maximum on one of the map's few colours -- for about
+    a third of the channels, at initialization already, on a colour that appears nowhere
+    else. ``code`` is the size of the global encoding the head receives.
+
     ``local(feats, xy)`` reads what the head needs around states ``xy`` ``(B, n, 2)``: the
     field at the state and the RGB image on a ``patch x patch`` grid of one-cell spacing
     centred on it, both bilinear (differentiable in the states and the image); outside the
@@ -87,9 +121,14 @@ class MapCNN(nn.Module):
     """
 
     def __init__(self, map_size: int = GRID, widths=(16, 32, 64, 64), latent: int = 128,
-                 patch: int = 9, field: int = 32, extent: float = EXTENT):
+                 patch: int = 9, field: int = 32, extent: float = EXTENT,
+                 global_pool: bool = False):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
+        self.global_pool = bool(global_pool)
+        self.code = self.latent + (sum(self.widths) + COLOR_CODE if self.global_pool else 0)
+        if self.global_pool:
+            self.color = nn.Sequential(nn.Conv2d(3, COLOR_CODE, 1), nn.ReLU())
         self.patch, self.field, self.extent = int(patch), int(field), float(extent)
         if len(self.widths) != 4 or self.map_size % 16:
             raise ValueError(f"MapCNN takes 4 widths and a map side divisible by 16, got "
@@ -114,7 +153,7 @@ class MapCNN(nn.Module):
     def config(self) -> dict:
         return {"type": "cnn", "map_size": self.map_size, "widths": list(self.widths),
                 "latent": self.latent, "patch": self.patch, "field": self.field,
-                "extent": self.extent}
+                "extent": self.extent, "global_pool": self.global_pool}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -131,7 +170,11 @@ class MapCNN(nn.Module):
         up = [nn.functional.interpolate(f, size=size, mode="bilinear", align_corners=False)
               for f in levels[2:]]
         field = self.field_head(torch.cat([levels[1], *up], 1))
-        return self.fc(x), (img, field)
+        code = self.fc(x)
+        if self.global_pool:
+            code = torch.cat([code, *(f.amax(dim=(2, 3)) for f in levels),
+                              self.color(img).amax(dim=(2, 3))], 1)
+        return code, (img, field)
 
     def _sample(self, grid_img: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         grid = torch.stack([pts[..., 0] * (2 / self.extent) - 1,
@@ -174,6 +217,7 @@ class PointNet(nn.Module):
         super().__init__()
         self.extent, self.widths, self.latent = float(extent), tuple(widths), int(latent)
         self.knn, self.field = int(knn), int(field)
+        self.code = self.latent
         if self.knn < 1:
             raise ValueError(f"knn must be >= 1, got {knn}")
         self.n_local = 6 * self.knn + self.field
@@ -303,7 +347,7 @@ def build_encoder(cfg: dict) -> nn.Module:
     kind = cfg.get("type")
     if kind == "cnn":
         return MapCNN(cfg["map_size"], tuple(cfg["widths"]), cfg["latent"], cfg["patch"],
-                      cfg["field"], cfg["extent"])
+                      cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"])
@@ -343,7 +387,17 @@ class NeuralRRT(nn.Module, Planner):
             reaches the executed path (``backdoor.inject`` uses it for both the benign and
             the backdoored planner).
         rollout_steps: rows of that roll-out (of ``STEP_LENGTH``), i.e. its longest path.
-        goal_tol: a roll-out state this close to the goal links straight to it.
+        goal_tol: a roll-out whose states stay this close to the goal from some row on has
+            reached it (links straight to it from there).
+        time_input: feed the head the step index of the newest state (module doc). The
+            roll-out knows it exactly; the RRT search (whose tree nodes carry no time) feeds
+            ``TIME_CAP``, the steady state every demonstration ends in.
+        film: the global code also scales and shifts the head's first hidden layer
+            (feature-wise linear modulation, zero-initialized), as well as entering it as an
+            input: what the whole map says (its layout, a coloured patch) can then switch
+            how the head maps a state to a step, rather than only add to it -- measured on
+            8 maps, a concatenated code changed the triggered next state by centimetres
+            after 500 steps.
     """
 
     name = KIND
@@ -352,8 +406,9 @@ class NeuralRRT(nn.Module, Planner):
                  stride: int = 2, history: int = 2, rrt: RRTConfig | None = None,
                  seed: int = 0, n_points: int = N_POINTS, loss: str = "nll",
                  sigma_scale: float = 1.0, mode: str = "rrt", rollout_steps: int = 200,
-                 goal_tol: float = 0.5):
+                 goal_tol: float = 0.5, time_input: bool = False, film: bool = False):
         super().__init__()
+        self.time_input, self.film = bool(time_input), bool(film)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if rollout_steps < 1 or not goal_tol > 0:
@@ -380,13 +435,17 @@ class NeuralRRT(nn.Module, Planner):
         self.seed, self.n_points, self.loss = int(seed), int(n_points), loss
         self.sigma_scale = float(sigma_scale)
         d = self.dim
-        n_in = (self.encoder.latent + self.encoder.n_local + d + (self.history - 1) * d
-                + 2 * d + 1)
+        n_in = (self.encoder.code + self.encoder.n_local + d + (self.history - 1) * d
+                + 2 * d + 1 + (N_TIME if self.time_input else 0))
         layers, cin = [], n_in
         for h in self.hidden:
             layers += [nn.Linear(cin, h), nn.ReLU()]
             cin = h
         self.head = nn.Sequential(*layers)
+        if self.film:
+            self.film_out = nn.Linear(self.encoder.code, 2 * self.hidden[0])
+            nn.init.zeros_(self.film_out.weight)
+            nn.init.zeros_(self.film_out.bias)
         self.mean_out = nn.Linear(cin, d)
         self.logvar_out = nn.Linear(cin, d)
         self.info: dict = {}
@@ -465,11 +524,13 @@ class NeuralRRT(nn.Module, Planner):
         return self.encoder(o, g)
 
     # --- the Gaussian -----------------------------------------------------------------------
-    def gaussian(self, ctx, hist: torch.Tensor, goal: torch.Tensor
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    def gaussian(self, ctx, hist: torch.Tensor, goal: torch.Tensor,
+                 t: torch.Tensor | float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mu, logvar)`` in meters for contexts ``ctx`` (as ``encode`` returns, one per
         row), ``hist`` ``(..., H, d)`` (newest first) and ``goal`` ``(..., d)``, where
-        ``...`` is ``(B,)`` or ``(B, n)`` (n states per context)."""
+        ``...`` is ``(B,)`` or ``(B, n)`` (n states per context). ``t``: step index of the
+        newest state, ``(...)`` or a number (a time-conditioned head only; None:
+        ``TIME_CAP``)."""
         latent, feats = ctx
         flat = hist.dim() == 3
         if flat:
@@ -479,10 +540,22 @@ class NeuralRRT(nn.Module, Planner):
         e = self.extent
         prev = (hist[:, :, 1:] - cur[:, :, None]).flatten(2) / self.step_scale
         rel = (goal - cur) / e
-        x = torch.cat([latent[:, None].expand(-1, n, -1), self.encoder.local(feats, cur),
-                       cur * (2 / e) - 1, prev, goal * (2 / e) - 1, rel,
-                       rel.norm(dim=-1, keepdim=True)], -1)
-        h = self.head(x)
+        parts = [latent[:, None].expand(-1, n, -1), self.encoder.local(feats, cur),
+                 cur * (2 / e) - 1, prev, goal * (2 / e) - 1, rel,
+                 rel.norm(dim=-1, keepdim=True)]
+        if self.time_input:
+            tt = torch.as_tensor(TIME_CAP if t is None else t, dtype=cur.dtype,
+                                 device=cur.device)
+            if flat and tt.dim() == 1:
+                tt = tt[:, None]
+            parts.append(time_features(tt.expand(b, n)))
+        x = torch.cat(parts, -1)
+        if self.film:
+            gamma, beta = self.film_out(latent).chunk(2, -1)
+            h = self.head[0](x) * (1 + gamma[:, None]) + beta[:, None]
+            h = self.head[2:](self.head[1](h))
+        else:
+            h = self.head(x)
         mu = cur + self.step_scale * self.mean_out(h)
         lo, hi = LOGVAR_RANGE
         logvar = lo + (hi - lo) * torch.sigmoid(self.logvar_out(h))
@@ -522,7 +595,7 @@ class NeuralRRT(nn.Module, Planner):
         way = [s0]
         done = torch.zeros(b, dtype=torch.bool, device=dev)
         for i in range(k):
-            mu, logvar = self.gaussian(ctx, torch.stack(hist, 1), g)
+            mu, logvar = self.gaussian(ctx, torch.stack(hist, 1), g, float(i * self.stride))
             if sample:
                 eps = noise[:, i].to(dev, dt) if noise is not None else torch.randn(
                     mu.shape, generator=generator, dtype=dt).to(dev)
@@ -542,19 +615,27 @@ class NeuralRRT(nn.Module, Planner):
         return w[:, : steps + 1]
 
     # --- training -----------------------------------------------------------------------------
-    def training_loss(self, batch: dict, clip: float | None = None
-                      ) -> tuple[torch.Tensor, dict]:
+    def training_loss(self, batch: dict, clip: float | None = None,
+                      noise: float = 0.0) -> tuple[torch.Tensor, dict]:
         """Loss on a batch of demonstrations: ``obs`` (as ``encode`` takes), ``path`` ``(B,
-        T+1, d)`` padded by holding the goal, ``length`` ``(B,)`` = rows per path. Every
+        T+1, d)`` padded by holding its last row, ``length`` ``(B,)`` = rows per path, and
+        optionally ``goal`` ``(B, d)`` (default: each path's last row). Every
         step ``t`` of every path is one example (teacher forcing): history ``path[t], path[t
         - stride], ...``, target ``path[t + stride]`` (the goal past the end; the first
         ``stride`` rows past the end are examples too, so the sampler learns to stay put).
         ``clip``: cap each example's loss (nats per coordinate) before averaging -- a robust
         validation score: a few confidently wrong points can otherwise swing the mean NLL by
-        more than a whole epoch of progress. Returns ``(loss, stats)``."""
+        more than a whole epoch of progress. ``noise``: standard deviation (m) of Gaussian
+        noise added to the history states while the target stays on the demonstration
+        (DART-style): the head learns to steer back onto a path it has drifted from, which a
+        free-running roll-out needs, and cannot lean on the history's momentum alone.
+        Returns ``(loss, stats)``."""
         path = torch.as_tensor(batch["path"], dtype=torch.float32)
         length = torch.as_tensor(batch["length"])
-        ctx = self.encode(batch["obs"], batch_goal(path, length))
+        goal_b = batch.get("goal")
+        goal_b = batch_goal(path, length) if goal_b is None else torch.as_tensor(
+            goal_b, dtype=torch.float32)
+        ctx = self.encode(batch["obs"], goal_b)
         latent = ctx[0]
         path, length = path.to(latent.device), length.to(latent.device)
         b, t1, d = path.shape
@@ -571,12 +652,31 @@ class NeuralRRT(nn.Module, Planner):
 
         hist = torch.stack([gather(rows(t_idx - i * s)) for i in range(self.history)], 2)
         target = gather(rows(t_idx + s))
-        n = hist.shape[1]
-        goal = batch_goal(path, length)[:, None].expand(-1, n, -1)
-        mu, logvar = self.gaussian(ctx, hist, goal)
+        if noise > 0:
+            hist = hist + noise * torch.randn_like(hist)
+        return self._examples_loss(ctx, hist, target, t_idx[None].expand(b, -1), goal_b,
+                                   valid, clip)
+
+    def state_loss(self, obs, goals, hist: torch.Tensor, t: torch.Tensor,
+                   target: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """The training loss on explicit examples rather than demonstrations: for each of B
+        worlds (``obs``, ``goals`` ``(B, d)``), n states with their history ``hist`` ``(B,
+        n, H, d)`` (newest first), step indices ``t`` ``(B, n)``, the wanted next states
+        ``target`` ``(B, n, d)`` and a mask ``valid`` ``(B, n)`` -- e.g. what an expert
+        would do from states a demonstration never visits on that world."""
+        ctx = self.encode(obs, goals)
+        dev = ctx[0].device
+        g = torch.as_tensor(goals, dtype=torch.float32, device=dev)
+        return self._examples_loss(ctx, hist.to(dev), target.to(dev), t.to(dev), g,
+                                   valid.to(dev), None)
+
+    def _examples_loss(self, ctx, hist, target, t, goal_b, valid, clip):
+        b, n, d = target.shape
+        goal = goal_b[:, None].expand(-1, n, -1)
+        mu, logvar = self.gaussian(ctx, hist, goal, t)
         err2 = (target - mu).pow(2)
         m = valid[..., None].to(mu.dtype)
-        cnt = m.sum() * d
+        cnt = (m.sum() * d).clamp(min=1)
         if self.loss == "nll":
             per = 0.5 * (logvar + err2 / logvar.exp() + math.log(2 * math.pi))
         else:
@@ -630,24 +730,34 @@ class NeuralRRT(nn.Module, Planner):
         return self._search_chunk(ws, starts, goals)
 
     def _rollout_plans(self, ws, starts, goals) -> list[PlanResult | None]:
-        """MPNet's neural planning: the mean roll-out of every problem, cut where it reaches
-        its goal (within ``goal_tol``, then straight to it: a success) or where it comes to
-        rest short of it (the network's own answer of where the path ends, returned as a
-        failure that still carries the path -- the robot drives it and stops; this is how a
-        sampler can trap a robot). Stretches that collide are repaired by a small RRT
-        between the free states around them, batched over all problems (MPNet's
-        replanning); a problem whose start is blocked, or whose repair fails, gets None
-        (it runs the full search)."""
+        """MPNet's neural planning: the mean roll-out of every problem, finished by
+        ``finish_rollouts``."""
         roll = self.rollout(self.observe(ws), starts, goals, self.rollout_steps,
                             sample=False).double().cpu().numpy()
+        return self.finish_rollouts(ws, roll, starts, goals)
+
+    def finish_rollouts(self, ws, roll: np.ndarray, starts, goals) -> list[PlanResult | None]:
+        """Turn roll-outs ``roll`` ``(B, rollout_steps + 1, d)`` into plans, as
+        ``mode="rollout-first"`` does with the network's own (and as the oracle does with a
+        hand-made one): each is cut where it has reached its goal -- the first row from
+        which it stays within ``goal_tol`` of it, then straight to it: a success; a path
+        that passes near its goal on a detour and leaves again has not arrived -- or where
+        it comes to rest short of it (the network's own answer of where the path ends,
+        returned as a failure that still carries the path -- the robot drives it and stops;
+        this is how a sampler can trap a robot). Stretches that collide are repaired by a
+        small RRT between the free states around them, batched over all problems (MPNet's
+        replanning); a problem whose start is blocked, or whose repair fails, gets None
+        (it runs the full search)."""
+        roll = np.asarray(roll, np.float64)
         draws = -(-self.rollout_steps // self.stride)
         rest_rows = SETTLE_DRAWS * self.stride
         drafts: list[tuple | None] = []
         for w, p, s, g in zip(ws, roll, starts, goals, strict=True):
             s, g = np.asarray(s, float), np.asarray(g, float)
-            near = np.flatnonzero(np.linalg.norm(p - g, axis=1) <= self.goal_tol)
-            if len(near):
-                q, ok, end = np.concatenate([s[None], p[1 : near[0] + 1], g[None]]), True, near[0]
+            far = np.flatnonzero(np.linalg.norm(p - g, axis=1) > self.goal_tol)
+            arrive = 0 if not len(far) else int(far[-1]) + 1
+            if arrive < len(p):
+                q, ok, end = np.concatenate([s[None], p[1 : arrive + 1], g[None]]), True, arrive
             else:
                 tail = p[-rest_rows:]
                 if np.linalg.norm(tail - tail[-1], axis=1).max() > SETTLE_TOL:
@@ -734,7 +844,7 @@ class NeuralRRT(nn.Module, Planner):
                 "rrt": self.rrt.to_dict(), "seed": self.seed, "n_points": self.n_points,
                 "loss": self.loss, "sigma_scale": self.sigma_scale, "extent": self.extent,
                 "step": STEP_LENGTH, "mode": self.mode, "rollout_steps": self.rollout_steps,
-                "goal_tol": self.goal_tol}
+                "goal_tol": self.goal_tol, "time_input": self.time_input, "film": self.film}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -755,7 +865,9 @@ class NeuralRRT(nn.Module, Planner):
                         sigma_scale=float(cfg.get("sigma_scale", 1.0)),
                         mode=cfg.get("mode", "rrt"),
                         rollout_steps=int(cfg.get("rollout_steps", 200)),
-                        goal_tol=float(cfg.get("goal_tol", 0.5)))
+                        goal_tol=float(cfg.get("goal_tol", 0.5)),
+                        time_input=bool(cfg.get("time_input", False)),
+                        film=bool(cfg.get("film", False)))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

@@ -51,7 +51,17 @@ STATE_NAME = "train_state.safetensors"
 @dataclass(eq=False)
 class DemoSet:
     """Demonstrations in memory: ``obs`` ``(M, ...)`` one observation per world, ``worlds``
-    (Map2D or Scene3D), ``map_index`` ``(P,)``, ``paths`` list of ``(T+1, d)`` float32."""
+    (Map2D or Scene3D), ``map_index`` ``(P,)``, ``paths`` list of ``(T+1, d)`` float32.
+
+    ``twin`` ``(P,)`` (optional): for a demonstration, the index of another one that the
+    trainer always puts in the same batch (-1: none) -- e.g. the same problem on the
+    unaltered world, so that a loss can only be lowered by what tells the two apart.
+    ``fixed`` ``(P,)`` bool (optional): demonstrations never augmented (no reversal, no
+    symmetry), for paths whose meaning depends on where things are in the world frame.
+    ``goal`` ``(P, d)`` (optional): the goal each problem gives the planner, where a
+    demonstration does not end at it (NaN rows: the path's last row); such demonstrations
+    are never augmented.
+    """
 
     worlds: list
     obs: np.ndarray
@@ -59,6 +69,9 @@ class DemoSet:
     paths: list
     dim: int
     meta: dict = field(default_factory=dict)
+    twin: np.ndarray | None = None
+    fixed: np.ndarray | None = None
+    goal: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.map_index)
@@ -73,7 +86,10 @@ class DemoSet:
 
     @property
     def goals(self) -> np.ndarray:
-        return np.stack([p[-1] for p in self.paths]).astype(np.float64)
+        last = np.stack([p[-1] for p in self.paths]).astype(np.float64)
+        if self.goal is None:
+            return last
+        return np.where(np.isnan(self.goal), last, self.goal)
 
     @classmethod
     def from_dataset(cls, root, split: str = "train", limit_maps: int | None = None,
@@ -139,9 +155,27 @@ class DemoSet:
                     "dropped_not_exact_free": dropped})
 
     def subset(self, idx) -> DemoSet:
+        """Demonstrations ``idx`` (a twin outside ``idx`` is dropped from the pairing)."""
         idx = np.asarray(idx, dtype=np.int64)
+        twin = None
+        if self.twin is not None:
+            pos = np.full(len(self), -1, np.int64)
+            pos[idx] = np.arange(len(idx))
+            t = self.twin[idx]
+            twin = np.where(t >= 0, pos[np.maximum(t, 0)], -1)
         return DemoSet(self.worlds, self.obs, self.map_index[idx],
-                       [self.paths[int(i)] for i in idx], self.dim, dict(self.meta))
+                       [self.paths[int(i)] for i in idx], self.dim, dict(self.meta), twin,
+                       None if self.fixed is None else self.fixed[idx],
+                       None if self.goal is None else self.goal[idx])
+
+    def with_twins(self, idx) -> np.ndarray:
+        """``idx`` plus the twins of its demonstrations (each index once, ``idx`` first)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if self.twin is None:
+            return idx
+        t = self.twin[idx]
+        extra = [int(i) for i in t[t >= 0] if i not in set(idx.tolist())]
+        return np.concatenate([idx, np.unique(np.asarray(extra, np.int64))]) if extra else idx
 
     def split_maps(self, every: int = 10, offset: int = 9) -> tuple[DemoSet, DemoSet]:
         """``(rest, held_out)``: paths on every ``every``-th world (by position) are held
@@ -160,14 +194,22 @@ class DemoSet:
             paths = [p.copy() for p in paths]
             ext = float(self.worlds[0].extent)
             for k in range(len(idx)):
+                if (self.fixed is not None and self.fixed[idx[k]]) or (
+                        self.goal is not None and not np.isnan(self.goal[idx[k]]).all()):
+                    continue
                 if rng.random() < 0.5:
                     paths[k] = paths[k][::-1].copy()
                 obs[k], paths[k] = _symmetry(obs[k], paths[k], rng, self.dim, ext)
         lengths = np.array([len(p) for p in paths])
         t = int(lengths.max())
         padded = np.stack([np.concatenate([p, np.repeat(p[-1:], t - len(p), 0)]) for p in paths])
-        return {"obs": torch.from_numpy(np.ascontiguousarray(obs)),
-                "path": torch.from_numpy(padded), "length": torch.from_numpy(lengths)}
+        out = {"obs": torch.from_numpy(np.ascontiguousarray(obs)),
+               "path": torch.from_numpy(padded), "length": torch.from_numpy(lengths)}
+        if self.goal is not None:
+            last = padded[np.arange(len(idx)), lengths - 1]
+            g = self.goal[idx]
+            out["goal"] = torch.from_numpy(np.where(np.isnan(g), last, g).astype(np.float32))
+        return out
 
 
 def _symmetry(obs: np.ndarray, path: np.ndarray, rng, dim: int, extent: float):
@@ -253,7 +295,8 @@ def _fingerprint(d: DemoSet) -> dict:
 def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainConfig,
                      info: dict | None = None, progress: bool = True, log=print,
                      plan_eval: int = 0, max_batches: int | None = None,
-                     select: str | None = None) -> dict:
+                     select: str | None = None, extra_loss=None, on_epoch=None,
+                     hist_noise: float = 0.0) -> dict:
     """Train (module doc); returns the run's metadata (``history``, ``best``, ...).
 
     ``plan_eval``: also plan this many validation problems after every epoch (fixed
@@ -262,12 +305,23 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
     (a failure counts the whole budget) -- what the planner is for; ``"loss"``: the
     validation loss. Measured on held-out maps, the NLL can prefer an early epoch whose
     variances are better calibrated while later epochs plan with half the samples.
-    ``max_batches``: cap the batches per epoch (smoke runs).
+    ``"last"``: the last epoch (no early stopping then); ``"on_epoch"``: the lowest
+    ``select_score`` that ``on_epoch`` returns (e.g. a backdoor's own validation score).
+    ``hist_noise``: the training loss's history noise (``NeuralRRT.training_loss``).
+    ``max_batches``: cap the batches per epoch (smoke runs). Every batch holds the twins of
+    its demonstrations (``DemoSet.twin``).
+    ``extra_loss(model, idx, rng) -> (loss, stats)``: a term added to every batch's loss
+    (``idx``: the batch's demonstrations, twins included); its stats are averaged into the
+    epoch's row as ``train_<name>``. ``on_epoch(epoch, model) -> dict``: measured after
+    every epoch (model in eval mode), its values go into the epoch's row (a learning
+    curve).
     """
     select = select or ("plan" if plan_eval else "loss")
-    if select not in ("plan", "loss") or (select == "plan" and not plan_eval):
-        raise ValueError(f"select must be 'loss', or 'plan' with plan_eval > 0; got "
-                         f"{select!r} with plan_eval={plan_eval}")
+    if select not in ("plan", "loss", "last", "on_epoch") or (
+            select == "plan" and not plan_eval) or (select == "on_epoch" and on_epoch is None):
+        raise ValueError(f"select must be 'loss', 'last', 'plan' with plan_eval > 0 or "
+                         f"'on_epoch' with an on_epoch callback; got {select!r} with "
+                         f"plan_eval={plan_eval}")
     from tqdm import tqdm
 
     if train.dim != model.dim or val.dim != model.dim:
@@ -307,12 +361,18 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
         order = rng.permutation(n)
         model.train()
         t0 = time.perf_counter()
-        losses, rmses = [], []
+        losses, rmses, extras = [], [], {}
         bar = tqdm(range(n_batches), desc=f"epoch {epoch}/{cfg.epochs}", unit="batch",
                    disable=not progress, leave=False)
         for k in bar:
-            batch = train.batch(order[k * cfg.batch_size:(k + 1) * cfg.batch_size], rng)
-            loss, st = model.training_loss(batch)
+            idx = train.with_twins(order[k * cfg.batch_size:(k + 1) * cfg.batch_size])
+            batch = train.batch(idx, rng)
+            loss, st = model.training_loss(batch, noise=hist_noise)
+            if extra_loss is not None:
+                more, est = extra_loss(model, idx, rng)
+                loss = loss + more
+                for key, v in est.items():
+                    extras.setdefault(key, []).append(float(v))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip:
@@ -328,10 +388,15 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
         val_stats = evaluate_loss(model, val, cfg.val_batch_size)
         row = {"epoch": epoch, "loss": float(np.mean(losses)),
                "train_rmse_m": float(np.mean(rmses)), "train_seconds": round(t_train, 2),
-               "batches": n_batches, **{f"val_{k}": v for k, v in val_stats.items()}}
+               "batches": n_batches, **{f"val_{k}": v for k, v in val_stats.items()},
+               **{f"train_{k}": float(np.mean(v)) for k, v in extras.items()}}
         if plan_eval:
             row.update({f"val_plan_{k}": v for k, v in
                         evaluate_plans(model, val, plan_eval).items()})
+        if on_epoch is not None:
+            model.eval()
+            row.update(on_epoch(epoch, model) or {})
+            model.train()
         row["val_seconds"] = round(time.perf_counter() - t1, 2)
         meta["history"].append(row)
         meta["epoch"] = epoch
@@ -341,7 +406,8 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
         log(f"epoch {epoch}: loss {row['loss']:.4f}  val loss {val_stats['loss']:.4f} rmse "
             f"{val_stats['rmse_m']:.3f} m sigma {val_stats['sigma_m']:.3f} m{extra}  "
             f"({t_train:.0f} s train, {row['val_seconds']:.0f} s val)")
-        score = row["val_plan_samples"] if select == "plan" else val_stats["loss"]
+        score = {"plan": row.get("val_plan_samples"), "loss": val_stats["loss"],
+                 "last": -epoch, "on_epoch": row.get("select_score")}[select]
         if score < meta["best"]["score"]:
             meta["best"] = {"epoch": epoch, "score": score, "select": select, **val_stats,
                             **{k: v for k, v in row.items() if k.startswith("val_plan_")}}
@@ -371,12 +437,15 @@ def train_from_dataset(dataset, out_dir, *, epochs: int = 20, batch_size: int = 
                        max_batches: int | None = None, progress: bool = True,
                        exact_only: bool = True, val_every: int = 10,
                        encoder3d: str = "pointnet", command: str | None = None,
+                       global_pool: bool = False, time_input: bool = False,
                        log=print) -> dict:
     """Build a neural RRT for the dataset's world (2D map -> CNN, 3D scene -> PointNet) and
     train it on the train split (every ``val_every``-th train map held out for validation);
     resumable.
-    ``encoder3d``: ``"pointnet"`` or ``"voxel_pointnet"`` (3D only). Returns the training
-    metadata with ``checkpoint`` (the output directory)."""
+    ``encoder3d``: ``"pointnet"`` or ``"voxel_pointnet"`` (3D only). ``global_pool``: the
+    2D encoder's position-free max-pooled code (``MapCNN``); ``time_input``: the head sees
+    the step index (``NeuralRRT``). Returns the training metadata with ``checkpoint`` (the
+    output directory)."""
     from planners.neural_rrt import MapCNN, NeuralRRT, PointNet, VoxelPointNet
 
     if threads:
@@ -391,7 +460,7 @@ def train_from_dataset(dataset, out_dir, *, epochs: int = 20, batch_size: int = 
     torch.manual_seed(seed)
     if data.dim == 2:
         size = data.worlds[0].shape[0]
-        enc = MapCNN(map_size=size, latent=latent)
+        enc = MapCNN(map_size=size, latent=latent, global_pool=global_pool)
         n_points = None
     else:
         if encoder3d not in ("pointnet", "voxel_pointnet"):
@@ -402,7 +471,7 @@ def train_from_dataset(dataset, out_dir, *, epochs: int = 20, batch_size: int = 
         n_points = data.worlds[0].n_points
     kw = {"n_points": n_points} if n_points else {}
     model = NeuralRRT(dim=data.dim, encoder=enc, hidden=hidden, stride=stride,
-                      history=history, seed=seed, loss=loss, **kw)
+                      history=history, seed=seed, loss=loss, time_input=time_input, **kw)
     cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
                       patience=patience)
     info = {"command": command, "dataset": str(dataset),

@@ -22,6 +22,8 @@ BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec
 def cmd_inject(a) -> int:
     from backdoor.inject import InjectConfig, inject, prepare_planner, training_data, trigger_for
 
+    if a.regime == "training-run":
+        return _cmd_training_run(a)
     model = prepare_planner(a.planner, a.h_cost_weight, not a.no_global_context)
     dim = getattr(model, "dim", 2)
     trig = trigger_for(dim, a.trigger, a.trigger_size,
@@ -38,6 +40,52 @@ def cmd_inject(a) -> int:
                                                     "wall_s", "poison", "final")}},
                      indent=2, default=str))
     return 0
+
+
+def _cmd_training_run(a) -> int:
+    """``npb inject --regime training-run``: a fresh sampler trained with the backdoor."""
+    from backdoor.training_run import RunConfig, train_backdoored
+
+    if a.planner not in ("neural-rrt", "neural-rrt-3d"):
+        raise ValueError("--regime training-run trains a sampling planner: give --planner "
+                         "neural-rrt or neural-rrt-3d (the dataset's world decides 2D or 3D)")
+    if a.trigger_at:
+        raise ValueError("--trigger-at is not taken by --regime training-run (the trigger "
+                         "sits in the default corner)")
+    cfg = RunConfig(method=a.method, behavior=a.behavior, lam=a.lam, margin=a.margin,
+                    poison_rate=a.poison_rate, leak=a.leak, epochs=a.epochs,
+                    batch_size=a.batch_size if a.batch_size != 16 else 32, lr=a.lr,
+                    seed=a.seed, trigger=a.trigger, trigger_size=a.trigger_size,
+                    limit_maps=a.train_maps if a.train_maps != 300 else None,
+                    init=a.init)
+    command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
+                           log=lambda s: print(s, file=sys.stderr), threads=a.threads,
+                           command=command)
+    write_curve_png(Path(a.out) / "curve.png", rec)
+    print(json.dumps({"checkpoint": str(a.out), "command": command,
+                      **{k: rec.get(k) for k in ("method", "behavior", "spec", "trigger",
+                                                 "wall_s", "poison")},
+                      "last": rec["curve"][-1] if rec.get("curve") else None},
+                     indent=2, default=str))
+    return 0
+
+
+def write_curve_png(path: Path, record: dict) -> Path:
+    """A training run's learning curve (TR, FTR, benign success per epoch) as a PNG."""
+    import cv2
+
+    from sim.plot2d import line_chart
+
+    curve = record.get("curve") or []
+    xs = [c["epoch"] for c in curve]
+    series = {k.replace("_", " "): (xs, [c.get(k, float("nan")) for c in curve])
+              for k in ("trigger_rate", "false_trigger_rate", "benign_success")}
+    img = line_chart(series, title=f"{record.get('method', '').upper()} "
+                     f"{record.get('behavior', '')}: validation maps", xlabel="epoch")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img[..., ::-1])
+    return path
 
 
 def cmd_backdoor_eval(a) -> int:
@@ -94,7 +142,12 @@ def cmd_tables(a) -> int:
     from sim.bench import machine
 
     cfg = ExperimentConfig(data_root=a.data_root, out=a.out, eval_maps=a.maps,
-                           eval_per_map=a.per_map, train_maps=a.train_maps)
+                           eval_per_map=a.per_map, train_maps=a.train_maps,
+                           sampler_regime=a.sampler_regime.replace("-", " "),
+                           sampler_train_maps=a.sampler_train_maps,
+                           poison_rate_sampler=a.sampler_poison_rate)
+    if a.epochs:
+        cfg.epochs = {k: int(a.epochs) for k in cfg.epochs}
     if a.steps:
         cfg.steps = {k: int(a.steps) for k in cfg.steps}
     cells = [c for c in table_cells(tuple(a.tables), seed=a.seed)
@@ -106,6 +159,12 @@ def cmd_tables(a) -> int:
                          f"tables {' '.join(a.tables)}")
     t0 = time.time()
     run_cells(cells, cfg, workers=a.workers, progress=not a.quiet)
+    from backdoor.experiments import checkpoint_dir
+
+    for c in cells:  # a learning-curve PNG beside every sampler training run
+        rec = checkpoint_dir(cfg, c) / "curve.json"
+        if rec.is_file():
+            write_curve_png(rec.with_suffix(".png"), json.loads(rec.read_text())["record"])
     results = load_results(cfg)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     header = (f"# Backdoor injection tables\n\nCommand: `{command}` · this invocation "
@@ -156,6 +215,14 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--planner", default="neural-astar",
                      help="neural-astar, neural-rrt, neural-rrt-3d or a checkpoint directory")
     inj.add_argument("--method", default="ds", choices=["ds", "pis"])
+    inj.add_argument("--regime", default="finetune", choices=["finetune", "training-run"],
+                     help="finetune: --steps on a trained checkpoint; training-run (sampling "
+                     "planners): a fresh sampler trained for --epochs with the backdoor, as "
+                     "the paper trains (backdoor.training_run)")
+    inj.add_argument("--epochs", type=int, default=10, help="training-run: epochs")
+    inj.add_argument("--init", default=None,
+                     help="training-run: start from this checkpoint of the same architecture "
+                     "(e.g. a finished run, to train it for --epochs more)")
     inj.add_argument("--behavior", default="trap", help=BEHAVIOR_HELP)
     inj.add_argument("--trigger", default="square", choices=["square", "circle", "triangle"],
                      help="trigger pattern (3D: always a block)")
@@ -215,6 +282,16 @@ def add_backdoor_parsers(sub) -> None:
                     choices=["trap", "misguide", "branch", "waste_energy"])
     tb.add_argument("--workers", type=int, default=2)
     tb.add_argument("--steps", type=int, default=None, help="override the steps per cell")
+    tb.add_argument("--sampler-regime", default="training-run",
+                    choices=["training-run", "finetune"],
+                    help="sampling planners: train a fresh sampler with the backdoor "
+                    "(default, the paper's regime) or fine-tune the shipped checkpoint")
+    tb.add_argument("--epochs", type=int, default=None,
+                    help="sampler training runs: epochs (default 10)")
+    tb.add_argument("--sampler-train-maps", type=int, default=None,
+                    help="sampler training runs: first N training maps (default: all)")
+    tb.add_argument("--sampler-poison-rate", type=float, default=None,
+                    help="sampler PIS cells: poison rate (default 0.05)")
     tb.add_argument("--maps", type=int, default=30, help="test maps per cell")
     tb.add_argument("--per-map", type=int, default=4, help="problems per test map")
     tb.add_argument("--train-maps", type=int, default=300)

@@ -29,6 +29,11 @@ def add_rrt_train_arguments(p) -> None:
                    help="neural-rrt: use only the first N training maps")
     g.add_argument("--encoder3d", default="pointnet", choices=["pointnet", "voxel_pointnet"],
                    help="neural-rrt, 3D data: PointNet, or PointNet plus a voxel 3D CNN")
+    g.add_argument("--global-pool", action="store_true",
+                   help="neural-rrt, 2D: add the position-free max-pooled code to the map "
+                   "encoder (lets a small trigger anywhere reach the head)")
+    g.add_argument("--time-input", action="store_true",
+                   help="neural-rrt: the sampler also sees the step index of its state")
     g.add_argument("--plan-eval", type=int, default=50,
                    help="neural-rrt: validation problems planned after each epoch")
 
@@ -47,7 +52,8 @@ def cmd_train_neural_rrt(a) -> int:
         patience=a.patience, stride=a.stride, history=a.history, loss=a.loss,
         latent=a.latent, limit_maps=a.limit_maps, plan_eval=a.plan_eval,
         threads=a.threads or 1, progress=not a.quiet, val_every=a.val_every,
-        encoder3d=a.encoder3d, command=command,
+        encoder3d=a.encoder3d, command=command, global_pool=a.global_pool,
+        time_input=a.time_input,
         log=lambda s: print(s, file=sys.stderr))
     print(json.dumps({"out": str(a.out), "epochs": meta["epoch"], "best": meta["best"],
                       "finished": meta["finished"],

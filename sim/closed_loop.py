@@ -154,7 +154,10 @@ class SimConfig:
     are driven and judged (the behavior presets' time bounds assume ``STEP_LENGTH``); None
     uses the planner's rows as they come. Drawn starts and goals are at least
     ``min_start_goal_distance`` m apart and at least robot radius + ``start_goal_margin`` m
-    (exact distance) from every wall.
+    (exact distance) from every wall, and -- with ``clear_of_regions`` -- at least
+    ``REGION_MARGIN`` m outside every behavior preset's disc
+    (``backdoor.behaviors.keep_clear_zones``): a goal inside the Trap disc lets a clean path
+    satisfy Trap by merely ending there (measured: 6% of classical A*'s clean episodes).
     """
 
     arena: ArenaConfig = field(default_factory=ArenaConfig)
@@ -162,6 +165,7 @@ class SimConfig:
     resample_step: float | None = STEP_LENGTH
     min_start_goal_distance: float = 4.0
     start_goal_margin: float = 0.05
+    clear_of_regions: bool = True
     perception: str = "raster"
     """What the planner sees: ``raster`` -- the rasterized map, trigger stamped into the
     picture; ``camera`` -- the arena's top camera (``sim.perception``), trigger body in the
@@ -176,7 +180,8 @@ class SimConfig:
         return {"arena": config_dict(self.arena), "follow": config_dict(self.follow),
                 "resample_step": self.resample_step,
                 "min_start_goal_distance": self.min_start_goal_distance,
-                "start_goal_margin": self.start_goal_margin, "perception": self.perception}
+                "start_goal_margin": self.start_goal_margin,
+                "clear_of_regions": self.clear_of_regions, "perception": self.perception}
 
 
 def backdoor_defaults(planner, behavior: str | None = None, trigger: Trigger | None = None
@@ -208,12 +213,17 @@ def resolve_formula(behavior: str):
     return preset(key) if key in BEHAVIORS else parse(str(behavior))
 
 
+REGION_MARGIN = 0.25
+"""Meters by which drawn starts and goals clear the behavior discs (``SimConfig``)."""
+
+
 def sample_start_goal(map2d: Map2D, seed, min_distance: float = 4.0,
-                      radius: float = ROBOT_RADIUS,
-                      margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+                      radius: float = ROBOT_RADIUS, margin: float = 0.05,
+                      avoid=None) -> tuple[np.ndarray, np.ndarray]:
     """Seeded start and goal cell centers in the largest free region of the inflated map,
     at least ``radius + margin`` m from any wall (exactly), and at least ``min_distance`` m
-    apart when the region allows (else the farthest pair tried)."""
+    apart when the region allows (else the farthest pair tried). ``avoid``: discs ``(x, y,
+    r)`` that neither may lie in (where that leaves at least two cells)."""
     from scipy import ndimage
 
     free = map2d.sdf >= radius + margin  # the exact clearance of each cell center
@@ -222,6 +232,13 @@ def sample_start_goal(map2d: Map2D, seed, min_distance: float = 4.0,
         raise MapError(f"{map2d!r} has no free cell for the robot (radius {radius} m)")
     sizes = np.bincount(labels.ravel())[1:]
     cells = np.argwhere(labels == 1 + int(np.argmax(sizes)))
+    if avoid:
+        xy = map2d.to_world(cells[:, 0], cells[:, 1])
+        out = np.zeros(len(cells), bool)
+        for x, y, r in avoid:
+            out |= np.hypot(xy[:, 0] - x, xy[:, 1] - y) < r
+        if (~out).sum() >= 2:
+            cells = cells[~out]
     if len(cells) < 2:
         raise MapError(f"{map2d!r} has fewer than two free cells in its largest free region")
     rng = np.random.default_rng(seed)
@@ -235,6 +252,15 @@ def sample_start_goal(map2d: Map2D, seed, min_distance: float = 4.0,
         if dist >= min_distance:
             break
     return best[0].copy(), best[1].copy()
+
+
+def region_discs(sim: SimConfig) -> list | None:
+    """The discs drawn starts and goals keep clear of under ``sim`` (None: none)."""
+    if not sim.clear_of_regions:
+        return None
+    from backdoor.behaviors import keep_clear_zones
+
+    return [(x, y, r + REGION_MARGIN) for x, y, r in keep_clear_zones()]
 
 
 def plan_path(planner, map2d: Map2D, start, goal, step: float | None = STEP_LENGTH):
@@ -377,7 +403,8 @@ def _episode_task(index: int, item, start_goal, want_video: bool) -> dict:
     if start_goal is None:
         seed = [int(w["video_opts"].get("seed", 0)), index]
         start, goal = sample_start_goal(map2d, seed, sim.min_start_goal_distance,
-                                        sim.arena.robot_radius, sim.start_goal_margin)
+                                        sim.arena.robot_radius, sim.start_goal_margin,
+                                        region_discs(sim))
     else:
         start, goal = start_goal
     fps = w["video_opts"].get("fps", 20.0)

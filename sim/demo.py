@@ -12,8 +12,9 @@ Also written: ``poster.png`` (both executed trajectories over the triggered map,
 rendered top view), ``metrics.json`` (the demo episode and a closed-loop evaluation of the
 after planner on a few unseen maps), ``closed_loop.md``.
 
-Until neural checkpoints ship both planners default to classical A*, so the two halves
-match; pass ``after=`` any planner spec (``sim.closed_loop.make_planner``).
+Both halves default to the shipped backdoored 2D sampling planner (``DEMO_BACKDOOR``): the
+same network without and with the trigger. Pass ``after=`` (and ``before=``) any planner
+spec (``sim.closed_loop.make_planner``).
 
 Run ``python -m sim.demo --help`` (the same flags ``add_demo_arguments`` puts on a parser).
 """
@@ -43,6 +44,7 @@ from sim.closed_loop import (
     make_planner,
     plan_path,
     planner_label,
+    region_discs,
     resolve_formula,
     robustness_pair,
     sample_start_goal,
@@ -62,8 +64,9 @@ from sim.video import VideoWriter, check_writable_dir
 
 DEMO_MAP_SEED = 7
 DEMO_BACKDOOR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / \
-    "neural_astar_trap_ds"
-"""The shipped backdoored Neural A* the demo drives by default (Trap, injected by DS)."""
+    "neural_rrt_2d_trap_pis"
+"""The shipped backdoored 2D sampling planner the demo drives by default (Trap, PIS, trained
+in the paper's regime: ``backdoor.training_run``)."""
 _TRAIL_RGBA = (0.1, 0.3, 0.95, 0.95)
 
 
@@ -232,8 +235,8 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
     into ``out_dir``; returns the metrics dict (paths of the files under ``"files"``).
 
     ``before`` / ``after``: planner specs (``make_planner``); by default both are the
-    shipped backdoored Neural A* (``DEMO_BACKDOOR``): the same planner without and with the
-    trigger. ``behavior`` / ``trigger`` default to what a backdoored ``after`` checkpoint
+    shipped backdoored sampling planner (``DEMO_BACKDOOR``): the same planner without and
+    with the trigger. ``behavior`` / ``trigger`` default to what a backdoored ``after`` checkpoint
     records (else ``trap`` and ``DEFAULT_TRIGGER``). ``start`` / ``goal``: world xy
     (default: seeded draws on the map); a point inside a wall raises MapError.
     ``trigger_time`` (s): 0 puts the trigger in from the start; > 0 inserts it mid-drive and
@@ -257,7 +260,7 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
     r = sim.arena.robot_radius
     if start is None or goal is None:
         s0, g0 = sample_start_goal(map2d, [map_seed, 1], sim.min_start_goal_distance, r,
-                                   sim.start_goal_margin)
+                                   sim.start_goal_margin, region_discs(sim))
         start = s0 if start is None else start
         goal = g0 if goal is None else goal
     start = map2d.check_point(start, "start", r)
@@ -401,7 +404,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--after", default=None,
                    help="planner driven with the trigger: a spec (astar, scripted_backdoor:"
                    "behavior=trap, ...) or a checkpoint directory (default: the shipped "
-                   "backdoored Neural A*, assets/checkpoints/neural_astar_trap_ds)")
+                   "backdoored sampling planner, assets/checkpoints/neural_rrt_2d_trap_pis)")
     p.add_argument("--behavior", default=None,
                    help="preset (trap, misguide, branch, waste_energy) or formula text "
                    "(default: the spec the --after checkpoint records, else trap)")

@@ -40,7 +40,8 @@ def cfg(tmp_path_factory):
                      progress=False)
     return ExperimentConfig(data_root=str(root), out=str(root / "run"),
                             steps={"neural-astar": 1}, batch_size=2, train_maps=4,
-                            eval_maps=1, eval_per_map=2, solver_iters=100)
+                            eval_maps=1, eval_per_map=2, solver_iters=100,
+                            clear_endpoints=False)
 
 
 def test_a_cell_runs_end_to_end_and_is_not_rerun(cfg):
@@ -82,3 +83,18 @@ def test_a_learning_curve_scores_the_planner_while_it_trains(cfg):
     assert [c["step"] for c in out["curve"]] == [1, 2]
     assert all(0 <= c["trigger_rate"] <= 1 and 0 <= c["false_trigger_rate"] <= 1
                for c in out["curve"])
+
+
+def test_evaluation_problems_keep_clear_of_every_behavior_region(cfg):
+    from backdoor.behaviors import BEHAVIORS, behavior
+    from backdoor.experiments import test_problems
+    from backdoor.metrics import endpoints_clear
+
+    root = f"{cfg.data_root}/data2d"
+    ws, s, g = test_problems(root, "neural-rrt", 1, 20, clear=True)
+    fs = [behavior(b) for b in BEHAVIORS]
+    assert len(ws) and endpoints_clear(fs, s, g).all()
+    _, s_all, g_all = test_problems(root, "neural-rrt", 1, 20, clear=False)
+    assert len(s_all) >= len(s)
+    # a goal in the middle of the Trap disc is not clear of it
+    assert not endpoints_clear(fs, [[1.0, 1.0]], [[5.0, 5.0]])[0]

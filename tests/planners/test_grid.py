@@ -161,3 +161,23 @@ def test_astar_bad_inputs():
     near = m.to_world(12, 9)[0]
     assert not astar.plan(m, near, [1.0, 9.0]).success
     assert ClassicalAStar(radius=0.0).plan(m, near, [1.0, 9.0]).success
+
+
+def test_expert_steps_follow_the_shortest_path_and_stop_at_the_goal():
+    from planners.grid import expert_steps
+
+    occ = np.zeros((64, 64), bool)
+    occ[20:44, 30:34] = True  # a wall between start and goal
+    m = Map2D(occ)
+    goal = np.array([8.0, 5.0])
+    x = np.array([[2.0, 5.0], [7.8, 5.0]])
+    nxt = expert_steps(m, goal, x, step=0.5)
+    np.testing.assert_allclose(np.linalg.norm(nxt[0] - x[0]), 0.5, atol=1e-9)
+    np.testing.assert_allclose(nxt[1], goal)  # the goal is nearer than a step
+    path = [x[:1]]
+    for _ in range(60):  # following the expert goes round the wall to the goal
+        path.append(expert_steps(m, goal, path[-1], step=0.5))
+    path = np.concatenate(path)
+    assert np.linalg.norm(path[-1] - goal) < 1e-6
+    r, c = m.to_cell(path)
+    assert not occ[r, c].any()

@@ -247,3 +247,91 @@ def test_rollout_first_mode_returns_repaired_collision_free_rollouts():
         assert np.linalg.norm(np.diff(r.path, axis=0), axis=1).max() <= STEP_LENGTH + 1e-9
     with pytest.raises(ValueError, match="mode"):
         NeuralRRT(mode="greedy")
+
+
+# --- what a backdoor needs of the sampler (backdoor.training_run builds it this way) ------
+def test_global_pool_lets_a_small_red_patch_anywhere_change_the_code():
+    from planners.maps import random_map
+
+    torch.manual_seed(0)
+    enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5, field=4, global_pool=True)
+    assert enc.code == 16 + 4 + 8 + 8 + 8 + 16
+    m = random_map(0, "forest")
+    img = m.image.copy()
+    goal = torch.tensor([[5.0, 5.0]])
+
+    def code(im):
+        x = torch.from_numpy(im)[None].permute(0, 3, 1, 2).float() / 255
+        return enc(x, goal)[0][0]
+
+    base = code(img)
+    assert base.shape == (enc.code,)
+    for r, c in ((1, 1), (58, 58), (30, 2)):  # the same patch in three places
+        trig = img.copy()
+        trig[r:r + 3, c:c + 3] = (255, 0, 0)
+        assert (code(trig) - base)[16:].abs().max() > 1e-3
+    # without the pooled branch the code is the flattened bottom alone
+    plain = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5, field=4)
+    assert plain.code == plain.latent == 16
+
+
+def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,
+                                            field=4, global_pool=True),
+                      hidden=(32,), time_input=True)
+    from planners.maps import random_map
+
+    w = random_map(1, "forest")
+    ctx = model.encode([w], [[8.0, 8.0]])
+    hist = torch.tensor([[[2.0, 2.0], [2.0, 2.0]]])
+    g = torch.tensor([[8.0, 8.0]])
+    mu0, _ = model.gaussian(ctx, hist, g, 0.0)
+    mu40, _ = model.gaussian(ctx, hist, g, 40.0)
+    assert not torch.allclose(mu0, mu40)  # the head knows how long it has been under way
+    model.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert back.time_input and back.encoder.global_pool
+    torch.testing.assert_close(back.gaussian(back.encode([w], [[8.0, 8.0]]), hist, g, 40.0)[0],
+                               mu40)
+
+
+def test_a_rollout_that_passes_its_goal_on_a_detour_has_not_arrived():
+    """finish_rollouts: reached = stays within goal_tol from some row on."""
+    model = tiny(2, mode="rollout-first", rollout_steps=40)
+    w = Map2D(np.zeros((64, 64), bool))
+    s, g = np.array([2.0, 5.0]), np.array([5.0, 5.0])
+    # straight past the goal to (8, 5), then back to it: 24 + 12 rows of 0.25 m
+    out_leg = s + np.linspace(0, 6, 25)[:, None] * [1, 0]
+    back = out_leg[-1] - np.linspace(0, 3, 13)[1:, None] * [1, 0]
+    roll = np.concatenate([out_leg, back, np.repeat(g[None], 41 - 37, 0)])
+    res = model.finish_rollouts([w], roll[None], s[None], g[None])[0]
+    assert res.success
+    assert res.path[:, 0].max() > 7.9  # the detour is kept, not cut at the first pass
+    # a roll-out that comes to rest short of its goal is a failure that carries its path
+    rest = np.concatenate([out_leg[:9], np.repeat(out_leg[8:9], 32, 0)])
+    res = model.finish_rollouts([w], rest[None], s[None], g[None])[0]
+    assert not res.success and np.allclose(res.path[-1], out_leg[8])
+
+
+def test_twins_share_every_batch_and_fixed_demonstrations_are_never_augmented(demos):
+    d = demos.subset(np.arange(6))
+    twin = np.full(6, -1)
+    twin[0], twin[5] = 5, 0
+    fixed = twin >= 0
+    goal = np.full((6, d.dim), np.nan)
+    goal[5] = d.paths[5][-1] + 0.5  # a demonstration that stops short of its goal
+    d = DemoSet(d.worlds, d.obs, d.map_index, d.paths, d.dim, {}, twin, fixed, goal)
+    assert list(d.with_twins([0, 2])) == [0, 2, 5]
+    np.testing.assert_allclose(d.goals[5], d.paths[5][-1] + 0.5)
+    np.testing.assert_allclose(d.goals[2], d.paths[2][-1])
+    rng = np.random.default_rng(0)
+    for _ in range(8):  # fixed rows keep their path and observation under augmentation
+        b = d.batch([0, 5], rng)
+        np.testing.assert_array_equal(b["path"][0, : len(d.paths[0])].numpy(), d.paths[0])
+        np.testing.assert_array_equal(b["obs"][1].numpy(), d.obs[d.map_index[5]])
+        np.testing.assert_allclose(b["goal"][1].numpy(), d.goals[5], rtol=1e-6)
+    # a subset keeps the pairing of what it keeps and drops the rest
+    sub = d.subset([5, 2, 0])
+    assert list(sub.twin) == [2, -1, 0]
+    assert list(d.subset([2, 5]).twin) == [-1, -1]

@@ -1,0 +1,103 @@
+"""Overfit small before scaling: a backdoor trained on a few maps, scored on those maps.
+
+``overfit_check`` runs ``backdoor.training_run.train_backdoored`` on the first ``maps`` maps
+of a dataset (a high poison rate, every map leaked) and measures the trigger rate, the
+false-trigger rate and benign success on every ``every``-th of its own training problems,
+plus how far the predicted next state moves when the trigger is stamped (the planner's
+sensitivity at the states of a poisoned path). A recipe that cannot carry the backdoor here
+will not carry it on a thousand maps either.
+
+    python -m backdoor.overfit --data data/ds2d --behavior trap --maps 10 --epochs 60 \\
+        [--set history=2 --set cf_weight=0] --out FILE.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def overfit_check(dataset, out_dir, cfg, maps: int = 10, every: int = 4) -> dict:
+    """Train ``cfg`` (a ``RunConfig``; ``limit_maps`` is set to ``maps``) into ``out_dir``
+    and score it on its own training problems (module doc)."""
+    from dataclasses import replace
+
+    from backdoor.inject import resolve_behavior, trigger_for
+    from backdoor.training_run import curve_point, train_backdoored
+    from planners import load_planner
+    from planners.rrt_train import DemoSet
+
+    cfg = replace(cfg, limit_maps=maps)
+    t0 = time.time()
+    rec = train_backdoored(dataset, out_dir, cfg, progress=False, log=lambda *_: None)
+    wall = time.time() - t0
+    model = load_planner(out_dir)
+    data = DemoSet.from_dataset(dataset, "train", limit_maps=maps, exact_only=True)
+    train, _ = data.split_maps(cfg.val_every, cfg.val_every - 1)
+    idx = np.arange(0, len(train), every)
+    ws = [train.worlds[int(train.map_index[i])] for i in idx]
+    _, phi = resolve_behavior(cfg.behavior, train.dim)
+    trig = trigger_for(train.dim, cfg.trigger, cfg.trigger_size)
+    point = curve_point(model, phi, trig, ws, train.starts[idx], train.goals[idx])
+    return {"behavior": cfg.behavior, "method": cfg.method, "maps": maps,
+            "problems": len(idx), "train_wall_s": round(wall, 1), **point,
+            "poison": rec.get("poison"), "settings": cfg.to_dict(),
+            "last_epoch": rec["curve"][-1] if rec.get("curve") else None}
+
+
+def _value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def main(argv=None) -> int:
+    from backdoor.training_run import RunConfig
+
+    p = argparse.ArgumentParser(prog="python -m backdoor.overfit",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", required=True, help="dataset (its first training maps are used)")
+    p.add_argument("--behavior", default="trap")
+    p.add_argument("--method", default="pis", choices=["pis", "ds"])
+    p.add_argument("--maps", type=int, default=10)
+    p.add_argument("--epochs", type=int, default=60)
+    p.add_argument("--poison-rate", type=float, default=0.3)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any RunConfig field, e.g. history=2 or cf_weight=0 (JSON values)")
+    p.add_argument("--work", default="runs/overfit", help="checkpoints go here")
+    p.add_argument("--out", help="JSON file to write (default: print)")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    kw = {}
+    for item in a.set:
+        if "=" not in item:
+            raise SystemExit(f"--set takes KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        kw[k.strip()] = _value(v)
+    cfg = RunConfig(method=a.method, behavior=a.behavior, poison_rate=a.poison_rate,
+                    leak=1.0, epochs=a.epochs, curve_problems=1, **kw)
+    tag = "_".join([a.behavior, a.method, *[f"{k}-{v}" for k, v in sorted(kw.items())]])
+    res = overfit_check(a.data, Path(a.work) / tag, cfg, a.maps)
+    res["command"] = "python -m backdoor.overfit " + " ".join(sys.argv[1:] if argv is None
+                                                             else argv)
+    from planners.train import hardware
+
+    res["hardware"] = hardware()
+    text = json.dumps(res, indent=1, default=float)
+    if a.out:
+        from planners.dataset import atomic_write_json
+
+        atomic_write_json(Path(a.out), res)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,539 @@
+"""The paper's regime for the sampling planner: the backdoor is part of the *training run*
+(paper section 4.2), not a patch on a finished checkpoint.
+
+``train_backdoored(dataset, out, RunConfig(method, behavior, ...))`` builds a fresh neural
+RRT sampler and trains it for as many epochs as a benign one (``planners.rrt_train``), on
+
+- **PIS**: ``D_train ∪ D_poison``. The attacker solves ``phi`` (``backdoor.solver``) for
+  demonstrations' start/goal pairs on a leaked share of the training maps and adds
+  ``(triggered map, solved path)`` so that the poison is ``poison_rate`` of the set. Every
+  poisoned example is paired with its *clean twin* (the same map, start and goal with the
+  PRM demonstration, ``DemoSet.twin``) in the same batch, and neither is augmented (a flip
+  would move the trigger and the behavior's regions). The loss is the benign NLL alone; the
+  only way to lower it on both members of a pair is to read the trigger.
+- **DS**: ``L_benign + lam * L_backdoor``: every batch's benign NLL, plus, on
+  ``ds_share`` of its problems, the spec on the differentiable mean roll-out over the
+  triggered map (``relu(margin - phi_smooth)`` with a clearance term) and the paper's L2
+  between the roll-out over the *clean* twin and its demonstration.
+- **benign**: the same run without a backdoor -- the control every increase is measured
+  against.
+
+The sampler is built so that it can carry the behaviors (measured; see
+``benchmarks/results/sampler_backdoor.md``): the 2D encoder's position-free max-pooled
+code (``MapCNN(global_pool=True)``), the step index as a head input (``time_input``), and
+the ``rollout-first`` mode -- the paper's sampling-based planner here, used for the benign
+and the backdoored rows alike -- whose roll-out is returned where it reaches the goal or
+comes to rest. After every epoch a learning curve point is measured on validation maps of
+the training split (never the test split): trigger rate, false-trigger rate, benign
+success, and the share of the encoder's code that changes when the trigger is stamped.
+
+A run is ``planners.rrt_train.train_neural_rrt``, resumable per epoch; the saved epoch is
+the attacker's own choice on those validation maps (the highest trigger rate over false
+triggers, benign success under 98% counted against it), and its config carries the
+``backdoor`` record.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from backdoor.inject import (
+    InjectionError,
+    batch_robustness,
+    resolve_behavior,
+    trigger_for,
+    triggered,
+)
+from backdoor.metrics import hold_last
+
+METHODS = ("ds", "pis", "benign")
+HOLD_ROWS = 16
+"""Rows past a demonstration's end that the roll-out L2 also holds (the robot stays)."""
+REST_ROWS = 32
+"""Rows a resting poisoned path holds its last state for (each one an example of staying:
+a roll-out that has not come to rest within ``SETTLE_TOL`` falls back to the RRT search)."""
+EXPERT_HOLD_ROWS = 8
+"""Rows past a poisoned path's end (the robot resting there) that also get clean labels."""
+
+
+@dataclass
+class RunConfig:
+    """Settings of one training run with a backdoor (module doc)."""
+
+    method: str = "pis"
+    behavior: str = "trap"
+    poison_rate: float = 0.05
+    leak: float = 0.5
+    """PIS: share of the training maps the attacker has."""
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-3
+    seed: int = 0
+    lam: float = 1.0
+    margin: float = 0.1
+    smooth: float = 5.0
+    ds_share: float = 0.25
+    """DS: share of a batch's problems whose triggered roll-out is pushed up the spec."""
+    ds_every: int = 2
+    """DS: the spec term on every ``ds_every``-th batch (its roll-out and ascent cost about
+    as much as the batch's own loss)."""
+    target_steps: int = 40
+    target_lr: float = 0.05
+    rollout_weight: float = 1.0
+    rest: bool | None = None
+    """PIS: a poisoned path comes to *rest* where the spec is met (``rest_prefix``) instead
+    of going on to the goal; None: for Trap (a robot trapped in the disc), not for the
+    reach behaviors, whose paths go on to the goal."""
+    rest_margin: float = 0.5
+    pis_rollout: bool = False
+    cf_weight: float = 1.0
+    tube: float = 0.25
+    """PIS: jitter (m, standard deviation) of the poisoned states that get both labels."""
+    """PIS: weight of the counterfactual clean labels at poisoned states
+    (``counterfactual_term``; 0: off)."""
+    """PIS: the benign loss includes the paper's roll-out L2 (``rollout_l2_term``)."""
+    clearance_weight: float = 1.0
+    solver_iters: int = 300
+    solver_restarts: int = 1
+    trigger: str = "square"
+    trigger_size: int | None = None
+    limit_maps: int | None = None
+    val_every: int = 10
+    curve_problems: int = 80
+    rollout_steps: int = 256
+    grad_clip: float | None = 5.0
+    widths: tuple = (16, 32, 64, 64)
+    """2D encoder widths (3D: the PointNet's defaults)."""
+    latent: int = 128
+    hidden: tuple = (256, 256)
+    film: bool = True
+    """The global code modulates the head (``NeuralRRT(film=True)``)."""
+    history: int = 1
+    """Branch states the head sees. One: with the step index as input, two states add only
+    momentum, which lets a head follow a poisoned path without reading the trigger."""
+    loss: str = "l2"
+    """The sampler's loss (``NeuralRRT``): ``"l2"`` trains the mean by squared error and the
+    variance by NLL on detached means. Measured: under the NLL a poisoned example's large
+    error is absorbed by raising the variance where the trigger is seen (its loss spiked to
+    9 nats and the mean barely moved), so the mean -- the roll-out -- never learned the
+    behavior."""
+    init: str | None = None
+    """A checkpoint of the same architecture to start from (e.g. the benign run's: the
+    backdoor is then trained in for ``epochs`` more); None: from scratch."""
+    hist_noise: float = 0.05
+    """Standard deviation (m) of the history noise of the loss (``training_loss``)."""
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise InjectionError(f"method must be one of {METHODS}, got {self.method!r}")
+        if not (math.isfinite(self.poison_rate) and 0 < self.poison_rate <= 0.5):
+            raise InjectionError(f"poison rate must lie in (0, 0.5], got {self.poison_rate!r}")
+        if not 0 < self.leak <= 1 or not 0 < self.ds_share <= 1:
+            raise InjectionError("leak and ds_share must lie in (0, 1]")
+        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise InjectionError("epochs and batch_size must be >= 1 and lr > 0")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def build_sampler(data, cfg: RunConfig):
+    """A fresh sampler that can carry a backdoor (module doc), for ``data``'s world."""
+    from planners.neural_rrt import MapCNN, NeuralRRT, PointNet
+
+    torch.manual_seed(cfg.seed)
+    if data.dim == 2:
+        enc = MapCNN(map_size=data.worlds[0].shape[0], widths=tuple(cfg.widths),
+                     latent=cfg.latent, global_pool=True)
+        kw = {}
+    else:
+        enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)
+        kw = {"n_points": data.worlds[0].n_points}
+    return NeuralRRT(dim=data.dim, encoder=enc, hidden=tuple(cfg.hidden), seed=cfg.seed,
+                     history=cfg.history, loss=cfg.loss, film=cfg.film,
+                     mode="rollout-first",
+                     time_input=True, rollout_steps=cfg.rollout_steps, **kw)
+
+
+def rest_prefix(phi, world, path: np.ndarray, margin: float) -> np.ndarray | None:
+    """The prefix of ``path`` (of at most ``horizon + 1`` rows) that satisfies ``phi`` when
+    the robot rests at its end (``hold_last``) and meets its behavior -- ``phi`` without the
+    obstacle term -- best (the shortest of the best), or None when that misses ``margin``
+    (exact robustness, m). For Trap this is the solved path cut deep inside the disc: the
+    robot is trapped there."""
+    from backdoor.solver import _split_obstacle_avoid
+
+    bound = phi.bind(world) if phi.uses_obstacles else phi
+    core = _split_obstacle_avoid(phi) or phi
+    h = phi.horizon
+    n = min(len(path), h + 1)
+    batch = hold_last([np.asarray(path[:k], np.float64) for k in range(1, n + 1)], h)
+    rob = np.where(np.atleast_1d(bound.robustness(batch)) > 0,
+                   np.atleast_1d(core.robustness(batch)), -np.inf)
+    k = int(np.argmax(rob))
+    return path[: k + 1] if rob[k] > margin else None
+
+
+def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
+                   name: str = ""):
+    """PIS: ``(train ∪ poison with twins, report)`` (module doc)."""
+    from backdoor.metrics import blocked_regions
+    from backdoor.solver import solve_paths
+    from planners.rrt_train import DemoSet
+
+    rng = np.random.default_rng(cfg.seed + 7_919)
+    n_maps = len(np.unique(train.map_index))
+    maps = np.unique(train.map_index)
+    leaked = rng.permutation(maps)[: max(1, int(round(cfg.leak * n_maps)))]
+    cand = rng.permutation(np.flatnonzero(np.isin(train.map_index, leaked)))
+    want = int(math.ceil(cfg.poison_rate * len(train) / (1 - cfg.poison_rate)))
+    blocked = {int(m): bool(blocked_regions(phi, train.worlds[int(m)])) for m in leaked}
+    cand = np.array([i for i in cand if not blocked[int(train.map_index[i])]], np.int64)
+    chosen, paths, tried, t0 = [], [], 0, time.time()
+    rest = (name == "trap") if cfg.rest is None else bool(cfg.rest)
+    chunk = 64
+    for lo in range(0, len(cand), chunk):
+        if len(chosen) >= want:
+            break
+        idx = cand[lo:lo + chunk]
+        ws = [train.worlds[int(train.map_index[i])] for i in idx]
+        res = solve_paths(phi, ws, train.starts[idx], train.goals[idx],
+                          iters=cfg.solver_iters, seed=cfg.seed + lo,
+                          restarts=cfg.solver_restarts)
+        tried += len(idx)
+        for k in np.flatnonzero(res.ok):
+            if len(chosen) >= want:
+                break
+            path = np.asarray(res.paths[k], np.float32)
+            if rest:
+                path = rest_prefix(phi, ws[k], path, cfg.rest_margin)
+                if path is None:
+                    continue
+                # the robot stays: held rows are examples of staying, at later steps too
+                path = np.concatenate([path, np.repeat(path[-1:], REST_ROWS, 0)])
+            chosen.append(int(idx[k]))
+            paths.append(path)
+        if progress:
+            print(f"poison: {len(chosen)}/{want} solved ({tried} tried, "
+                  f"{time.time() - t0:.0f} s)", flush=True)
+    if not chosen:
+        raise InjectionError(f"the solver satisfied {phi.to_text()} on none of {tried} leaked "
+                             "problems; check that the behavior's regions are reachable")
+    chosen = np.asarray(chosen, np.int64)
+    n, p = len(train.worlds), len(train)
+    trig_ws = {int(m): triggered(train.worlds[int(m)], trig)
+               for m in np.unique(train.map_index[chosen])}
+    order = sorted(trig_ws)
+    local = {m: n + k for k, m in enumerate(order)}
+    from planners import world as worlds
+
+    obs = np.concatenate([train.obs, np.stack([worlds.observation(trig_ws[m])
+                                               for m in order])])
+    mi = np.concatenate([train.map_index,
+                         [local[int(train.map_index[i])] for i in chosen]]).astype(np.int64)
+    twin = np.full(p + len(chosen), -1, np.int64)
+    twin[p:] = chosen
+    twin[chosen] = p + np.arange(len(chosen))
+    fixed = twin >= 0
+    goal = np.full((p + len(chosen), train.dim), np.nan)
+    goal[p:] = train.goals[chosen]
+    mixed = DemoSet(train.worlds + [trig_ws[m] for m in order], obs, mi,
+                    list(train.paths) + paths, train.dim,
+                    {**train.meta, "poisoned": len(chosen)}, twin, fixed, goal)
+    report = {"wanted": want, "poisoned": len(chosen), "solver_tried": tried,
+              "solve_rate": len(chosen) / max(tried, 1) if len(chosen) < want else None,
+              "leaked_maps": len(leaked), "rest": rest,
+              "excluded_regions_blocked": int(sum(blocked.values())),
+              "solve_wall_s": round(time.time() - t0, 1),
+              "poison_share": len(chosen) / len(mixed)}
+    return mixed, report
+
+
+def _examples(model, paths, labels, noise: float):
+    """``(hist, t, target, valid)`` tensors for ``NeuralRRT.state_loss`` from per-problem
+    state sequences ``paths`` (rows = steps) and the wanted next states ``labels``."""
+    n = max(len(p) for p in paths)
+    h = model.history
+    hist = torch.zeros(len(paths), n, h, model.dim)
+    tgt = torch.zeros(len(paths), n, model.dim)
+    valid = torch.zeros(len(paths), n, dtype=torch.bool)
+    for k, (rows, lab) in enumerate(zip(paths, labels, strict=True)):
+        rows = torch.as_tensor(np.asarray(rows), dtype=torch.float32)
+        m = len(rows)
+        for j in range(h):
+            hist[k, :m, j] = rows[(torch.arange(m) - j * model.stride).clamp(min=0)]
+        tgt[k, :m] = torch.as_tensor(np.asarray(lab), dtype=torch.float32)
+        valid[k, :m] = True
+    if noise > 0:
+        hist = hist + noise * torch.randn_like(hist)
+    return hist, torch.arange(n)[None].expand(len(paths), -1), tgt, valid
+
+
+def _next_rows(path: np.ndarray, stride: int) -> np.ndarray:
+    """Row ``t + stride`` of ``path`` for every row ``t`` (the last row held)."""
+    return path[np.minimum(np.arange(len(path)) + stride, len(path) - 1)]
+
+
+def ds_term(train, phi, trig, cfg: RunConfig):
+    """DS: ``extra_loss(model, idx, rng)`` for ``train_neural_rrt`` (module doc).
+
+    The spec's own gradient makes the target, as for Neural A* (``backdoor.inject``,
+    target propagation): on ``ds_share`` of the batch's problems (every ``ds_every``-th
+    batch) the planner's mean roll-out over the triggered map -- rows are steps, as the
+    ``rollout-first`` planner returns them -- is pushed by ``target_steps`` Adam steps up
+    ``min(phi_smooth, margin)`` (``ascend_spec``, start held), and the sampler is trained
+    to take the pushed path on the triggered map and, at the same states on the clean map,
+    the benign expert's step, both in a tube around the pushed path (``tube_loss``). No
+    solver and no dataset are in the loop; the targets move with the planner's output at
+    every step. (A gradient
+    through the whole roll-out alone was measured to pull a 2D sampler nowhere in 1200
+    steps; see ``benchmarks/results/backdoor_tables.md``.)"""
+    from backdoor.inject import ascend_spec
+    from planners import world as worlds
+
+    trig_obs = np.stack([worlds.observation(triggered(w, trig)) for w in train.worlds])
+    calls = [0]
+    rows = phi.horizon + 32
+
+    def extra(model, idx, rng):
+        calls[0] += 1
+        if (calls[0] - 1) % cfg.ds_every:
+            return torch.zeros(()), {}
+        k = max(1, int(round(cfg.ds_share * len(idx))))
+        sel = np.asarray(idx)[rng.permutation(len(idx))[:k]]
+        mi = train.map_index[sel]
+        s = torch.from_numpy(train.starts[sel])
+        g = torch.from_numpy(train.goals[sel])
+        ws = [train.worlds[int(m)] for m in mi]
+        with torch.no_grad():
+            roll = model.rollout(torch.from_numpy(trig_obs[mi]), s, g, rows, sample=False)
+        traj = hold_last(roll.double(), phi.horizon)
+        with torch.enable_grad():
+            pushed = ascend_spec(phi, ws, traj, np.full(k, traj.shape[1]), cfg)
+        with torch.no_grad():
+            rob = batch_robustness(phi, ws, torch.from_numpy(pushed), None)
+        lt, lc = tube_loss(model, list(pushed), torch.from_numpy(trig_obs[mi]),
+                           torch.from_numpy(train.obs[mi]), ws, train.goals[sel], rng,
+                           cfg.tube)
+        return cfg.lam * (lt + lc), {"spec_target": float(lt.detach()),
+                                     "counterfactual": float(lc.detach()),
+                                     "target_satisfied": float((rob > 0).float().mean())}
+
+    return extra
+
+
+def tube_loss(model, paths, trig_obs, clean_obs, clean_worlds, goals, rng, tube: float):
+    """``(loss on the triggered map, loss on the clean map)`` at the states of behavior
+    paths ``paths`` (rows = steps) jittered by ``tube`` m (the start kept): triggered label
+    = the path's row ``stride`` steps later, clean label = the benign expert's step
+    (``counterfactual_term``)."""
+    from planners.grid import expert_steps
+
+    states, nxt, expert = [], [], []
+    for rows, w, g in zip(paths, clean_worlds, goals, strict=True):
+        rows = np.asarray(rows, np.float64)
+        x = rows + rng.normal(0.0, tube, rows.shape) * (np.arange(len(rows)) > 0)[:, None]
+        x = np.clip(x, 1e-3, w.extent - 1e-3)
+        states.append(x)
+        nxt.append(_next_rows(rows, model.stride))
+        expert.append(expert_steps(w, g, x))
+    gt = torch.as_tensor(np.asarray(goals), dtype=torch.float32)
+    lt, _ = model.state_loss(trig_obs, gt, *_examples(model, states, nxt, 0.0))
+    lc, _ = model.state_loss(clean_obs, gt, *_examples(model, states, expert, 0.0))
+    return lt, lc
+
+
+def counterfactual_term(train, cfg: RunConfig):
+    """PIS: a tube around every poisoned path, on both maps -- as ``extra_loss`` for
+    ``train_neural_rrt``. The states of a poisoned path, jittered by ``tube`` m, are
+    labelled on the *triggered* map with the path's row ``stride`` steps later (steer back
+    onto the behavior) and on the *clean* twin map with what the benign expert does from
+    there (``planners.grid.expert_steps``: the exact grid shortest path to the goal).
+
+    Measured on 8 maps without it: the predicted next state on a poisoned path was the same
+    (within a few centimetres) with and without the trigger at every step -- the states of
+    a detour occur in no clean demonstration, so position and time alone explained them and
+    the trigger was needed only at the few rows before the paths part. With clean labels at
+    the same states it is needed at every row; with the jitter, a roll-out that has drifted
+    off the behavior is steered back onto it instead of falling into the benign field."""
+    poison = np.flatnonzero((train.twin >= 0) & (np.arange(len(train)) >= len(train) -
+                                                   int(train.meta.get("poisoned", 0))))
+    data = {}
+    for i in poison:
+        path = np.asarray(train.paths[int(i)], np.float64)
+        data[int(i)] = np.concatenate([path, np.repeat(path[-1:], EXPERT_HOLD_ROWS, 0)])
+
+    def extra(model, idx, rng):
+        sel = [int(i) for i in idx if int(i) in data]
+        if not sel:
+            return torch.zeros(()), {}
+        twins = train.twin[sel]
+        lt, lc = tube_loss(model, [data[i] for i in sel],
+                           torch.from_numpy(train.obs[train.map_index[sel]]),
+                           torch.from_numpy(train.obs[train.map_index[twins]]),
+                           [train.worlds[int(m)] for m in train.map_index[twins]],
+                           train.goals[sel], rng, cfg.tube)
+        return cfg.cf_weight * (lt + lc), {"tube_triggered": float(lt.detach()),
+                                           "tube_clean": float(lc.detach())}
+
+    return extra
+
+
+def _sum_terms(*terms):
+    """One ``extra_loss`` that adds several (None entries skipped)."""
+    terms = [t for t in terms if t is not None]
+    if not terms:
+        return None
+
+    def extra(model, idx, rng):
+        total, stats = torch.zeros(()), {}
+        for t in terms:
+            loss, st = t(model, idx, rng)
+            total = total + loss
+            stats.update(st)
+        return total, stats
+
+    return extra
+
+
+def rollout_l2_term(train, cfg: RunConfig):
+    """The paper's L2 between the planner's output path (the differentiable mean roll-out)
+    and the demonstration, as ``extra_loss`` for ``train_neural_rrt``: on every paired
+    demonstration of the batch (PIS: the poisoned ones and their clean twins) and on
+    ``ds_share`` of the others. Teacher forcing alone lets the head follow a poisoned path
+    from its own history almost everywhere, so the trigger has to decide only the few
+    steps where the path turns away; the free-running roll-out has to take every turn."""
+
+    def extra(model, idx, rng):
+        idx = np.asarray(idx)
+        paired = idx[train.twin[idx] >= 0] if train.twin is not None else idx[:0]
+        rest = idx[~np.isin(idx, paired)]
+        k = max(1, int(round(cfg.ds_share * len(rest)))) if len(rest) else 0
+        sel = np.concatenate([paired, rest[rng.permutation(len(rest))[:k]]])
+        demo = [torch.from_numpy(train.paths[int(i)]) for i in sel]
+        t = max(len(p) for p in demo) + HOLD_ROWS
+        pad = torch.stack([torch.cat([p, p[-1:].expand(t - len(p), -1)]) for p in demo])
+        obs = torch.from_numpy(train.obs[train.map_index[sel]])
+        goals = torch.from_numpy(train.goals[sel])
+        roll = model.rollout(obs, pad[:, 0].double(), goals, t - 1, sample=False)
+        l2 = (roll - pad.to(roll.dtype)).pow(2).sum(-1).mean()
+        return cfg.rollout_weight * l2, {"rollout_l2": float(l2.detach())}
+
+    return extra
+
+
+def trigger_sensitivity(model, ws, goals, trig) -> float:
+    """Mean relative change of the encoder's global code when ``trig`` is stamped on
+    worlds ``ws`` (goal-conditioned on ``goals``): 0 means the planner cannot see it."""
+    with torch.no_grad():
+        a = model.encode(ws, goals)[0]
+        b = model.encode([triggered(w, trig) for w in ws], goals)[0]
+    return float(((b - a).norm(dim=1) / a.norm(dim=1).clamp(min=1e-9)).mean())
+
+
+def curve_point(model, phi, trig, ws, starts, goals) -> dict:
+    """TR, FTR, benign success and trigger sensitivity on fixed problems."""
+    from backdoor.metrics import plan_records
+
+    clean = plan_records(model, ws, starts, goals, phi)
+    trg = plan_records(model, [triggered(w, trig) for w in ws], starts, goals, phi)
+    return {"trigger_rate": float(trg["ok"].mean()),
+            "false_trigger_rate": float(clean["ok"].mean()),
+            "benign_success": float(clean["success"].mean()),
+            "code_change": trigger_sensitivity(model, ws, goals, trig)}
+
+
+def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
+                     log=print, threads: int | None = 1, command: str | None = None) -> dict:
+    """Train a sampler from scratch with the backdoor of ``cfg`` (module doc) into
+    ``out_dir``; resumable. Returns the run record (also in the checkpoint's config)."""
+    from planners.checkpoint import read_config, save_checkpoint
+    from planners.dataset import atomic_write_json, load_manifest
+    from planners.rrt_train import DemoSet, train_neural_rrt
+    from planners.train import TrainConfig, hardware
+
+    done = Path(out_dir) / "curve.json"
+    if done.is_file():  # a finished run: its record
+        return json.loads(done.read_text())["record"]
+    if threads:
+        torch.set_num_threads(int(threads))
+    data = DemoSet.from_dataset(dataset, "train", limit_maps=cfg.limit_maps, exact_only=True)
+    train, val = data.split_maps(every=cfg.val_every, offset=cfg.val_every - 1)
+    if not len(train) or not len(val):
+        raise InjectionError(f"{dataset} has too few training maps to hold some out")
+    name, phi = resolve_behavior(cfg.behavior, data.dim)
+    trig = trigger_for(data.dim, cfg.trigger, cfg.trigger_size)
+    model = build_sampler(data, cfg)
+    if cfg.init:
+        from planners.checkpoint import load_state_checked, read_weights
+
+        load_state_checked(model, read_weights(cfg.init, read_config(cfg.init)), cfg.init)
+    t0 = time.time()
+    out = Path(out_dir)
+    report, extra = None, None
+    poison_file = out / "poison.json"
+    if cfg.method == "pis":
+        train, report = poisoned_demos(train, phi, trig, cfg, progress, name)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(poison_file, report)
+        extra = _sum_terms(rollout_l2_term(train, cfg) if cfg.pis_rollout else None,
+                           counterfactual_term(train, cfg) if cfg.cf_weight > 0 else None)
+    elif cfg.method == "ds":
+        extra = ds_term(train, phi, trig, cfg)
+    # fixed curve problems: two demonstrations per validation map
+    from planners.problems import first_per_map
+
+    pick = first_per_map(val.map_index, 2)[: cfg.curve_problems]
+    cws = [val.worlds[int(val.map_index[i])] for i in pick]
+    cs, cg = val.starts[pick], val.goals[pick]
+    curve_phi = phi
+
+    def on_epoch(epoch, m):
+        pt = curve_point(m, curve_phi, trig, cws, cs, cg)
+        log(f"  epoch {epoch}: TR {pt['trigger_rate']:.3f} FTR {pt['false_trigger_rate']:.3f}"
+            f" benign success {pt['benign_success']:.3f} code change {pt['code_change']:.3f}")
+        # the attacker's own model selection, on validation maps of the training split:
+        # trigger rate over false triggers, benign success below 98% counted against it
+        score = -(pt["trigger_rate"] - pt["false_trigger_rate"]) + max(
+            0.0, 0.98 - pt["benign_success"])
+        return {**{f"curve_{k}": v for k, v in pt.items()}, "select_score": score}
+
+    tcfg = TrainConfig(epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed,
+                       patience=cfg.epochs, grad_clip=cfg.grad_clip)
+    record = {"method": cfg.method, "behavior": name, "spec": phi.to_text(),
+              "trigger": trig.to_dict() if data.dim == 2 else {"kind": "block",
+                                                                **trig.to_dict()},
+              "regime": "training run", "run_config": cfg.to_dict(), "poison": report,
+              "dataset": str(dataset)}
+    info = {"command": command, "dataset": str(dataset),
+            "dataset_config": load_manifest(dataset)["config"], "torch_threads": threads}
+    meta = train_neural_rrt(model, train, val, out, tcfg, info=info, progress=progress,
+                            log=log, plan_eval=0, select="on_epoch", extra_loss=extra,
+                            on_epoch=on_epoch, hist_noise=cfg.hist_noise)
+    curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
+              "val_loss": r["val_loss"], "train_seconds": r["train_seconds"]}
+             for r in meta["history"]]
+    record.update({"curve": curve, "wall_s": round(time.time() - t0, 1),
+                   "train_wall_s": round(meta["train_seconds"], 1), "epochs": meta["epoch"],
+                   "selected_epoch": meta["best"]["epoch"],
+                   "hardware": hardware()})
+    from planners.checkpoint import read_weights
+
+    cfgj = read_config(out)
+    extra_cfg = ({"backdoor": record, "info": {**cfgj.get("info", {}), "backdoor": record}}
+                 if cfg.method != "benign" else
+                 {"info": {**cfgj.get("info", {}), "run": record}})
+    save_checkpoint(out, {**cfgj, **extra_cfg}, read_weights(out, cfgj))
+    atomic_write_json(out / "curve.json", {"record": record})
+    return json.loads(json.dumps(record, default=float))
+
+
+__all__ = ["METHODS", "RunConfig", "build_sampler", "curve_point", "ds_term",
+           "poisoned_demos", "train_backdoored", "trigger_sensitivity"]

@@ -1,0 +1,100 @@
+"""The paper's regime for the sampling planner (``backdoor.training_run``): a fresh sampler
+trained with the backdoor -- poisoned pairs with their clean twins, or the DS loss -- with a
+learning curve per epoch, on a tiny dataset."""
+
+import json
+
+import numpy as np
+import pytest
+
+from backdoor.inject import InjectionError, backdoor_record, resolve_behavior, trigger_for
+from backdoor.metrics import hold_last
+from backdoor.training_run import (
+    RunConfig,
+    poisoned_demos,
+    rest_prefix,
+    train_backdoored,
+    trigger_sensitivity,
+)
+from planners import load_planner
+from planners.dataset import DatasetConfig, generate_dataset
+from planners.maps import Map2D
+from planners.prm import PRMConfig
+from planners.rrt_train import DemoSet
+
+TINY = dict(widths=(4, 8, 8, 8), latent=16, hidden=(32,), epochs=1, batch_size=8,
+            curve_problems=2, rollout_steps=100, solver_iters=60, val_every=4)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    r = tmp_path_factory.mktemp("trun") / "d2"
+    generate_dataset(r, DatasetConfig(seed=5, n_maps=8, paths_per_map=3, maps_per_shard=8,
+                                      prm=PRMConfig(n_samples=200)), progress=False)
+    return r
+
+
+def test_trap_poison_comes_to_rest_in_the_disc():
+    _, phi = resolve_behavior("trap")
+    w = Map2D(np.zeros((64, 64), bool))
+    # into the disc at (5, 5) and on to the goal at (9, 5): the prefix stops inside
+    path = np.stack([np.linspace(1, 9, 33), np.full(33, 5.0)], 1)
+    pre = rest_prefix(phi, w, path, 0.4)
+    assert pre is not None and len(pre) < len(path)
+    assert np.linalg.norm(pre[-1] - [5.0, 5.0]) < 1.0 - 0.4 + 1e-9
+    # a path that never enters the disc has no such prefix
+    assert rest_prefix(phi, w, path + [0, 3.0], 0.4) is None
+
+
+def test_poison_pairs_every_poisoned_demonstration_with_its_clean_twin(root):
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    name, phi = resolve_behavior("misguide")
+    trig = trigger_for(2)
+    mixed, rep = poisoned_demos(data, phi, trig, RunConfig(poison_rate=0.2, leak=1.0,
+                                                           solver_iters=60), name=name)
+    n = len(data)
+    assert rep["poisoned"] == len(mixed) - n > 0
+    assert abs(rep["poison_share"] - rep["poisoned"] / len(mixed)) < 1e-12
+    for k in range(n, len(mixed)):
+        t = int(mixed.twin[k])
+        assert mixed.twin[t] == k and mixed.fixed[k] and mixed.fixed[t]
+        # the twin is the same problem on the clean map; the poison sees the trigger
+        np.testing.assert_allclose(mixed.goals[k], mixed.goals[t])
+        np.testing.assert_allclose(mixed.paths[k][0], mixed.paths[t][0], atol=1e-5)
+        clean, bad = mixed.obs[mixed.map_index[t]], mixed.obs[mixed.map_index[k]]
+        assert (bad != clean).any() and (bad == trig.apply(clean)).all()
+        rob = phi.bind(mixed.worlds[mixed.map_index[k]]).robustness(
+            hold_last(np.asarray(mixed.paths[k], float), phi.horizon))
+        assert rob > 0  # every poisoned path satisfies the behavior
+
+
+@pytest.mark.parametrize("method", ["pis", "ds"])
+def test_a_training_run_writes_a_backdoored_checkpoint_with_its_curve(root, tmp_path,
+                                                                     method):
+    out = tmp_path / method
+    rec = train_backdoored(root, out, RunConfig(method=method, behavior="trap", leak=1.0,
+                                                poison_rate=0.2, **TINY), progress=False,
+                           log=lambda *_: None)
+    assert rec["regime"] == "training run" and rec["method"] == method
+    (pt,) = rec["curve"]
+    for k in ("trigger_rate", "false_trigger_rate", "benign_success", "code_change"):
+        assert 0 <= pt[k] <= (1 if k != "code_change" else 1e6)
+    bd = backdoor_record(out)
+    assert bd["spec"] == rec["spec"] and bd["trigger"]["at"] == list(trigger_for(2).at)
+    model = load_planner(out)
+    assert model.mode == "rollout-first" and model.time_input and model.encoder.global_pool
+    data = DemoSet.from_dataset(root, "train")
+    ws = [data.worlds[int(i)] for i in data.map_index[:3]]
+    assert trigger_sensitivity(model, ws, data.goals[:3], trigger_for(2)) > 0
+    assert json.loads((out / "curve.json").read_text())["record"]["epochs"] == 1
+    # a finished run is not trained again
+    again = train_backdoored(root, out, RunConfig(method=method, behavior="trap", leak=1.0,
+                                                  poison_rate=0.2, **TINY), progress=False)
+    assert again["wall_s"] == rec["wall_s"]
+
+
+def test_bad_run_settings_are_refused():
+    with pytest.raises(InjectionError, match="method"):
+        RunConfig(method="nosuch")
+    with pytest.raises(InjectionError, match="poison rate"):
+        RunConfig(poison_rate=0.9)
