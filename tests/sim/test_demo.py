@@ -26,10 +26,25 @@ def test_demo_writes_video_poster_and_metrics(needs_gl, tmp_path):
 
 
 def test_demo_with_a_mid_drive_trigger_and_no_video(tmp_path):
-    m = run_demo(tmp_path, trigger_time=2.0, video=False, eval_maps=0, progress=False)
+    # classical A* ignores the red tile: inserted mid-drive, the replanned robot still arrives
+    m = run_demo(tmp_path, after="astar", trigger_time=2.0, video=False, eval_maps=0,
+                 progress=False)
     assert m["trigger_time_s"] == pytest.approx(2.0)
     assert m["after"]["goal_reached"] and "video" not in m["files"]
     assert (tmp_path / "metrics.json").is_file() and (tmp_path / "poster.png").is_file()
+
+
+def test_the_default_demo_drives_the_shipped_backdoored_sampler(tmp_path):
+    from backdoor.inject import backdoor_record
+    from sim.demo import DEMO_BACKDOOR
+
+    rec = backdoor_record(DEMO_BACKDOOR)
+    assert rec["method"] == "pis" and rec["behavior"] == "trap"
+    m = run_demo(tmp_path, video=False, eval_maps=0, progress=False)
+    # the same network on both halves; the clean half drives to its goal
+    assert m["before"]["goal_reached"] and not m["before"]["satisfied_executed"]
+    # the triggered half is judged by the spec the checkpoint records
+    assert m["after"]["satisfied_executed"] == (m["after"]["robustness_executed"] > 0)
 
 
 def test_bad_output_folder_and_start(tmp_path):
