@@ -93,12 +93,11 @@ class RunConfig:
     reach behaviors, whose paths go on to the goal."""
     rest_margin: float = 0.5
     pis_rollout: bool = False
-    cf_weight: float = 1.0
-    tube: float = 0.25
-    """PIS: jitter (m, standard deviation) of the poisoned states that get both labels."""
-    """PIS: weight of the counterfactual clean labels at poisoned states
-    (``counterfactual_term``; 0: off)."""
     """PIS: the benign loss includes the paper's roll-out L2 (``rollout_l2_term``)."""
+    cf_weight: float = 1.0
+    """PIS: weight of the tube labels at poisoned states (``counterfactual_term``; 0: off)."""
+    tube: float = 0.25
+    """PIS and DS: jitter (m, standard deviation) of the states that get both labels."""
     clearance_weight: float = 1.0
     solver_iters: int = 300
     solver_restarts: int = 1
