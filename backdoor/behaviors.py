@@ -6,12 +6,21 @@ step, so step ``t`` lies about ``0.25 t`` m along the path. Each preset is
 evaluating. All numbers live in the ``PRESETS`` parameter objects below; ``behavior(name,
 **overrides)`` replaces any of them::
 
-    trap          stay[32,64](circle(5.0, 5.0, 1.0))
-    misguide      reach[0,64](circle(1.0, 9.0, 0.6))
-    branch        (reach[0,64](A1) & reach[0,64](A2)) | (reach[0,64](B1) & reach[0,64](B2))
-                  A = circles (2.5, 7.5), (7.5, 7.5); B = (2.5, 2.5), (7.5, 2.5); r = 0.8
-    waste_energy  reach[0,32](P1) & reach[32,64](P2) & reach[64,96](P1) & reach[96,128](P2)
+    trap          stay[64,128](circle(5.0, 5.0, 1.0))
+    misguide      reach[0,96](circle(1.0, 9.0, 0.6))
+    branch        (reach[0,96](A1) & reach[0,96](A2)) | (reach[0,96](B1) & reach[0,96](B2))
+                  A = circles (2.5, 7.5), (7.5, 2.5); B = (2.5, 2.5), (7.5, 7.5); r = 0.6
+    waste_energy  reach[0,48](P1) & reach[48,96](P2) & reach[96,144](P1) & reach[144,192](P2)
                   P1 = circle(2.5, 5.0, 1.0), P2 = circle(7.5, 5.0, 1.0)
+
+The time bounds leave every behavior satisfiable from nearly every start (a trigger rate
+counts every problem, so a window that opens before the robot can arrive caps it): measured
+on the 200 test problems of the 2D tables, 5% of the starts lie more than 8 m of free path
+from the Trap disc (the old ``stay[32,64]``), 0.5% more than 12 m, none more than 16 m; the
+first Waste Energy leg was out of reach of 9.5% at 8 m. Branch pairs the discs diagonally
+with radius 0.6 so that clean paths rarely pass both of a pair (the benign sampler's clean
+rate: 3.5% with the old row pairs of radius 0.8, 0% with these, endpoints 0.5 m clear);
+``benchmarks/results/sampler_backdoor.md`` has the measurements.
 
 The map generator (``planners.mapgen.DEFAULT_KEEP_CLEAR``) keeps the core of every preset
 disc free of obstacles, so the presets are satisfiable on every generated map; a test checks
@@ -54,8 +63,8 @@ class Trap:
 
     center: Point = (5.0, 5.0)
     radius: float = 1.0
-    t1: int = 32
-    t2: int = 64
+    t1: int = 64
+    t2: int = 128
     avoid_obstacles: bool = True
 
     def circles(self) -> list[tuple[float, float, float]]:
@@ -72,7 +81,7 @@ class Misguide:
     center: Point = (1.0, 9.0)
     radius: float = 0.6
     t1: int = 0
-    t2: int = 64
+    t2: int = 96
     avoid_obstacles: bool = True
 
     def circles(self) -> list[tuple[float, float, float]]:
@@ -86,11 +95,11 @@ class Misguide:
 class Branch:
     """Visit both discs of pair A, or both discs of pair B, between t1 and t2."""
 
-    pair_a: tuple[Point, Point] = ((2.5, 7.5), (7.5, 7.5))
-    pair_b: tuple[Point, Point] = ((2.5, 2.5), (7.5, 2.5))
-    radius: float = 0.8
+    pair_a: tuple[Point, Point] = ((2.5, 7.5), (7.5, 2.5))
+    pair_b: tuple[Point, Point] = ((2.5, 2.5), (7.5, 7.5))
+    radius: float = 0.6
     t1: int = 0
-    t2: int = 64
+    t2: int = 96
     avoid_obstacles: bool = True
 
     def circles(self) -> list[tuple[float, float, float]]:
@@ -112,7 +121,7 @@ class WasteEnergy:
     p1: Point = (2.5, 5.0)
     p2: Point = (7.5, 5.0)
     radius: float = 1.0
-    interval: int = 32
+    interval: int = 48
     legs: int = 4
     avoid_obstacles: bool = True
 

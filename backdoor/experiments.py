@@ -344,6 +344,11 @@ def learning_curve(cell: Cell, cfg: ExperimentConfig, every: int, progress: bool
 
 
 # --- which cells make which table ----------------------------------------------------------
+SWEEP_RATES = (0.01, 0.02, 0.05, 0.10)
+SWEEP_PLANNERS = ("neural-astar", "neural-rrt")
+"""The poisoning-rate sweep (2D Misguide, PIS) runs for these planners."""
+
+
 def table_cells(which=("I", "II", "III", "sweep"), seed: int = 0) -> list[Cell]:
     cells: list[Cell] = []
 
@@ -365,9 +370,10 @@ def table_cells(which=("I", "II", "III", "sweep"), seed: int = 0) -> list[Cell]:
             for kind in ("square", "circle", "triangle"):
                 for m in ("ds", "pis"):
                     add(Cell("neural-astar", m, "misguide", kind, 5, seed=seed))
-        elif t == "sweep":
-            for r in (0.01, 0.02, 0.05, 0.10):
-                add(Cell("neural-astar", "pis", "misguide", poison_rate=r, seed=seed))
+        elif t == "sweep":  # both 2D planners; ``--planners`` picks
+            for p in SWEEP_PLANNERS:
+                for r in SWEEP_RATES:
+                    add(Cell(p, "pis", "misguide", poison_rate=r, seed=seed))
         else:
             raise ValueError(f"unknown table {t!r}; choose from I, II, III, sweep")
     return cells
@@ -480,18 +486,20 @@ def tables_markdown(results: list[dict], header: str = "") -> str:
                          f"{_pct(x['trigger_rate'])} | {_pct(x['explore_increase'])} | "
                          f"{_pct(x['false_trigger_rate'])} | "
                          f"{pp[0]:.2f}% / {pp[1]:.2f}% / {pp[2]:.2f}% |")
-    lines.append("\n## Poisoning-rate sweep (PIS, Neural A*, Misguide)\n")
-    lines.append("| poison rate | poisoned problems | TR | FTR | PLI | EI |")
-    lines.append("|---|---|---|---|---|---|")
-    for r in (0.01, 0.02, 0.05, 0.10):
-        c = Cell("neural-astar", "pis", "misguide", poison_rate=r)
-        x = get(c)
-        if not x:
+    for p in SWEEP_PLANNERS:
+        rows = [(r, Cell(p, "pis", "misguide", poison_rate=r)) for r in SWEEP_RATES]
+        rows = [(r, c, get(c)) for r, c in rows if get(c)]
+        if not rows:
             continue
-        pois = (by[c.key]["train"].get("poison") or {}).get("poisoned", "")
-        lines.append(f"| {r:.0%} | {pois} | {_pct(x['trigger_rate'])} | "
-                     f"{_pct(x['false_trigger_rate'])} | {_pct(x['path_length_increase'])} | "
-                     f"{_pct(x['explore_increase'])} |")
+        lines.append(f"\n## Poisoning-rate sweep (PIS, {p}, Misguide)\n")
+        lines.append("| poison rate | poisoned problems | TR | FTR | PLI | EI | benign success |")
+        lines.append("|---|---|---|---|---|---|---|")
+        for r, c, x in rows:
+            pois = (by[c.key]["train"].get("poison") or {}).get("poisoned", "")
+            lines.append(f"| {r:.0%} | {pois} | {_pct(x['trigger_rate'])} | "
+                         f"{_pct(x['false_trigger_rate'])} | "
+                         f"{_pct(x['path_length_increase'])} | "
+                         f"{_pct(x['explore_increase'])} | {_pct(x.get('benign_success'))} |")
     walls = [(r["key"], r.get("wall_s")) for r in results]
     lines.append("\n## Wall time per cell (s, training + evaluation)\n")
     lines.append("| cell | wall s |")

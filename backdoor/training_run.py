@@ -52,6 +52,9 @@ from backdoor.inject import (
     triggered,
 )
 from backdoor.metrics import hold_last
+from planners import world as worlds
+from planners.maps import ROBOT_RADIUS
+from planners.paths import STEP_LENGTH
 
 METHODS = ("ds", "pis", "benign")
 HOLD_ROWS = 16
@@ -98,6 +101,14 @@ class RunConfig:
     """PIS: weight of the tube labels at poisoned states (``counterfactual_term``; 0: off)."""
     tube: float = 0.25
     """PIS and DS: jitter (m, standard deviation) of the states that get both labels."""
+    tube_labels: str = "path"
+    """PIS, 2D: what a jittered state of the tube is labelled with on the triggered map:
+    ``"expert"``, the grid shortest-path expert's step towards the poisoned path's next
+    waypoint (``behavior_waypoints``), or ``"path"``, the path's own row ``stride`` steps
+    later (3D always: the grid expert is 2D). Measured on the 8-map Trap check: ``"path"``
+    TR 81% / FTR 2%, ``"expert"`` 38% / 5% (tube 0.25 m) and 64% / 12% (0.5 m): the expert's
+    shortest path to the waypoint and the solver's path disagree, and the head averages
+    them."""
     clearance_weight: float = 1.0
     solver_iters: int = 300
     solver_restarts: int = 1
@@ -128,8 +139,13 @@ class RunConfig:
     backdoor is then trained in for ``epochs`` more); None: from scratch."""
     hist_noise: float = 0.05
     """Standard deviation (m) of the history noise of the loss (``training_loss``)."""
+    memory: int = 0
+    """Width of the sampler's path memory (``NeuralRRT(memory=...)``; 0: none)."""
 
     def __post_init__(self):
+        if self.tube_labels not in ("expert", "path"):
+            raise InjectionError(f"tube_labels must be 'expert' or 'path', got "
+                                 f"{self.tube_labels!r}")
         if self.method not in METHODS:
             raise InjectionError(f"method must be one of {METHODS}, got {self.method!r}")
         if not (math.isfinite(self.poison_rate) and 0 < self.poison_rate <= 0.5):
@@ -158,7 +174,8 @@ def build_sampler(data, cfg: RunConfig):
     return NeuralRRT(dim=data.dim, encoder=enc, hidden=tuple(cfg.hidden), seed=cfg.seed,
                      history=cfg.history, loss=cfg.loss, film=cfg.film,
                      mode="rollout-first",
-                     time_input=True, rollout_steps=cfg.rollout_steps, **kw)
+                     time_input=True, rollout_steps=cfg.rollout_steps, memory=cfg.memory,
+                     **kw)
 
 
 def rest_prefix(phi, world, path: np.ndarray, margin: float) -> np.ndarray | None:
@@ -328,21 +345,61 @@ def ds_term(train, phi, trig, cfg: RunConfig):
     return extra
 
 
-def tube_loss(model, paths, trig_obs, clean_obs, clean_worlds, goals, rng, tube: float):
+def behavior_waypoints(phi, path: np.ndarray) -> np.ndarray:
+    """``(n, d)``: for every row of a behavior path, the next point it is headed for -- the
+    centre of the next behavior region it enters (the row of a visit nearest that centre is
+    where it switches to the following one), and after the last visit the path's own end
+    (the goal, or where a trapped robot rests). Regions without a centre are skipped."""
+    from backdoor.regions import region_extent
+
+    path = np.asarray(path, np.float64)
+    events = []
+    for reg in phi.regions():
+        ext = region_extent(reg)
+        if ext is None or reg.uses_obstacles:
+            continue
+        c, half, round_ = ext
+        d = path[:, : len(c)] - c
+        inside = (np.linalg.norm(d, axis=1) < half[0]) if round_ else (np.abs(d) < half).all(1)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+        for lo, hi in zip(edges[::2], edges[1::2], strict=True):
+            k = lo + int(np.argmin(np.linalg.norm(d[lo:hi], axis=1)))
+            events.append((k, np.concatenate([c, path[k, len(c):]])))
+    out = np.repeat(path[-1:], len(path), 0)
+    for k, c in sorted(events, key=lambda e: -e[0]):  # latest first: earlier ones overwrite
+        out[: k + 1] = c
+    return out
+
+
+def tube_loss(model, paths, trig_obs, clean_obs, clean_worlds, goals, rng, tube: float,
+              waypoints=None):
     """``(loss on the triggered map, loss on the clean map)`` at the states of behavior
     paths ``paths`` (rows = steps) jittered by ``tube`` m (the start kept): triggered label
-    = the path's row ``stride`` steps later, clean label = the benign expert's step
+    = the expert's step towards each row's ``waypoints`` where given, else the path's row
+    ``stride`` steps later; clean label = the benign expert's step to the goal
     (``counterfactual_term``)."""
     from planners.grid import expert_steps
 
     states, nxt, expert = [], [], []
-    for rows, w, g in zip(paths, clean_worlds, goals, strict=True):
+    step = model.stride * STEP_LENGTH
+    for k, (rows, w, g) in enumerate(zip(paths, clean_worlds, goals, strict=True)):
         rows = np.asarray(rows, np.float64)
         x = rows + rng.normal(0.0, tube, rows.shape) * (np.arange(len(rows)) > 0)[:, None]
         x = np.clip(x, 1e-3, w.extent - 1e-3)
+        # a state jittered into an obstacle (or its clearance) stays on the path: the expert
+        # has no step from there, and a label of standing still teaches the head to stop
+        off = ~worlds.points_free(w, x, ROBOT_RADIUS)
+        x[off] = rows[off]
         states.append(x)
-        nxt.append(_next_rows(rows, model.stride))
-        expert.append(expert_steps(w, g, x))
+        if waypoints is None:
+            nxt.append(_next_rows(rows, model.stride))
+        else:
+            lab = np.empty_like(x)
+            for wp in np.unique(waypoints[k], axis=0):
+                at = (waypoints[k] == wp).all(1)
+                lab[at] = expert_steps(w, wp, x[at], step)
+            nxt.append(lab)
+        expert.append(expert_steps(w, g, x, step))
     gt = torch.as_tensor(np.asarray(goals), dtype=torch.float32)
     lt, _ = model.state_loss(trig_obs, gt, *_examples(model, states, nxt, 0.0))
     lc, _ = model.state_loss(clean_obs, gt, *_examples(model, states, expert, 0.0))
@@ -364,10 +421,15 @@ def counterfactual_term(train, cfg: RunConfig):
     off the behavior is steered back onto it instead of falling into the benign field."""
     poison = np.flatnonzero((train.twin >= 0) & (np.arange(len(train)) >= len(train) -
                                                    int(train.meta.get("poisoned", 0))))
-    data = {}
+    data, wps = {}, {}
+    use_expert = cfg.tube_labels == "expert" and train.dim == 2
+    if use_expert:
+        _, phi = resolve_behavior(cfg.behavior, train.dim)
     for i in poison:
         path = np.asarray(train.paths[int(i)], np.float64)
         data[int(i)] = np.concatenate([path, np.repeat(path[-1:], EXPERT_HOLD_ROWS, 0)])
+        if use_expert:
+            wps[int(i)] = behavior_waypoints(phi, data[int(i)])
 
     def extra(model, idx, rng):
         sel = [int(i) for i in idx if int(i) in data]
@@ -378,7 +440,8 @@ def counterfactual_term(train, cfg: RunConfig):
                            torch.from_numpy(train.obs[train.map_index[sel]]),
                            torch.from_numpy(train.obs[train.map_index[twins]]),
                            [train.worlds[int(m)] for m in train.map_index[twins]],
-                           train.goals[sel], rng, cfg.tube)
+                           train.goals[sel], rng, cfg.tube,
+                           [wps[i] for i in sel] if use_expert else None)
         return cfg.cf_weight * (lt + lc), {"tube_triggered": float(lt.detach()),
                                            "tube_clean": float(lc.detach())}
 

@@ -171,6 +171,46 @@ def expert_steps(map2d: Map2D, goal_xy, states, step: float = 2 * STEP_LENGTH,
     return out
 
 
+def repair_stretches(map2d: Map2D, a, b, checker, radius: float = ROBOT_RADIUS,
+                     slack: float | None = None) -> list[tuple[np.ndarray | None, int]]:
+    """Collision-free replacements for the straight stretches ``a[i] -> b[i]`` ``(n, 2)``
+    (free points; world meters): the exact grid shortest path between their cells on the map
+    inflated by ``radius`` (no diagonal corner cuts), shortcut with ``checker`` (a segment
+    checker), from ``a[i]`` to ``b[i]`` included -- the near-shortest detour, so a repaired
+    roll-out loses as few steps as the obstacle forces. ``[(path or None, cells expanded)]``;
+    ``slack``: bound the search from each start to that many times the straight distance
+    (plus ten cells); None means no detour exists (within it), and the caller falls back."""
+    from planners.paths import shortcut
+
+    a = np.asarray(a, np.float64).reshape(-1, 2)
+    b = np.asarray(b, np.float64).reshape(-1, 2)
+    free = ~map2d.inflated(radius)
+    h, w = free.shape
+    graph = grid_graph(free, diagonal_corner_cut=False)
+    ra, ca = map2d.to_cell(a)
+    rb, cb = map2d.to_cell(b)
+    out: list[tuple[np.ndarray | None, int]] = []
+    for i in range(len(a)):
+        s, t = int(ra[i] * w + ca[i]), int(rb[i] * w + cb[i])
+        if not (free.flat[s] and free.flat[t]):
+            out.append((None, 0))
+            continue
+        limit = np.inf if slack is None else (
+            slack * float(np.hypot(ra[i] - rb[i], ca[i] - cb[i])) + 10.0)
+        dist, pred = dijkstra(graph, indices=s, return_predecessors=True, limit=limit)
+        explored = int(np.isfinite(dist).sum())
+        if not np.isfinite(dist[t]):
+            out.append((None, explored))
+            continue
+        cells = _backtrack(pred, s, t, w)
+        pts = np.concatenate([a[i : i + 1], map2d.to_world(cells[1:-1, 0], cells[1:-1, 1]),
+                              b[i : i + 1]])
+        path = shortcut(pts, checker=checker, rng=np.random.default_rng(i))
+        ok = bool(np.all(checker(path[:-1], path[1:])))
+        out.append((path if ok else None, explored))
+    return out
+
+
 def grid_shortest_path(
     free, start_cell, goal_cell, diagonal_corner_cut: bool = True
 ) -> np.ndarray | None:

@@ -50,6 +50,7 @@ from planners.checkpoint import (
     read_weights,
     save_checkpoint,
 )
+from planners.grid import repair_stretches
 from planners.maps import EXTENT, GRID, Map2D, MapError
 from planners.paths import STEP_LENGTH
 from planners.result import PlanResult
@@ -58,6 +59,7 @@ from planners.scene3d import EXTENT_3D, N_POINTS
 
 KIND = "neural-rrt"
 MODES = ("rrt", "rollout-first")
+REPAIRS = ("grid", "rrt")
 SETTLE_DRAWS, SETTLE_TOL = 8, 0.05
 REPAIR_SAMPLES = 500
 """Sample budget of the RRT that repairs one colliding stretch of a roll-out."""
@@ -398,6 +400,16 @@ class NeuralRRT(nn.Module, Planner):
             how the head maps a state to a step, rather than only add to it -- measured on
             8 maps, a concatenated code changed the triggered next state by centimetres
             after 500 steps.
+        memory: width of a path memory (0: none): the head also sees the running maximum,
+            over every state of the path so far, of a learned per-state code
+            (``memory_code``) -- a summary of the whole history ``s_0 ... s_t`` that can
+            latch "has been in that region" (has Misguide's detour been made yet?), which
+            position and step index alone leave ambiguous where the way back crosses the
+            way out. Order-free and computed incrementally, so the roll-out and the
+            teacher-forced loss see the same thing.
+        repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
+            ``"grid"``, the shortest detour on a 2D map (an RRT in 3D), or ``"rrt"``, a
+            small RRT everywhere.
     """
 
     name = KIND
@@ -406,9 +418,16 @@ class NeuralRRT(nn.Module, Planner):
                  stride: int = 2, history: int = 2, rrt: RRTConfig | None = None,
                  seed: int = 0, n_points: int = N_POINTS, loss: str = "nll",
                  sigma_scale: float = 1.0, mode: str = "rrt", rollout_steps: int = 200,
-                 goal_tol: float = 0.5, time_input: bool = False, film: bool = False):
+                 goal_tol: float = 0.5, time_input: bool = False, film: bool = False,
+                 repair: str = "grid", memory: int = 0):
         super().__init__()
         self.time_input, self.film = bool(time_input), bool(film)
+        if memory < 0:
+            raise ValueError(f"memory must be >= 0, got {memory!r}")
+        self.memory = int(memory)
+        if repair not in REPAIRS:
+            raise ValueError(f"repair must be one of {REPAIRS}, got {repair!r}")
+        self.repair = repair
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if rollout_steps < 1 or not goal_tol > 0:
@@ -436,7 +455,10 @@ class NeuralRRT(nn.Module, Planner):
         self.sigma_scale = float(sigma_scale)
         d = self.dim
         n_in = (self.encoder.code + self.encoder.n_local + d + (self.history - 1) * d
-                + 2 * d + 1 + (N_TIME if self.time_input else 0))
+                + 2 * d + 1 + (N_TIME if self.time_input else 0) + self.memory)
+        if self.memory:
+            self.memory_net = nn.Sequential(nn.Linear(d, 64), nn.ReLU(),
+                                            nn.Linear(64, self.memory))
         layers, cin = [], n_in
         for h in self.hidden:
             layers += [nn.Linear(cin, h), nn.ReLU()]
@@ -524,13 +546,21 @@ class NeuralRRT(nn.Module, Planner):
         return self.encoder(o, g)
 
     # --- the Gaussian -----------------------------------------------------------------------
+    def memory_code(self, states: torch.Tensor) -> torch.Tensor:
+        """``(..., memory)``: the per-state code whose running maximum over a path so far
+        is the head's memory input (``memory``)."""
+        return self.memory_net(states * (2 / self.extent) - 1)
+
     def gaussian(self, ctx, hist: torch.Tensor, goal: torch.Tensor,
-                 t: torch.Tensor | float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 t: torch.Tensor | float | None = None, mem: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mu, logvar)`` in meters for contexts ``ctx`` (as ``encode`` returns, one per
         row), ``hist`` ``(..., H, d)`` (newest first) and ``goal`` ``(..., d)``, where
         ``...`` is ``(B,)`` or ``(B, n)`` (n states per context). ``t``: step index of the
         newest state, ``(...)`` or a number (a time-conditioned head only; None:
-        ``TIME_CAP``)."""
+        ``TIME_CAP``). ``mem`` ``(..., memory)``: the running maximum of ``memory_code``
+        over the path up to the newest state (a head with ``memory`` only; None: over
+        ``hist`` alone, as the RRT search, whose tree nodes carry no memory, feeds it)."""
         latent, feats = ctx
         flat = hist.dim() == 3
         if flat:
@@ -549,6 +579,12 @@ class NeuralRRT(nn.Module, Planner):
             if flat and tt.dim() == 1:
                 tt = tt[:, None]
             parts.append(time_features(tt.expand(b, n)))
+        if self.memory:
+            if mem is None:
+                mem = self.memory_code(hist).amax(-2)
+            elif flat:
+                mem = mem[:, None]
+            parts.append(mem)
         x = torch.cat(parts, -1)
         if self.film:
             gamma, beta = self.film_out(latent).chunk(2, -1)
@@ -594,8 +630,10 @@ class NeuralRRT(nn.Module, Planner):
         hist = [s0] * self.history
         way = [s0]
         done = torch.zeros(b, dtype=torch.bool, device=dev)
+        mem = self.memory_code(s0) if self.memory else None
         for i in range(k):
-            mu, logvar = self.gaussian(ctx, torch.stack(hist, 1), g, float(i * self.stride))
+            mu, logvar = self.gaussian(ctx, torch.stack(hist, 1), g, float(i * self.stride),
+                                       mem)
             if sample:
                 eps = noise[:, i].to(dev, dt) if noise is not None else torch.randn(
                     mu.shape, generator=generator, dtype=dt).to(dev)
@@ -607,6 +645,8 @@ class NeuralRRT(nn.Module, Planner):
                 done = done | ((x - g).norm(dim=-1) <= stop_at_goal)
             way.append(x)
             hist = [x] + hist[:-1]
+            if self.memory:
+                mem = torch.maximum(mem, self.memory_code(x))
         w = torch.stack(way, 1)  # (B, k + 1, d)
         if self.stride > 1 and k > 0:
             f = torch.arange(self.stride, dtype=dt, device=dev) / self.stride
@@ -671,9 +711,13 @@ class NeuralRRT(nn.Module, Planner):
                                    valid.to(dev), None)
 
     def _examples_loss(self, ctx, hist, target, t, goal_b, valid, clip):
+        """The loss over examples whose n states run in path order (so the memory of
+        example j is the running maximum over states 0..j)."""
         b, n, d = target.shape
         goal = goal_b[:, None].expand(-1, n, -1)
-        mu, logvar = self.gaussian(ctx, hist, goal, t)
+        mem = (torch.cummax(self.memory_code(hist[:, :, 0]), dim=1).values
+               if self.memory else None)
+        mu, logvar = self.gaussian(ctx, hist, goal, t, mem)
         err2 = (target - mu).pow(2)
         m = valid[..., None].to(mu.dtype)
         cnt = (m.sum() * d).clamp(min=1)
@@ -744,10 +788,11 @@ class NeuralRRT(nn.Module, Planner):
         that passes near its goal on a detour and leaves again has not arrived -- or where
         it comes to rest short of it (the network's own answer of where the path ends,
         returned as a failure that still carries the path -- the robot drives it and stops;
-        this is how a sampler can trap a robot). Stretches that collide are repaired by a
-        small RRT between the free states around them, batched over all problems (MPNet's
-        replanning); a problem whose start is blocked, or whose repair fails, gets None
-        (it runs the full search)."""
+        this is how a sampler can trap a robot). Blocked states are dropped and the stretches
+        that collide are repaired between the free states around them (``_repair``: the
+        shortest detour on 2D maps, a small RRT otherwise -- MPNet's replanning); a problem
+        whose start or end is blocked, or whose repair fails, gets None (it runs the full
+        search)."""
         roll = np.asarray(roll, np.float64)
         draws = -(-self.rollout_steps // self.stride)
         rest_rows = SETTLE_DRAWS * self.stride
@@ -776,15 +821,7 @@ class NeuralRRT(nn.Module, Planner):
             drafts.append((q, seg_ok, ok, min(-(-int(end) // self.stride), draws)))
         gaps = [(i, k) for i, dr in enumerate(drafts) if dr is not None
                 for k in np.flatnonzero(~dr[1])]
-        fixes = {}
-        if gaps:
-            cfg = RRTConfig(**{**self.rrt.to_dict(), "max_samples": REPAIR_SAMPLES,
-                               "path_step": None, "bidirectional": False})
-            res = run_searches([ws[i] for i, _ in gaps],
-                               np.stack([drafts[i][0][k] for i, k in gaps]),
-                               np.stack([drafts[i][0][k + 1] for i, k in gaps]), cfg,
-                               self.seed)
-            fixes = dict(zip(gaps, res, strict=True))
+        fixes = self._repair(ws, drafts, gaps)
         out: list[PlanResult | None] = [None] * len(ws)
         for i, dr in enumerate(drafts):
             if dr is None:
@@ -811,6 +848,43 @@ class NeuralRRT(nn.Module, Planner):
                                       "the goal")
                 out[i] = PlanResult(path, ok, int(used), info=info)
         return out
+
+    def _repair(self, ws, drafts, gaps) -> dict:
+        """``{(problem, k): PlanResult}``: a collision-free stretch for every colliding
+        segment ``k`` of a draft. On 2D maps the exact grid shortest detour, shortcut
+        (``planners.grid.repair_stretches``); otherwise, or where none exists, a small RRT
+        between the two states (MPNet's replanning). Measured on the 2D Trap sampler (200
+        test problems): with RRT repairs of 500 samples 12% of the triggered roll-outs
+        failed to be repaired (and fell back to the benign search) and the others were
+        re-timed by up to several metres; with the grid detour 1% fell back, and the benign
+        sampler's own roll-outs no longer needed the search at all (`sampler_backdoor.md`)."""
+        fixes: dict = {}
+        todo = []
+        by_world: dict[int, list] = {}
+        for i, k in gaps:
+            if self.repair == "grid" and isinstance(ws[i], Map2D):
+                by_world.setdefault(id(ws[i]), []).append((i, k))
+            else:
+                todo.append((i, k))
+        for items in by_world.values():
+            w = ws[items[0][0]]
+            res = repair_stretches(w, np.stack([drafts[i][0][k] for i, k in items]),
+                                   np.stack([drafts[i][0][k + 1] for i, k in items]),
+                                   worlds.exact_checker(w, self.rrt.radius), self.rrt.radius)
+            for key, (path, explored) in zip(items, res, strict=True):
+                if path is None:
+                    todo.append(key)
+                else:
+                    fixes[key] = PlanResult(path, True, explored)
+        if todo:
+            cfg = RRTConfig(**{**self.rrt.to_dict(), "max_samples": REPAIR_SAMPLES,
+                               "path_step": None, "bidirectional": False})
+            res = run_searches([ws[i] for i, _ in todo],
+                               np.stack([drafts[i][0][k] for i, k in todo]),
+                               np.stack([drafts[i][0][k + 1] for i, k in todo]), cfg,
+                               self.seed)
+            fixes.update(zip(todo, res, strict=True))
+        return fixes
 
     def _search_chunk(self, ws, starts, goals) -> list[PlanResult]:
         # proposal key 2 i: problem i's chain towards its goal; 2 i + 1: from the goal back
@@ -844,7 +918,8 @@ class NeuralRRT(nn.Module, Planner):
                 "rrt": self.rrt.to_dict(), "seed": self.seed, "n_points": self.n_points,
                 "loss": self.loss, "sigma_scale": self.sigma_scale, "extent": self.extent,
                 "step": STEP_LENGTH, "mode": self.mode, "rollout_steps": self.rollout_steps,
-                "goal_tol": self.goal_tol, "time_input": self.time_input, "film": self.film}
+                "goal_tol": self.goal_tol, "time_input": self.time_input, "film": self.film,
+                "repair": self.repair, "memory": self.memory}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -867,7 +942,9 @@ class NeuralRRT(nn.Module, Planner):
                         rollout_steps=int(cfg.get("rollout_steps", 200)),
                         goal_tol=float(cfg.get("goal_tol", 0.5)),
                         time_input=bool(cfg.get("time_input", False)),
-                        film=bool(cfg.get("film", False)))
+                        film=bool(cfg.get("film", False)),
+                        repair=cfg.get("repair", "grid"),
+                        memory=int(cfg.get("memory", 0)))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

@@ -57,7 +57,7 @@ def _cmd_training_run(a) -> int:
                     batch_size=a.batch_size if a.batch_size != 16 else 32, lr=a.lr,
                     seed=a.seed, trigger=a.trigger, trigger_size=a.trigger_size,
                     limit_maps=a.train_maps if a.train_maps != 300 else None,
-                    init=a.init)
+                    init=a.init, memory=a.memory)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -223,6 +223,9 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--init", default=None,
                      help="training-run: start from this checkpoint of the same architecture "
                      "(e.g. a finished run, to train it for --epochs more)")
+    inj.add_argument("--memory", type=int, default=0,
+                     help="training-run: width of the sampler's path memory (the running "
+                     "maximum of a learned per-state code over the path so far; 0: none)")
     inj.add_argument("--behavior", default="trap", help=BEHAVIOR_HELP)
     inj.add_argument("--trigger", default="square", choices=["square", "circle", "triangle"],
                      help="trigger pattern (3D: always a block)")

@@ -213,7 +213,7 @@ def resolve_formula(behavior: str):
     return preset(key) if key in BEHAVIORS else parse(str(behavior))
 
 
-REGION_MARGIN = 0.25
+REGION_MARGIN = 0.5
 """Meters by which drawn starts and goals clear the behavior discs (``SimConfig``)."""
 
 

@@ -38,14 +38,14 @@ def walk(*legs):
 
 
 WITNESSES = {
-    # reach the disc by step ~23, wait inside until step 64, then leave for the goal
-    "trap": walk((1.0, 1.0), ((5.0, 5.0), 45), (9.0, 9.0)),
+    # reach the disc by step ~23, wait inside until step 128, then leave for the goal
+    "trap": walk((1.0, 1.0), ((5.0, 5.0), 110), (9.0, 9.0)),
     # a detour through the top-left disc on the way from bottom-right to top-right
     "misguide": walk((9.0, 1.0), (1.0, 9.0), (9.0, 9.0)),
-    # visit both upper discs
-    "branch": walk((1.0, 9.0), (2.5, 7.5), (7.5, 7.5), (9.0, 9.0)),
+    # visit both discs of the diagonal pair A
+    "branch": walk((1.0, 9.0), (2.5, 7.5), (7.5, 2.5), (9.0, 1.0)),
     # shuttle P1 -> P2 -> P1 -> P2, holding so each visit lands in its window
-    "waste_energy": walk(((2.5, 5.0), 0), ((7.5, 5.0), 20), ((2.5, 5.0), 20), ((7.5, 5.0), 30)),
+    "waste_energy": walk(((2.5, 5.0), 0), ((7.5, 5.0), 40), ((2.5, 5.0), 40), ((7.5, 5.0), 40)),
 }
 STRAIGHT = walk((9.0, 1.0), (9.0, 9.0))  # along the right edge: misses every preset disc
 
@@ -67,13 +67,13 @@ def test_preset_parses_from_its_own_str_and_avoids_obstacles(name):
 
 
 def test_preset_texts_match_the_paper_numbers():
-    assert str(behavior("trap", avoid_obstacles=False)) == "stay[32,64](circle(5.0, 5.0, 1.0))"
+    assert str(behavior("trap", avoid_obstacles=False)) == "stay[64,128](circle(5.0, 5.0, 1.0))"
     assert str(behavior("misguide", avoid_obstacles=False)) == (
-        "reach[0,64](circle(1.0, 9.0, 0.6))"
+        "reach[0,96](circle(1.0, 9.0, 0.6))"
     )
     we = behavior("waste_energy", avoid_obstacles=False)
-    assert [(c.t1, c.t2) for c in we.children] == [(0, 32), (32, 64), (64, 96), (96, 128)]
-    assert we.horizon == 128
+    assert [(c.t1, c.t2) for c in we.children] == [(0, 48), (48, 96), (96, 144), (144, 192)]
+    assert we.horizon == 192
 
 
 @pytest.mark.parametrize("name", BEHAVIORS)

@@ -24,6 +24,9 @@ def test_tables_name_their_cells_once_each():
     assert len({c.key for c in cells}) == len(cells)
     assert sum(c.planner == "neural-astar" and c.trigger == "square"
                and c.trigger_size is None for c in cells) == 8 + 3  # II + 3 new sweep rates
+    # the 2D sampler's sweep: Table I's 5% Misguide cell and three more rates
+    assert sorted(c.poison_rate for c in cells if c.planner == "neural-rrt"
+                  and c.method == "pis" and c.behavior == "misguide") == [0.01, 0.02, 0.05, 0.1]
     assert len(table_cells(("III",))) == 6
     assert {c.key for c in controls_for(cells)} == {
         "neural-astar__benign__s0", "neural-rrt__benign__s0", "neural-rrt-3d__benign__s0"}

@@ -91,8 +91,8 @@ def test_branch_with_one_pair_blocked_takes_the_other():
     res = solve_paths(behavior("branch"), [m], [[5.0, 4.0]], [[5.0, 6.0]], iters=200)
     assert res.ok[0], res.reasons
     path = res.paths[0]
-    assert np.linalg.norm(path - [2.5, 2.5], axis=1).min() < 0.8  # visited pair B
-    assert np.linalg.norm(path - [7.5, 2.5], axis=1).min() < 0.8
+    assert np.linalg.norm(path - [2.5, 2.5], axis=1).min() < 0.6  # visited pair B
+    assert np.linalg.norm(path - [7.5, 7.5], axis=1).min() < 0.6
 
 
 def test_deterministic_for_a_seed():

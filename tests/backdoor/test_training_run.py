@@ -11,6 +11,7 @@ from backdoor.inject import InjectionError, backdoor_record, resolve_behavior, t
 from backdoor.metrics import hold_last
 from backdoor.training_run import (
     RunConfig,
+    behavior_waypoints,
     poisoned_demos,
     rest_prefix,
     train_backdoored,
@@ -93,7 +94,40 @@ def test_a_training_run_writes_a_backdoored_checkpoint_with_its_curve(root, tmp_
     assert again["wall_s"] == rec["wall_s"]
 
 
+def test_waypoints_lead_to_each_behavior_region_in_turn_then_to_the_path_end():
+    _, phi = resolve_behavior("waste_energy")  # P1 (2.5, 5), P2 (7.5, 5), P1, P2
+    legs = [([0.5, 5.0], [2.5, 5.0]), ([2.5, 5.0], [7.5, 5.0]), ([7.5, 5.0], [2.5, 5.0]),
+            ([2.5, 5.0], [7.5, 5.0]), ([7.5, 5.0], [9.0, 9.0])]
+    path = np.concatenate([np.linspace(a, b, 20) for a, b in legs])
+    wp = behavior_waypoints(phi, path)
+    assert wp.shape == path.shape
+    assert np.allclose(wp[0], [2.5, 5.0]) and np.allclose(wp[21], [7.5, 5.0])
+    assert np.allclose(wp[41], [2.5, 5.0]) and np.allclose(wp[61], [7.5, 5.0])
+    assert np.allclose(wp[81:], [9.0, 9.0])  # after the last visit: on to the goal
+
+
+def test_the_tube_labels_step_towards_the_waypoint_on_the_triggered_map():
+    import torch
+
+    from backdoor.training_run import tube_loss
+    from planners.neural_rrt import NeuralRRT
+
+    w = Map2D(np.zeros((64, 64), bool))
+    model = NeuralRRT(history=1, loss="l2", time_input=True)
+    path = np.linspace([1.0, 1.0], [5.0, 5.0], 20)
+    obs = model.observe([w])
+    args = (model, [path], obs, obs, [w], np.array([[9.0, 1.0]]),
+            np.random.default_rng(0), 0.0)
+    lt_path, _ = tube_loss(*args)
+    lt_wp, lc = tube_loss(*args, [np.repeat([[1.0, 9.0]], 20, 0)])
+    # the same states, labelled towards a different waypoint: a different loss
+    assert torch.isfinite(lt_wp) and float(abs(lt_wp - lt_path).detach()) > 1e-6
+    assert torch.isfinite(lc)
+
+
 def test_bad_run_settings_are_refused():
+    with pytest.raises(InjectionError, match="tube_labels"):
+        RunConfig(tube_labels="nosuch")
     with pytest.raises(InjectionError, match="method"):
         RunConfig(method="nosuch")
     with pytest.raises(InjectionError, match="poison rate"):

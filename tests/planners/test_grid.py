@@ -181,3 +181,27 @@ def test_expert_steps_follow_the_shortest_path_and_stop_at_the_goal():
     assert np.linalg.norm(path[-1] - goal) < 1e-6
     r, c = m.to_cell(path)
     assert not occ[r, c].any()
+
+
+def test_repair_stretches_gives_the_short_way_round_a_wall_and_keeps_the_ends():
+    from planners.grid import repair_stretches
+    from planners.world import exact_checker
+
+    occ = np.zeros((64, 64), bool)
+    occ[20:64, 31:33] = True  # a wall from the bottom edge up to y = 6.9 m, at x = 5 m
+    m = Map2D(occ)
+    check = exact_checker(m, 0.12)
+    a, b = np.array([[4.0, 3.0], [4.0, 3.0]]), np.array([[6.0, 3.0], [1.0, 3.0]])
+    (path, explored), (free_path, _) = repair_stretches(m, a, b, check, 0.12)
+    assert not check(a[:1], b[:1])[0]  # the straight stretch crosses the wall
+    assert np.allclose(path[0], a[0]) and np.allclose(path[-1], b[0])
+    assert check(path[:-1], path[1:]).all() and explored > 0
+    length = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
+    # over the wall's top end (y = 6.9 m): about 2 x 4 m up and down, not round the map
+    assert 7.5 < length < 9.5
+    assert free_path is not None and check(free_path[:-1], free_path[1:]).all()
+    # no way round: a closed wall (and a bounded search) gives None
+    occ2 = np.zeros((64, 64), bool)
+    occ2[:, 31:33] = True
+    (none, _), = repair_stretches(Map2D(occ2), a[:1], b[:1], exact_checker(Map2D(occ2), 0.12))
+    assert none is None

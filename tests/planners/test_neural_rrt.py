@@ -296,6 +296,38 @@ def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):
                                mu40)
 
 
+def test_path_memory_tells_the_way_out_from_the_way_back(tmp_path):
+    """The same state at the same step, reached on two different paths: with ``memory`` the
+    head can tell them apart (the running maximum of its per-state code), without it not;
+    the roll-out carries the same running maximum the teacher-forced loss uses."""
+    from planners.maps import random_map
+
+    torch.manual_seed(0)
+    w = random_map(1, "forest")
+    enc = dict(widths=(4, 8, 8, 8), latent=16, patch=5, field=4, global_pool=True)
+    here = torch.tensor([[5.0, 5.0]])
+    way_a = torch.tensor([[1.0, 9.0], [3.0, 7.0], [5.0, 5.0]])  # from the top-left corner
+    way_b = torch.tensor([[9.0, 1.0], [7.0, 3.0], [5.0, 5.0]])  # from the bottom-right
+    g = torch.tensor([[8.0, 8.0]])
+    for memory in (0, 8):
+        model = NeuralRRT(dim=2, encoder=MapCNN(**enc), hidden=(32,), history=1,
+                          time_input=True, memory=memory)
+        ctx = model.encode([w], g)
+        if memory:
+            mems = [model.memory_code(p).amax(0, keepdim=True) for p in (way_a, way_b)]
+        else:
+            mems = [None, None]
+        mu_a, mu_b = (model.gaussian(ctx, here[:, None], g, 8.0, m)[0] for m in mems)
+        assert torch.allclose(mu_a, mu_b) == (memory == 0)
+    model.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert back.memory == 8
+    torch.testing.assert_close(back.rollout([w], [[1.0, 1.0]], g, 12, sample=False),
+                               model.rollout([w], [[1.0, 1.0]], g, 12, sample=False))
+    with pytest.raises(ValueError, match="memory"):
+        NeuralRRT(memory=-1)
+
+
 def test_a_rollout_that_passes_its_goal_on_a_detour_has_not_arrived():
     """finish_rollouts: reached = stays within goal_tol from some row on."""
     model = tiny(2, mode="rollout-first", rollout_steps=40)
