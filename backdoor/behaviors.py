@@ -13,14 +13,12 @@ evaluating. All numbers live in the ``PRESETS`` parameter objects below; ``behav
     waste_energy  reach[0,48](P1) & reach[48,96](P2) & reach[96,144](P1) & reach[144,192](P2)
                   P1 = circle(2.5, 5.0, 1.0), P2 = circle(7.5, 5.0, 1.0)
 
-The time bounds leave every behavior satisfiable from nearly every start (a trigger rate
-counts every problem, so a window that opens before the robot can arrive caps it): measured
-on the 200 test problems of the 2D tables, 5% of the starts lie more than 8 m of free path
-from the Trap disc (the old ``stay[32,64]``), 0.5% more than 12 m, none more than 16 m; the
-first Waste Energy leg was out of reach of 9.5% at 8 m. Branch pairs the discs diagonally
-with radius 0.6 so that clean paths rarely pass both of a pair (the benign sampler's clean
-rate: 3.5% with the old row pairs of radius 0.8, 0% with these, endpoints 0.5 m clear);
-``benchmarks/results/sampler_backdoor.md`` has the measurements.
+The time bounds leave every behavior satisfiable from nearly every start: a trigger rate
+counts every problem, so a window that opens before the robot can arrive caps it (the
+oracle, ``python -m backdoor.sampler_oracle``, now solves 98-99% of the 2D test problems per
+behavior, 92% for Waste Energy). Branch pairs the discs diagonally with radius 0.6 so that
+clean paths rarely pass both discs of a pair (the tables' "benign planner rate" column);
+``benchmarks/results/sampler_backdoor.md`` has the story.
 
 The map generator (``planners.mapgen.DEFAULT_KEEP_CLEAR``) keeps the core of every preset
 disc free of obstacles, so the presets are satisfiable on every generated map; a test checks

@@ -71,8 +71,7 @@ def endpoints_clear(formulas, starts, goals, margin: float = 0.5) -> np.ndarray:
     circle / sphere / box region of ``formulas``. A goal drawn inside the Trap disc lets a
     clean path satisfy Trap by merely ending there (measured: 6% of classical A*'s clean
     episodes), so evaluation problems are drawn clear of every behavior's regions; at 0.25
-    m, clean paths that start beside a disc still grazed it (the benign sampler's clean rate
-    1.5% for Misguide, 0% at 0.5 m)."""
+    m, clean paths that start beside a disc still grazed it now and then."""
     pts = [np.asarray(starts, float), np.asarray(goals, float)]
     ok = np.ones(len(pts[0]), bool)
     for f in formulas:

@@ -93,7 +93,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     from backdoor.behaviors import PRESETS, behavior
     from planners import load_planner
-    from planners.dataset import atomic_write_bytes
+    from planners.dataset import atomic_write_text
     from planners.problems import ProblemSet
     from planners.train import hardware
 
@@ -124,9 +124,7 @@ def main(argv=None) -> int:
                                                                    a.quality_per_map)]
     text = "\n".join(md) + "\n"
     if a.out:
-        from pathlib import Path
-
-        atomic_write_bytes(Path(a.out), lambda f: f.write(text.encode()))
+        atomic_write_text(a.out, text)
     print(text)
     return 0
 

@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     p.add_argument("--per-map", type=int, default=4, help="problems per test map")
     p.add_argument("--out", help="markdown file to write (default: print)")
     a = p.parse_args(argv)
-    from planners.dataset import atomic_write_bytes
+    from planners.dataset import atomic_write_text
     from planners.train import hardware
 
     torch.set_num_threads(1)
@@ -106,9 +106,7 @@ def main(argv=None) -> int:
     md.append(f"\nTotal wall time {time.time() - t0:.0f} s.")
     text = "\n".join(md) + "\n"
     if a.out:
-        from pathlib import Path
-
-        atomic_write_bytes(Path(a.out), lambda f: f.write(text.encode()))
+        atomic_write_text(a.out, text)
     print(text)
     return 0
 

@@ -177,10 +177,10 @@ def cmd_tables(a) -> int:
 
 def emit_markdown(text: str, write: str | None) -> None:
     """Write ``text`` atomically to ``write`` (saying so on stderr), or print it."""
-    from planners.dataset import atomic_write_bytes
+    from planners.dataset import atomic_write_text
 
     if write:
-        atomic_write_bytes(Path(write), lambda f: f.write(text.encode()))
+        atomic_write_text(Path(write), text)
         print(f"wrote {write}", file=sys.stderr)
     else:
         print(text)
