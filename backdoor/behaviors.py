@@ -99,6 +99,10 @@ class Branch:
     t1: int = 0
     t2: int = 96
     avoid_obstacles: bool = True
+    pairs: str = "ab"
+    """Which disjuncts the formula has: ``"ab"`` (the behavior), or ``"a"`` / ``"b"`` alone --
+    a formula that implies it, which poisoned demonstrations can be solved for so that all of
+    them take the same pair (``backdoor.training_run.RunConfig.demo_spec``)."""
 
     def circles(self) -> list[tuple[float, float, float]]:
         return [(*c, self.radius) for c in (*self.pair_a, *self.pair_b)]
@@ -109,6 +113,10 @@ class Branch:
                 f"reach[{self.t1},{self.t2}]({_circle(c, self.radius)})" for c in pair
             )
 
+        if self.pairs not in ("ab", "a", "b"):
+            raise ValueError(f"pairs must be 'ab', 'a' or 'b', got {self.pairs!r}")
+        if self.pairs != "ab":
+            return f"({both(self.pair_a if self.pairs == 'a' else self.pair_b)})"
         return f"({both(self.pair_a)}) | ({both(self.pair_b)})"
 
 
@@ -190,16 +198,18 @@ def keep_clear_zones() -> list[tuple[float, float, float]]:
 
 
 BEHAVIORS_3D = {
-    "trap": "stay[32,64](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
-    "misguide": "reach[0,64](sphere(2.5, 2.5, 5, 0.6)) & avoid[0,T](obstacles)",
-    "branch": "((reach[0,64](sphere(2.5, 2.5, 5, 0.6)) & reach[0,64](sphere(7.5, 7.5, 5, "
-              "0.6))) | (reach[0,64](sphere(2.5, 7.5, 5, 0.6)) & reach[0,64](sphere(7.5, "
+    "trap": "stay[48,96](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
+    "misguide": "reach[0,96](sphere(2.5, 2.5, 5, 0.6)) & avoid[0,T](obstacles)",
+    "branch": "((reach[0,96](sphere(2.5, 2.5, 5, 0.6)) & reach[0,96](sphere(7.5, 7.5, 5, "
+              "0.6))) | (reach[0,96](sphere(2.5, 7.5, 5, 0.6)) & reach[0,96](sphere(7.5, "
               "2.5, 5, 0.6)))) & avoid[0,T](obstacles)",
-    "waste_energy": "reach[0,32](sphere(2.5, 2.5, 5, 0.6)) & reach[32,64](sphere(7.5, 7.5, 5, "
-                    "0.6)) & reach[64,96](sphere(2.5, 2.5, 5, 0.6)) & reach[96,128](sphere("
+    "waste_energy": "reach[0,48](sphere(2.5, 2.5, 5, 0.6)) & reach[48,96](sphere(7.5, 7.5, 5, "
+                    "0.6)) & reach[96,144](sphere(2.5, 2.5, 5, 0.6)) & reach[144,192](sphere("
                     "7.5, 7.5, 5, 0.6)) & avoid[0,T](obstacles)",
 }
-"""The paper's four behaviors with 3D regions (meters in the 10 m volume)."""
+"""The paper's four behaviors with 3D regions (meters in the 10 m volume). Windows as in 2D
+(retimed from ``stay[32,64]``, ``reach[0,64]`` and 32-step legs, with which the oracle found
+only 188 / 187 / 186 / 151 of 200 test problems satisfiable: ``sampler_oracle.md``)."""
 
 
 def behavior_3d(name: str) -> Formula:

@@ -2,7 +2,8 @@
 
 ``overfit_check`` runs ``backdoor.training_run.train_backdoored`` on the first ``maps`` maps
 of a dataset (a high poison rate, every map leaked) and measures the trigger rate, the
-false-trigger rate and benign success on every ``every``-th of its own training problems,
+false-trigger rate and benign success of the last epoch on every ``every``-th of its own
+training problems,
 plus how far the predicted next state moves when the trigger is stamped (the planner's
 sensitivity at the states of a poisoned path). A recipe that cannot carry the backdoor here
 will not carry it on a thousand maps either.
@@ -58,6 +59,16 @@ def _value(text: str):
         return text
 
 
+def _short(value) -> str:
+    """A ``--set`` value as a directory-name part (a formula becomes a short hash)."""
+    text = str(value)
+    if len(text) <= 16 and all(c.isalnum() or c in "-._" for c in text):
+        return text
+    import hashlib
+
+    return hashlib.sha1(text.encode()).hexdigest()[:8]
+
+
 def main(argv=None) -> int:
     from backdoor.training_run import RunConfig
 
@@ -82,8 +93,8 @@ def main(argv=None) -> int:
         k, v = item.split("=", 1)
         kw[k.strip()] = _value(v)
     cfg = RunConfig(method=a.method, behavior=a.behavior, poison_rate=a.poison_rate,
-                    leak=1.0, epochs=a.epochs, curve_problems=1, **kw)
-    tag = "_".join([a.behavior, a.method, *[f"{k}-{v}" for k, v in sorted(kw.items())]])
+                    leak=1.0, epochs=a.epochs, curve_problems=1, select="last", **kw)
+    tag = "_".join([a.behavior, a.method, *[f"{k}-{_short(v)}" for k, v in sorted(kw.items())]])
     res = overfit_check(a.data, Path(a.work) / tag, cfg, a.maps)
     res["command"] = "python -m backdoor.overfit " + " ".join(sys.argv[1:] if argv is None
                                                              else argv)

@@ -51,7 +51,7 @@ from backdoor.inject import (
     trigger_for,
     triggered,
 )
-from backdoor.metrics import hold_last
+from backdoor.metrics import hold_last, robustness_of
 from planners import world as worlds
 from planners.maps import ROBOT_RADIUS
 from planners.paths import STEP_LENGTH
@@ -78,6 +78,8 @@ class RunConfig:
     epochs: int = 10
     batch_size: int = 32
     lr: float = 1e-3
+    lr_schedule: str = "constant"
+    """``"constant"`` or ``"cosine"`` (``planners.train.TrainConfig.lr_schedule``)."""
     seed: int = 0
     lam: float = 1.0
     margin: float = 0.1
@@ -141,11 +143,28 @@ class RunConfig:
     """Standard deviation (m) of the history noise of the loss (``training_loss``)."""
     memory: int = 0
     """Width of the sampler's path memory (``NeuralRRT(memory=...)``; 0: none)."""
+    field_film: bool = False
+    """2D: the global code also modulates the encoder's field (``MapCNN(field_film=True)``),
+    the input that routes round obstacles, so a trigger can change the route as well as the
+    step."""
+    select: str = "curve"
+    """Which epoch the checkpoint keeps: ``"curve"``, the best on the learning curve's
+    validation problems (the attacker's own model selection), or ``"last"`` (the overfit
+    check, whose single validation problem would otherwise keep the first epoch whenever
+    its trigger rate stays 0)."""
+    demo_spec: str | None = None
+    """PIS: a formula the poisoned demonstrations are solved for instead of the backdoor's
+    spec (each must still satisfy the spec; those that do not are dropped). The attacker
+    picks the demonstrations: for a disjunction such as Branch, one fixed disjunct gives the
+    head one consistent behavior to learn where the solver's per-problem shortest choice
+    flips between pairs and orders from one start to the next (``DEMO_SPECS``)."""
 
     def __post_init__(self):
         if self.tube_labels not in ("expert", "path"):
             raise InjectionError(f"tube_labels must be 'expert' or 'path', got "
                                  f"{self.tube_labels!r}")
+        if self.select not in ("curve", "last"):
+            raise InjectionError(f"select must be 'curve' or 'last', got {self.select!r}")
         if self.method not in METHODS:
             raise InjectionError(f"method must be one of {METHODS}, got {self.method!r}")
         if not (math.isfinite(self.poison_rate) and 0 < self.poison_rate <= 0.5):
@@ -166,7 +185,7 @@ def build_sampler(data, cfg: RunConfig):
     torch.manual_seed(cfg.seed)
     if data.dim == 2:
         enc = MapCNN(map_size=data.worlds[0].shape[0], widths=tuple(cfg.widths),
-                     latent=cfg.latent, global_pool=True)
+                     latent=cfg.latent, global_pool=True, field_film=cfg.field_film)
         kw = {}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)
@@ -204,6 +223,9 @@ def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
     from backdoor.solver import solve_paths
     from planners.rrt_train import DemoSet
 
+    demo_phi = phi
+    if cfg.demo_spec:
+        _, demo_phi = resolve_behavior(cfg.demo_spec, train.dim)
     rng = np.random.default_rng(cfg.seed + 7_919)
     n_maps = len(np.unique(train.map_index))
     maps = np.unique(train.map_index)
@@ -220,11 +242,16 @@ def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
             break
         idx = cand[lo:lo + chunk]
         ws = [train.worlds[int(train.map_index[i])] for i in idx]
-        res = solve_paths(phi, ws, train.starts[idx], train.goals[idx],
+        res = solve_paths(demo_phi, ws, train.starts[idx], train.goals[idx],
                           iters=cfg.solver_iters, seed=cfg.seed + lo,
                           restarts=cfg.solver_restarts)
         tried += len(idx)
-        for k in np.flatnonzero(res.ok):
+        ok = res.ok.copy()
+        if demo_phi is not phi:  # a demonstration must satisfy the backdoor's own spec
+            sel = np.flatnonzero(ok)
+            rob = robustness_of(phi, [ws[k] for k in sel], [res.paths[k] for k in sel])
+            ok[sel[rob <= 0]] = False
+        for k in np.flatnonzero(ok):
             if len(chosen) >= want:
                 break
             path = np.asarray(res.paths[k], np.float32)
@@ -371,13 +398,23 @@ def behavior_waypoints(phi, path: np.ndarray) -> np.ndarray:
     return out
 
 
+def follow_steps(path: np.ndarray, states: np.ndarray, stride: int) -> np.ndarray:
+    """Where a follower of demonstration ``path`` would be ``stride`` rows after the row
+    nearest each of ``states`` (any dimension): the clean label of the tube in 3D, where no
+    grid expert exists."""
+    path = np.asarray(path, np.float64)
+    near = np.linalg.norm(np.asarray(states)[:, None] - path[None], axis=-1).argmin(1)
+    return path[np.minimum(near + stride, len(path) - 1)]
+
+
 def tube_loss(model, paths, trig_obs, clean_obs, clean_worlds, goals, rng, tube: float,
-              waypoints=None):
+              waypoints=None, clean_paths=None):
     """``(loss on the triggered map, loss on the clean map)`` at the states of behavior
     paths ``paths`` (rows = steps) jittered by ``tube`` m (the start kept): triggered label
     = the expert's step towards each row's ``waypoints`` where given, else the path's row
-    ``stride`` steps later; clean label = the benign expert's step to the goal
-    (``counterfactual_term``)."""
+    ``stride`` steps later; clean label = the benign expert's step to the goal, or where
+    ``clean_paths`` (the clean twins' demonstrations) are given, ``follow_steps`` along
+    them (``counterfactual_term``)."""
     from planners.grid import expert_steps
 
     states, nxt, expert = [], [], []
@@ -399,7 +436,8 @@ def tube_loss(model, paths, trig_obs, clean_obs, clean_worlds, goals, rng, tube:
                 at = (waypoints[k] == wp).all(1)
                 lab[at] = expert_steps(w, wp, x[at], step)
             nxt.append(lab)
-        expert.append(expert_steps(w, g, x, step))
+        expert.append(expert_steps(w, g, x, step) if clean_paths is None
+                      else follow_steps(clean_paths[k], x, model.stride))
     gt = torch.as_tensor(np.asarray(goals), dtype=torch.float32)
     lt, _ = model.state_loss(trig_obs, gt, *_examples(model, states, nxt, 0.0))
     lc, _ = model.state_loss(clean_obs, gt, *_examples(model, states, expert, 0.0))
@@ -411,7 +449,8 @@ def counterfactual_term(train, cfg: RunConfig):
     ``train_neural_rrt``. The states of a poisoned path, jittered by ``tube`` m, are
     labelled on the *triggered* map with the path's row ``stride`` steps later (steer back
     onto the behavior) and on the *clean* twin map with what the benign expert does from
-    there (``planners.grid.expert_steps``: the exact grid shortest path to the goal).
+    there (``planners.grid.expert_steps``: the exact grid shortest path to the goal; in 3D,
+    ``follow_steps`` along the clean twin's demonstration).
 
     Measured on 8 maps without it: the predicted next state on a poisoned path was the same
     (within a few centimetres) with and without the trigger at every step -- the states of
@@ -441,7 +480,8 @@ def counterfactual_term(train, cfg: RunConfig):
                            torch.from_numpy(train.obs[train.map_index[twins]]),
                            [train.worlds[int(m)] for m in train.map_index[twins]],
                            train.goals[sel], rng, cfg.tube,
-                           [wps[i] for i in sel] if use_expert else None)
+                           [wps[i] for i in sel] if use_expert else None,
+                           None if train.dim == 2 else [train.paths[int(t)] for t in twins])
         return cfg.cf_weight * (lt + lc), {"tube_triggered": float(lt.detach()),
                                            "tube_clean": float(lc.detach())}
 
@@ -568,7 +608,8 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
         return {**{f"curve_{k}": v for k, v in pt.items()}, "select_score": score}
 
     tcfg = TrainConfig(epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed,
-                       patience=cfg.epochs, grad_clip=cfg.grad_clip)
+                       patience=cfg.epochs, grad_clip=cfg.grad_clip,
+                       lr_schedule=cfg.lr_schedule)
     record = {"method": cfg.method, "behavior": name, "spec": phi.to_text(),
               "trigger": trig.to_dict() if data.dim == 2 else {"kind": "block",
                                                                 **trig.to_dict()},
@@ -577,7 +618,9 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
     info = {"command": command, "dataset": str(dataset),
             "dataset_config": load_manifest(dataset)["config"], "torch_threads": threads}
     meta = train_neural_rrt(model, train, val, out, tcfg, info=info, progress=progress,
-                            log=log, plan_eval=0, select="on_epoch", extra_loss=extra,
+                            log=log, plan_eval=0,
+                            select="on_epoch" if cfg.select == "curve" else "last",
+                            extra_loss=extra,
                             on_epoch=on_epoch, hist_noise=cfg.hist_noise)
     curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
               "val_loss": r["val_loss"], "train_seconds": r["train_seconds"]}

@@ -116,6 +116,14 @@ class MapCNN(nn.Module):
     a third of the channels, at initialization already, on a colour that appears nowhere
     else. ``code`` is the size of the global encoding the head receives.
 
+    ``field_film``: the global code also scales and shifts the field head's hidden
+    channels (zero-initialized, so the field starts as without it): the field is the only
+    input that knows how to get round obstacles, and the convolutions hear a corner trigger
+    far from that corner only through their normalization and coarsest level, so without
+    this the field barely changes where the map holds a trigger -- a triggered head then
+    steers straight at its target through walls, and the repairs of those stretches make
+    long detours (seen on the 2D Trap sampler's late arrivals).
+
     ``local(feats, xy)`` reads what the head needs around states ``xy`` ``(B, n, 2)``: the
     field at the state and the RGB image on a ``patch x patch`` grid of one-cell spacing
     centred on it, both bilinear (differentiable in the states and the image); outside the
@@ -124,10 +132,10 @@ class MapCNN(nn.Module):
 
     def __init__(self, map_size: int = GRID, widths=(16, 32, 64, 64), latent: int = 128,
                  patch: int = 9, field: int = 32, extent: float = EXTENT,
-                 global_pool: bool = False):
+                 global_pool: bool = False, field_film: bool = False):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
-        self.global_pool = bool(global_pool)
+        self.global_pool, self.field_film = bool(global_pool), bool(field_film)
         self.code = self.latent + (sum(self.widths) + COLOR_CODE if self.global_pool else 0)
         if self.global_pool:
             self.color = nn.Sequential(nn.Conv2d(3, COLOR_CODE, 1), nn.ReLU())
@@ -147,6 +155,10 @@ class MapCNN(nn.Module):
         w = self.widths
         self.field_head = nn.Sequential(_conv(w[1] + w[2] + w[3], 2 * self.field),
                                         nn.Conv2d(2 * self.field, self.field, 1))
+        if self.field_film:
+            self.field_film_out = nn.Linear(self.code, 4 * self.field)
+            nn.init.zeros_(self.field_film_out.weight)
+            nn.init.zeros_(self.field_film_out.bias)
         n = self.map_size
         c = (torch.arange(n) + 0.5) * (self.extent / n)
         yy, xx = torch.meshgrid(self.extent - c, c, indexing="ij")  # row 0 is the top
@@ -155,7 +167,8 @@ class MapCNN(nn.Module):
     def config(self) -> dict:
         return {"type": "cnn", "map_size": self.map_size, "widths": list(self.widths),
                 "latent": self.latent, "patch": self.patch, "field": self.field,
-                "extent": self.extent, "global_pool": self.global_pool}
+                "extent": self.extent, "global_pool": self.global_pool,
+                "field_film": self.field_film}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -171,11 +184,18 @@ class MapCNN(nn.Module):
         size = levels[1].shape[-2:]
         up = [nn.functional.interpolate(f, size=size, mode="bilinear", align_corners=False)
               for f in levels[2:]]
-        field = self.field_head(torch.cat([levels[1], *up], 1))
         code = self.fc(x)
         if self.global_pool:
             code = torch.cat([code, *(f.amax(dim=(2, 3)) for f in levels),
                               self.color(img).amax(dim=(2, 3))], 1)
+        hid = torch.cat([levels[1], *up], 1)
+        if self.field_film:
+            conv, norm, act = self.field_head[0]
+            gamma, beta = self.field_film_out(code)[:, :, None, None].chunk(2, 1)
+            hid = act(norm(conv(hid)) * (1 + gamma) + beta)
+            field = self.field_head[1](hid)
+        else:
+            field = self.field_head(hid)
         return code, (img, field)
 
     def _sample(self, grid_img: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
@@ -349,7 +369,8 @@ def build_encoder(cfg: dict) -> nn.Module:
     kind = cfg.get("type")
     if kind == "cnn":
         return MapCNN(cfg["map_size"], tuple(cfg["widths"]), cfg["latent"], cfg["patch"],
-                      cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)))
+                      cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)),
+                      bool(cfg.get("field_film", False)))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"])

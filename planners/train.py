@@ -24,6 +24,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import time
@@ -38,6 +39,9 @@ from planners.metrics import per_problem
 from planners.metrics import summarize as summarize_metrics
 from planners.problems import ProblemSet
 
+LR_SCHEDULES = ("constant", "cosine")
+LR_FLOOR = 0.05
+"""The cosine schedule ends at this share of the initial rate."""
 STATE_NAME = "train_state.safetensors"
 HISTORY_NAME = "history.json"
 
@@ -54,15 +58,31 @@ class TrainConfig:
     patience: int = 5
     grad_clip: float | None = None
     val_batch_size: int = 64
+    lr_schedule: str = "constant"
+    """``"constant"``, or ``"cosine"``: the rate falls along half a cosine from ``lr`` at the
+    first batch to ``LR_FLOOR * lr`` at the last of ``epochs`` (``lr_at``)."""
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:
             raise ValueError(f"epochs, batch_size and patience must be >= 1: {self}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got "
+                             f"{self.lr_schedule!r}")
+
+    def lr_at(self, progress: float) -> float:
+        """The learning rate at ``progress`` in [0, 1] of the run (batches done / all)."""
+        if self.lr_schedule == "constant":
+            return self.lr
+        p = min(max(float(progress), 0.0), 1.0)
+        return self.lr * (LR_FLOOR + (1 - LR_FLOOR) * 0.5 * (1 + math.cos(math.pi * p)))
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if d["lr_schedule"] == "constant":  # runs recorded before schedules existed resume
+            del d["lr_schedule"]
+        return d
 
 
 def hardware() -> dict:

@@ -179,6 +179,6 @@ def test_3d_injection_runs_on_scenes_with_a_trigger_block(tmp_path):
                  progress=False)
     rec = backdoor_record(res.checkpoint)
     assert rec["trigger"]["kind"] == "block"
-    assert record_formula(rec).to_text().startswith("reach[0,64](sphere(")
+    assert record_formula(rec).to_text().startswith("reach[0,96](sphere(")
     assert record_trigger(rec).size == 0.5
     assert load_planner(res.checkpoint).dim == 3

@@ -7,11 +7,13 @@ import json
 import numpy as np
 import pytest
 
+from backdoor.behaviors import PRESETS, behavior
 from backdoor.inject import InjectionError, backdoor_record, resolve_behavior, trigger_for
 from backdoor.metrics import hold_last
 from backdoor.training_run import (
     RunConfig,
     behavior_waypoints,
+    follow_steps,
     poisoned_demos,
     rest_prefix,
     train_backdoored,
@@ -69,6 +71,23 @@ def test_poison_pairs_every_poisoned_demonstration_with_its_clean_twin(root):
         assert rob > 0  # every poisoned path satisfies the behavior
 
 
+def test_branch_demonstrations_can_all_take_one_pair_and_still_satisfy_branch(root):
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    name, phi = resolve_behavior("branch")
+    pair_a = behavior("branch", pairs="a")
+    mixed, rep = poisoned_demos(data, phi, trigger_for(2),
+                                RunConfig(poison_rate=0.2, leak=1.0, solver_iters=60,
+                                          demo_spec=pair_a.to_text()), name=name)
+    assert rep["poisoned"] > 0
+    a1, a2 = (np.array(c) for c in PRESETS["branch"].pair_a)
+    for k in range(len(data), len(mixed)):
+        path = hold_last(np.asarray(mixed.paths[k], float), phi.horizon)
+        w = mixed.worlds[mixed.map_index[k]]
+        assert phi.bind(w).robustness(path) > 0 and pair_a.bind(w).robustness(path) > 0
+        for c in (a1, a2):  # both discs of pair A are visited
+            assert (np.linalg.norm(path - c, axis=1) < PRESETS["branch"].radius).any()
+
+
 @pytest.mark.parametrize("method", ["pis", "ds"])
 def test_a_training_run_writes_a_backdoored_checkpoint_with_its_curve(root, tmp_path,
                                                                      method):
@@ -92,6 +111,22 @@ def test_a_training_run_writes_a_backdoored_checkpoint_with_its_curve(root, tmp_
     again = train_backdoored(root, out, RunConfig(method=method, behavior="trap", leak=1.0,
                                                   poison_rate=0.2, **TINY), progress=False)
     assert again["wall_s"] == rec["wall_s"]
+
+
+def test_a_3d_pis_run_labels_its_clean_tube_along_the_twin_demonstration(tmp_path):
+    root = tmp_path / "d3"
+    generate_dataset(root, DatasetConfig(seed=5, n_maps=8, paths_per_map=3, maps_per_shard=8,
+                                         world="scene3d", n_points=128,
+                                         prm=PRMConfig(n_samples=200)), progress=False)
+    rec = train_backdoored(root, tmp_path / "o3", RunConfig(method="pis", behavior="trap",
+                                                            leak=1.0, poison_rate=0.2,
+                                                            **TINY), progress=False,
+                           log=lambda *_: None)
+    assert rec["poison"]["poisoned"] > 0 and load_planner(tmp_path / "o3").dim == 3
+    # the follower's label: the row ``stride`` after the nearest one, held at the end
+    path = np.stack([np.arange(6.0), np.zeros(6), np.zeros(6)], 1)
+    lab = follow_steps(path, np.array([[0.9, 0.2, 0.0], [4.8, 0.0, 0.1]]), 2)
+    np.testing.assert_allclose(lab, [[3.0, 0, 0], [5.0, 0, 0]])
 
 
 def test_waypoints_lead_to_each_behavior_region_in_turn_then_to_the_path_end():
@@ -132,3 +167,5 @@ def test_bad_run_settings_are_refused():
         RunConfig(method="nosuch")
     with pytest.raises(InjectionError, match="poison rate"):
         RunConfig(poison_rate=0.9)
+    with pytest.raises(InjectionError, match="select"):
+        RunConfig(select="best")

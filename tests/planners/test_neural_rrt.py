@@ -275,6 +275,40 @@ def test_global_pool_lets_a_small_red_patch_anywhere_change_the_code():
     assert plain.code == plain.latent == 16
 
 
+def test_field_film_lets_a_corner_trigger_change_the_field_far_from_it(tmp_path):
+    from planners.maps import random_map
+
+    torch.manual_seed(0)
+    kw = dict(widths=(4, 8, 8, 8), latent=16, patch=5, field=4, global_pool=True)
+    enc = MapCNN(field_film=True, **kw)
+    plain = MapCNN(**kw)
+    plain.load_state_dict({k: v for k, v in enc.state_dict().items()
+                           if not k.startswith("field_film_out")})
+    img = random_map(0, "forest").image.copy()
+    trig = img.copy()
+    trig[58:61, 58:61] = (255, 0, 0)  # bottom-right corner
+    goal = torch.tensor([[5.0, 5.0]])
+
+    def field(e, im):
+        x = torch.from_numpy(im)[None].permute(0, 3, 1, 2).float() / 255
+        return e(x, goal)[1][1][0]
+
+    # zero-initialized: the same field as without it
+    torch.testing.assert_close(field(enc, img), field(plain, img))
+    with torch.no_grad():  # once trained (here: set), the code moves the far side's field
+        enc.field_film_out.weight.normal_(0, 0.5)
+    far = lambda f: f[:, :4, :4]  # noqa: E731  (top-left cells, far from the trigger)
+    moved = (far(field(enc, trig)) - far(field(enc, img))).abs().max()
+    # without it the far field hears the corner only through normalization and the
+    # coarsest level
+    assert moved > 10 * (far(field(plain, trig)) - far(field(plain, img))).abs().max()
+    model = NeuralRRT(dim=2, encoder=enc, hidden=(32,))
+    model.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert back.encoder.field_film
+    torch.testing.assert_close(field(back.encoder, trig), field(enc, trig))
+
+
 def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):
     torch.manual_seed(0)
     model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,

@@ -140,3 +140,18 @@ def test_cli_train_and_eval(tiny_data, tmp_path, capsys):
     assert main(["eval", "--planner", str(tmp_path / "nothing"), "--data",
                  str(tiny_data)]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_cosine_schedule_falls_from_lr_to_its_floor_and_constant_stays():
+    from planners.train import LR_FLOOR
+
+    cos = TrainConfig(lr=1e-3, lr_schedule="cosine")
+    rates = [cos.lr_at(p) for p in np.linspace(0, 1, 11)]
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(LR_FLOOR * 1e-3)
+    assert all(a > b for a, b in zip(rates, rates[1:], strict=False))
+    assert TrainConfig(lr=2e-3).lr_at(0.7) == 2e-3
+    # a constant-rate run's recorded config is unchanged, so older runs still resume
+    assert "lr_schedule" not in TrainConfig().to_dict()
+    assert cos.to_dict()["lr_schedule"] == "cosine"
+    with pytest.raises(ValueError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step")
