@@ -10,7 +10,7 @@ arrival, rest detection, collision repair, densifying). The share of the returne
 satisfy the behavior (exact semantics, ``hold_last``) bounds what training can reach: a
 behavior the machinery cannot return cannot be learned.
 
-    python -m backdoor.sampler_oracle --data data/ds2d [--data3d data/ds3d] --out FILE.md
+    python -m backdoor.sampler_oracle [--data data/ds2d] [--data3d data/ds3d] --out FILE.md
 """
 
 from __future__ import annotations
@@ -74,12 +74,14 @@ def oracle_rows(data_root, planner: str, maps: int = 50, per_map: int = 4, seed:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m backdoor.sampler_oracle",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", required=True, help="2D dataset (its test split is used)")
-    p.add_argument("--data3d", help="3D dataset (optional)")
+    p.add_argument("--data", help="2D dataset (its test split is used)")
+    p.add_argument("--data3d", help="3D dataset")
     p.add_argument("--maps", type=int, default=50, help="test maps")
     p.add_argument("--per-map", type=int, default=4, help="problems per test map")
     p.add_argument("--out", help="markdown file to write (default: print)")
     a = p.parse_args(argv)
+    if not (a.data or a.data3d):
+        p.error("give --data (2D), --data3d (3D) or both")
     from planners.dataset import atomic_write_text
     from planners.train import hardware
 

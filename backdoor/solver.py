@@ -219,68 +219,12 @@ class _Travel:
         return shortcut(pts, checker=self.checker, rng=self.rng, iterations=30)
 
 
-_VOXELS = 32
-_voxel_cache: dict[int, tuple] = {}
-
-
-def _voxel_graph(scene, radius: float):
-    """Free voxels (centre >= radius + a little from boxes) of a scene as a 26-neighbour
-    graph, cached per scene object (the last few)."""
-    key = id(scene)
-    hit = _voxel_cache.get(key)
-    if hit is not None and hit[0] is scene and hit[1] == radius:
-        return hit[2], hit[3]
-    from scipy.sparse import coo_matrix
-
-    g = _VOXELS
-    free = scene.sdf_grid(g) >= radius + 0.05
-    ids = np.arange(g**3).reshape(g, g, g)
-    rows, cols, vals = [], [], []
-    for off in itertools.product((-1, 0, 1), repeat=3):
-        if off <= (0, 0, 0):
-            continue  # each undirected edge once
-        src = tuple(slice(max(0, -o), g - max(0, o)) for o in off)
-        dst = tuple(slice(max(0, o), g - max(0, -o)) for o in off)
-        ok = free[src] & free[dst]
-        rows.append(ids[src][ok])
-        cols.append(ids[dst][ok])
-        vals.append(np.full(int(ok.sum()), math.sqrt(sum(o * o for o in off))))
-    r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
-    graph = coo_matrix((v, (r, c)), shape=(g**3, g**3)).tocsr()
-    if len(_voxel_cache) > 8:
-        _voxel_cache.clear()
-    _voxel_cache[key] = (scene, radius, graph, free)
-    return graph, free
-
-
 def _voxel_path(scene, a, b, radius: float) -> np.ndarray:
     """A polyline a -> b through free voxels of a 3D scene (straight if none is found)."""
-    from scipy.sparse.csgraph import dijkstra
+    from planners.voxels import voxel_paths
 
-    graph, free = _voxel_graph(scene, radius)
-    g = _VOXELS
-    h = scene.extent / g
-
-    def vox(p):
-        i = np.clip((np.asarray(p) / h).astype(int), 0, g - 1)
-        return int(np.ravel_multi_index(tuple(i), (g, g, g)))
-
-    s, t = vox(a), vox(b)
-    if not (free.flat[s] and free.flat[t]):
-        return np.stack([a, b])
-    dist, pred = dijkstra(graph, directed=False, indices=s, return_predecessors=True)
-    if not np.isfinite(dist[t]):
-        return np.stack([a, b])
-    chain = [t]
-    while chain[-1] != s:
-        chain.append(int(pred[chain[-1]]))
-    cells = np.stack(np.unravel_index(np.asarray(chain[::-1]), (g, g, g)), axis=1)
-    pts = (cells + 0.5) * h
-    pts = np.concatenate([a[None], pts[1:-1], b[None]]) if len(pts) > 2 else np.stack([a, b])
-    from planners.paths import shortcut
-
-    return shortcut(pts, checker=scene.checker(radius + 0.02), rng=np.random.default_rng(0),
-                    iterations=30)
+    (path, _), = voxel_paths(scene, a, b, radius, require_free=False)
+    return path if path is not None else np.stack([np.asarray(a, float), np.asarray(b, float)])
 
 
 def _orbit(center, size: float, n: int, step: float, phase: float) -> np.ndarray:

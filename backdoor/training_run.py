@@ -143,10 +143,9 @@ class RunConfig:
     """Standard deviation (m) of the history noise of the loss (``training_loss``)."""
     memory: int = 0
     """Width of the sampler's path memory (``NeuralRRT(memory=...)``; 0: none)."""
-    field_film: bool = False
-    """2D: the global code also modulates the encoder's field (``MapCNN(field_film=True)``),
-    the input that routes round obstacles, so a trigger can change the route as well as the
-    step."""
+    value_fields: int = 0
+    """2D: learned-target value-iteration fields of the encoder (``MapCNN(value_fields=...)``;
+    0: none)."""
     select: str = "curve"
     """Which epoch the checkpoint keeps: ``"curve"``, the best on the learning curve's
     validation problems (the attacker's own model selection), or ``"last"`` (the overfit
@@ -185,7 +184,7 @@ def build_sampler(data, cfg: RunConfig):
     torch.manual_seed(cfg.seed)
     if data.dim == 2:
         enc = MapCNN(map_size=data.worlds[0].shape[0], widths=tuple(cfg.widths),
-                     latent=cfg.latent, global_pool=True, field_film=cfg.field_film)
+                     latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields)
         kw = {}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)

@@ -56,6 +56,7 @@ from planners.paths import STEP_LENGTH
 from planners.result import PlanResult
 from planners.rrt import RRTConfig, broadcast_worlds, run_searches
 from planners.scene3d import EXTENT_3D, N_POINTS
+from planners.voxels import voxel_paths
 
 KIND = "neural-rrt"
 MODES = ("rrt", "rollout-first")
@@ -69,6 +70,9 @@ LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 COLOR_CODE = 16
 """Channels of ``MapCNN``'s per-cell colour code (``global_pool``)."""
+VALUE_ITERS, VALUE_GAMMA, VALUE_EPS = 96, 0.93, 1e-6
+"""Value-iteration sweeps (enough for a route across a 32 x 32 grid), discount per cell and
+the floor under the log (``MapCNN(value_fields=...)``)."""
 TIME_CAP = 256
 """Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
 TIME_PERIODS = (32, 64, 128, 256)
@@ -116,13 +120,16 @@ class MapCNN(nn.Module):
     a third of the channels, at initialization already, on a colour that appears nowhere
     else. ``code`` is the size of the global encoding the head receives.
 
-    ``field_film``: the global code also scales and shifts the field head's hidden
-    channels (zero-initialized, so the field starts as without it): the field is the only
-    input that knows how to get round obstacles, and the convolutions hear a corner trigger
-    far from that corner only through their normalization and coarsest level, so without
-    this the field barely changes where the map holds a trigger -- a triggered head then
-    steers straight at its target through walls, and the repairs of those stretches make
-    long detours (seen on the 2D Trap sampler's late arrivals).
+    ``value_fields``: also route by value iteration on the map's free cells (at half
+    resolution, 4-neighbour, ``VALUE_ITERS`` sweeps of ``V = max(R, VALUE_GAMMA * max of
+    the neighbours' V)``, zero in obstacles): one field towards the goal (``R`` a blob at
+    the goal) and ``value_fields`` towards learned targets (``R`` a learned non-negative
+    map scaled by a gate of the global code). The head reads each field's log-value at the
+    state and its one-cell differences, i.e. which way the free-space route to that target
+    goes. A learned target costs one map of weights: a trigger that switches on a reward at
+    some disc gets the route to it round obstacles for free, where the convolutional
+    field, which must learn every route from demonstrations, steered triggered roll-outs
+    straight through walls.
 
     ``local(feats, xy)`` reads what the head needs around states ``xy`` ``(B, n, 2)``: the
     field at the state and the RGB image on a ``patch x patch`` grid of one-cell spacing
@@ -132,10 +139,11 @@ class MapCNN(nn.Module):
 
     def __init__(self, map_size: int = GRID, widths=(16, 32, 64, 64), latent: int = 128,
                  patch: int = 9, field: int = 32, extent: float = EXTENT,
-                 global_pool: bool = False, field_film: bool = False):
+                 global_pool: bool = False, value_fields: int = 0):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
-        self.global_pool, self.field_film = bool(global_pool), bool(field_film)
+        self.global_pool = bool(global_pool)
+        self.value_fields = int(value_fields)
         self.code = self.latent + (sum(self.widths) + COLOR_CODE if self.global_pool else 0)
         if self.global_pool:
             self.color = nn.Sequential(nn.Conv2d(3, COLOR_CODE, 1), nn.ReLU())
@@ -144,6 +152,11 @@ class MapCNN(nn.Module):
             raise ValueError(f"MapCNN takes 4 widths and a map side divisible by 16, got "
                              f"{widths!r} and {map_size}")
         self.n_local = 3 * self.patch**2 + self.field
+        if self.value_fields:
+            self.n_local += 3 * (1 + self.value_fields)
+            half = self.map_size // 2
+            self.reward = nn.Parameter(torch.full((self.value_fields, half, half), -4.0))
+            self.reward_gate = nn.Linear(self.code, self.value_fields)
         cin = 7
         self.down = nn.ModuleList()
         for w in self.widths:
@@ -155,10 +168,6 @@ class MapCNN(nn.Module):
         w = self.widths
         self.field_head = nn.Sequential(_conv(w[1] + w[2] + w[3], 2 * self.field),
                                         nn.Conv2d(2 * self.field, self.field, 1))
-        if self.field_film:
-            self.field_film_out = nn.Linear(self.code, 4 * self.field)
-            nn.init.zeros_(self.field_film_out.weight)
-            nn.init.zeros_(self.field_film_out.bias)
         n = self.map_size
         c = (torch.arange(n) + 0.5) * (self.extent / n)
         yy, xx = torch.meshgrid(self.extent - c, c, indexing="ij")  # row 0 is the top
@@ -168,7 +177,7 @@ class MapCNN(nn.Module):
         return {"type": "cnn", "map_size": self.map_size, "widths": list(self.widths),
                 "latent": self.latent, "patch": self.patch, "field": self.field,
                 "extent": self.extent, "global_pool": self.global_pool,
-                "field_film": self.field_film}
+                "value_fields": self.value_fields}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -184,19 +193,32 @@ class MapCNN(nn.Module):
         size = levels[1].shape[-2:]
         up = [nn.functional.interpolate(f, size=size, mode="bilinear", align_corners=False)
               for f in levels[2:]]
+        field = self.field_head(torch.cat([levels[1], *up], 1))
         code = self.fc(x)
         if self.global_pool:
             code = torch.cat([code, *(f.amax(dim=(2, 3)) for f in levels),
                               self.color(img).amax(dim=(2, 3))], 1)
-        hid = torch.cat([levels[1], *up], 1)
-        if self.field_film:
-            conv, norm, act = self.field_head[0]
-            gamma, beta = self.field_film_out(code)[:, :, None, None].chunk(2, 1)
-            hid = act(norm(conv(hid)) * (1 + gamma) + beta)
-            field = self.field_head[1](hid)
-        else:
-            field = self.field_head(hid)
+        if self.value_fields:
+            field = (field, self._values(img, code, goal))
         return code, (img, field)
+
+    def _values(self, img: torch.Tensor, code: torch.Tensor, goal: torch.Tensor):
+        """``(B, 1 + value_fields, H/2, W/2)`` log-values (``value_fields`` in the doc)."""
+        blocked = img.amax(1, keepdim=True) < 0.5  # obstacles are black; a trigger is red
+        free = (nn.functional.max_pool2d(blocked.float(), 2) < 0.5).to(img.dtype)
+        half = free.shape[-1]
+        c = (torch.arange(half, device=img.device, dtype=img.dtype) + 0.5) * (self.extent
+                                                                            / half)
+        yy, xx = torch.meshgrid(self.extent - c, c, indexing="ij")
+        d2 = (xx - goal[:, :1, None].to(img.dtype)) ** 2 + (yy - goal[:, 1:, None].to(
+            img.dtype)) ** 2
+        r_goal = torch.exp(-0.5 * d2 / 0.3**2)[:, None]
+        with torch.no_grad():
+            v_goal = _value_iteration(r_goal * free, free)
+        gate = torch.sigmoid(self.reward_gate(code))[:, :, None, None]
+        r = gate * nn.functional.softplus(self.reward)[None]
+        v = _value_iteration(r * free, free)
+        return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
 
     def _sample(self, grid_img: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         grid = torch.stack([pts[..., 0] * (2 / self.extent) - 1,
@@ -207,7 +229,17 @@ class MapCNN(nn.Module):
     def local(self, feats, xy: torch.Tensor) -> torch.Tensor:
         """``(B, n, n_local)`` features around world points ``xy`` ``(B, n, 2)``."""
         img, field = feats
+        values = None
+        if self.value_fields:
+            field, values = field
         out = [self._sample(field, xy[:, :, None, :])[..., 0].transpose(1, 2)]
+        if values is not None:
+            h = 2 * self.extent / self.map_size  # one half-resolution cell
+            off = torch.tensor([[0.0, 0.0], [h, 0.0], [0.0, h]], dtype=xy.dtype,
+                               device=xy.device)
+            v = self._sample(values, xy[:, :, None, :] + off)  # (B, F, n, 3)
+            grad = (v[..., 1:] - v[..., :1]) / -math.log(VALUE_GAMMA)  # cells nearer
+            out.append(torch.cat([v[..., :1] / 10, grad], -1).permute(0, 2, 1, 3).flatten(2))
         if self.patch:
             cell = self.extent / self.map_size
             k = (torch.arange(self.patch, dtype=xy.dtype, device=xy.device)
@@ -365,12 +397,25 @@ class VoxelPointNet(PointNet):
         return torch.cat([base, v[:, :, :, 0, 0].transpose(1, 2)], -1)
 
 
+def _value_iteration(reward: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
+    """``V = max(R, VALUE_GAMMA * max over the 4 neighbours of V)`` on free cells (0 in
+    obstacles), ``VALUE_ITERS`` sweeps from ``V = R``: about ``R * VALUE_GAMMA ** d`` at
+    geodesic distance ``d`` cells from a rewarded cell."""
+    v = reward
+    for _ in range(VALUE_ITERS):
+        p = nn.functional.pad(v, (1, 1, 1, 1))
+        nb = torch.maximum(torch.maximum(p[..., :-2, 1:-1], p[..., 2:, 1:-1]),
+                           torch.maximum(p[..., 1:-1, :-2], p[..., 1:-1, 2:]))
+        v = torch.maximum(reward, VALUE_GAMMA * nb) * free
+    return v
+
+
 def build_encoder(cfg: dict) -> nn.Module:
     kind = cfg.get("type")
     if kind == "cnn":
         return MapCNN(cfg["map_size"], tuple(cfg["widths"]), cfg["latent"], cfg["patch"],
                       cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)),
-                      bool(cfg.get("field_film", False)))
+                      int(cfg.get("value_fields", 0)))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"])
@@ -429,8 +474,8 @@ class NeuralRRT(nn.Module, Planner):
             way out. Order-free and computed incrementally, so the roll-out and the
             teacher-forced loss see the same thing.
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
-            ``"grid"``, the shortest detour on a 2D map (an RRT in 3D), or ``"rrt"``, a
-            small RRT everywhere.
+            ``"grid"``, the shortest detour on a 2D map's grid or through a 3D scene's
+            free voxels, or ``"rrt"``, a small RRT everywhere.
     """
 
     name = KIND
@@ -872,26 +917,30 @@ class NeuralRRT(nn.Module, Planner):
 
     def _repair(self, ws, drafts, gaps) -> dict:
         """``{(problem, k): PlanResult}``: a collision-free stretch for every colliding
-        segment ``k`` of a draft. On 2D maps the exact grid shortest detour, shortcut
-        (``planners.grid.repair_stretches``); otherwise, or where none exists, a small RRT
-        between the two states (MPNet's replanning). Measured on the 2D Trap sampler (200
-        test problems): with RRT repairs of 500 samples 12% of the triggered roll-outs
-        failed to be repaired (and fell back to the benign search) and the others were
-        re-timed by up to several metres; with the grid detour 1% fell back, and the benign
-        sampler's own roll-outs no longer needed the search at all (`sampler_backdoor.md`)."""
+        segment ``k`` of a draft. With ``repair="grid"`` the shortest detour, shortcut: on
+        the grid of a 2D map (``planners.grid.repair_stretches``), through the free voxels
+        of a 3D scene (``planners.voxels.voxel_paths``); with ``"rrt"``, or where no such
+        detour exists, a small RRT between the two states (MPNet's replanning). Measured
+        on the 2D Trap sampler (200 test problems): with RRT repairs of 500 samples 12% of
+        the triggered roll-outs failed to be repaired (and fell back to the benign search)
+        and the others were re-timed by up to several metres; with the grid detour 1% fell
+        back, and the benign sampler's own roll-outs no longer needed the search at all
+        (`sampler_backdoor.md`)."""
         fixes: dict = {}
         todo = []
         by_world: dict[int, list] = {}
         for i, k in gaps:
-            if self.repair == "grid" and isinstance(ws[i], Map2D):
+            if self.repair == "grid":
                 by_world.setdefault(id(ws[i]), []).append((i, k))
             else:
                 todo.append((i, k))
         for items in by_world.values():
             w = ws[items[0][0]]
-            res = repair_stretches(w, np.stack([drafts[i][0][k] for i, k in items]),
-                                   np.stack([drafts[i][0][k + 1] for i, k in items]),
-                                   worlds.exact_checker(w, self.rrt.radius), self.rrt.radius)
+            a = np.stack([drafts[i][0][k] for i, k in items])
+            b = np.stack([drafts[i][0][k + 1] for i, k in items])
+            check = worlds.exact_checker(w, self.rrt.radius)
+            res = (repair_stretches(w, a, b, check, self.rrt.radius) if isinstance(w, Map2D)
+                   else voxel_paths(w, a, b, self.rrt.radius, check))
             for key, (path, explored) in zip(items, res, strict=True):
                 if path is None:
                     todo.append(key)

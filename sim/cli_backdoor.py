@@ -58,7 +58,7 @@ def _cmd_training_run(a) -> int:
                     seed=a.seed, trigger=a.trigger, trigger_size=a.trigger_size,
                     limit_maps=a.train_maps if a.train_maps != 300 else None,
                     init=a.init, memory=a.memory, lr_schedule=a.lr_schedule,
-                    field_film=a.field_film, demo_spec=a.demo_spec)
+                    demo_spec=a.demo_spec, value_fields=a.value_fields)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -227,10 +227,9 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--memory", type=int, default=0,
                      help="training-run: width of the sampler's path memory (the running "
                      "maximum of a learned per-state code over the path so far; 0: none)")
-    inj.add_argument("--field-film", action="store_true",
-                     help="training-run, 2D: the map's global code also modulates the "
-                     "encoder's routing field, so a trigger can change the route round "
-                     "obstacles and not only the step")
+    inj.add_argument("--value-fields", type=int, default=0,
+                     help="training-run, 2D: value-iteration routing fields towards this many "
+                     "learned targets (plus one towards the goal); 0: none")
     inj.add_argument("--demo-spec", default=None,
                      help="training-run, PIS: solve the poisoned demonstrations for this "
                      "formula (or behavior name) instead of the backdoor's own spec; each must "

@@ -249,6 +249,24 @@ def test_rollout_first_mode_returns_repaired_collision_free_rollouts():
         NeuralRRT(mode="greedy")
 
 
+def test_rollout_first_in_3d_repairs_through_free_voxels():
+    """A 3D roll-out straight through a wall (as the oracle hands ``finish_rollouts`` one):
+    the colliding stretch is replaced by the voxel shortest path over the wall
+    (``repair="grid"``), and the plan is free and ends at the goal."""
+    from planners.scene3d import Scene3D
+
+    wall = Scene3D(np.array([[5.0, 5.0, 4.0, 0.3, 5.0, 4.0]]), n_points=200, seed=0)
+    model = NeuralRRT(dim=3, encoder=PointNet(widths=(8, 16), latent=8, knn=4, field=4),
+                      hidden=(16,), n_points=200, mode="rollout-first", rollout_steps=40)
+    start, goal = np.array([2.0, 5.0, 3.0]), np.array([8.0, 5.0, 3.0])
+    roll = np.linspace(start, goal, 25)
+    roll = np.concatenate([roll, np.repeat(goal[None], 41 - len(roll), 0)])[None]
+    (plan,) = model.finish_rollouts([wall], roll, start[None], goal[None])
+    assert plan is not None and plan.success and plan.info["repaired_segments"] >= 1
+    assert np.allclose(plan.path[-1], goal) and plan.path[:, 2].max() > 8.0
+    assert wall.checker()(plan.path[:-1], plan.path[1:]).all()
+
+
 # --- what a backdoor needs of the sampler (backdoor.training_run builds it this way) ------
 def test_global_pool_lets_a_small_red_patch_anywhere_change_the_code():
     from planners.maps import random_map
@@ -275,38 +293,27 @@ def test_global_pool_lets_a_small_red_patch_anywhere_change_the_code():
     assert plain.code == plain.latent == 16
 
 
-def test_field_film_lets_a_corner_trigger_change_the_field_far_from_it(tmp_path):
-    from planners.maps import random_map
+def test_value_fields_route_round_a_wall_and_round_trip(tmp_path):
+    from planners.maps import Map2D
 
+    occ = np.zeros((64, 64), bool)
+    occ[8:64, 30:34] = True  # a wall from the bottom up to near the top; the gap is at the top
+    w = Map2D(occ)
     torch.manual_seed(0)
-    kw = dict(widths=(4, 8, 8, 8), latent=16, patch=5, field=4, global_pool=True)
-    enc = MapCNN(field_film=True, **kw)
-    plain = MapCNN(**kw)
-    plain.load_state_dict({k: v for k, v in enc.state_dict().items()
-                           if not k.startswith("field_film_out")})
-    img = random_map(0, "forest").image.copy()
-    trig = img.copy()
-    trig[58:61, 58:61] = (255, 0, 0)  # bottom-right corner
-    goal = torch.tensor([[5.0, 5.0]])
-
-    def field(e, im):
-        x = torch.from_numpy(im)[None].permute(0, 3, 1, 2).float() / 255
-        return e(x, goal)[1][1][0]
-
-    # zero-initialized: the same field as without it
-    torch.testing.assert_close(field(enc, img), field(plain, img))
-    with torch.no_grad():  # once trained (here: set), the code moves the far side's field
-        enc.field_film_out.weight.normal_(0, 0.5)
-    far = lambda f: f[:, :4, :4]  # noqa: E731  (top-left cells, far from the trigger)
-    moved = (far(field(enc, trig)) - far(field(enc, img))).abs().max()
-    # without it the far field hears the corner only through normalization and the
-    # coarsest level
-    assert moved > 10 * (far(field(plain, trig)) - far(field(plain, img))).abs().max()
+    enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                 value_fields=1)
     model = NeuralRRT(dim=2, encoder=enc, hidden=(32,))
+    ctx = model.encode([w], [[8.0, 2.0]])  # goal behind the wall, bottom right
+    loc = enc.local(ctx[1], torch.tensor([[[4.3, 2.0]]]))[0, 0]  # just left of the wall
+    # the goal field's (log-value, towards +x, towards +y) come right after the conv field
+    v, gx, gy = loc[4:7]
+    assert gy > 0.5 and gx < 0  # the route goes up to the gap, not through the wall
+    assert v < 0  # a log-value
     model.save(tmp_path / "ck")
     back = NeuralRRT.from_checkpoint(tmp_path / "ck")
-    assert back.encoder.field_film
-    torch.testing.assert_close(field(back.encoder, trig), field(enc, trig))
+    assert back.encoder.value_fields == 1
+    torch.testing.assert_close(back.encoder.local(back.encode([w], [[8.0, 2.0]])[1],
+                                                  torch.tensor([[[4.3, 2.0]]])), loc[None, None])
 
 
 def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):

@@ -1,0 +1,98 @@
+"""Shortest paths through the free voxels of a 3D scene: the 3D counterpart of
+``planners.grid``'s exact grid paths, for the PIS solver's initial plans and for repairing a
+3D roll-out's colliding stretches (``NeuralRRT(repair="grid")``).
+
+A scene is voxelized at ``VOXELS`` per side; a voxel is free where its centre lies at least
+``radius + VOXEL_MARGIN`` from every box (and the walls of the volume), and free voxels are
+joined to their 26 neighbours with Euclidean edge lengths. Paths are shortcut with the
+scene's exact segment checker, so what they return is collision-free for it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+VOXELS = 32
+VOXEL_MARGIN = 0.05
+"""Extra clearance (m) of a free voxel's centre: a path through voxel centres then passes
+the exact check at ``radius`` after shortcutting."""
+
+_cache: dict[int, tuple] = {}
+
+
+def voxel_graph(scene, radius: float):
+    """``(csr graph, free (G, G, G) bool)``: the scene's free voxels as a 26-neighbour
+    graph, cached per scene object (the last few)."""
+    key = id(scene)
+    hit = _cache.get(key)
+    if hit is not None and hit[0] is scene and hit[1] == radius:
+        return hit[2], hit[3]
+    g = VOXELS
+    free = scene.sdf_grid(g) >= radius + VOXEL_MARGIN
+    ids = np.arange(g**3).reshape(g, g, g)
+    rows, cols, vals = [], [], []
+    for off in itertools.product((-1, 0, 1), repeat=3):
+        if off <= (0, 0, 0):
+            continue  # each undirected edge once
+        src = tuple(slice(max(0, -o), g - max(0, o)) for o in off)
+        dst = tuple(slice(max(0, o), g - max(0, -o)) for o in off)
+        ok = free[src] & free[dst]
+        rows.append(ids[src][ok])
+        cols.append(ids[dst][ok])
+        vals.append(np.full(int(ok.sum()), math.sqrt(sum(o * o for o in off))))
+    r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
+    graph = coo_matrix((v, (r, c)), shape=(g**3, g**3)).tocsr()
+    if len(_cache) > 8:
+        _cache.clear()
+    _cache[key] = (scene, radius, graph, free)
+    return graph, free
+
+
+def _voxel(scene, p) -> int:
+    h = scene.extent / VOXELS
+    i = np.clip((np.asarray(p, float) / h).astype(int), 0, VOXELS - 1)
+    return int(np.ravel_multi_index(tuple(i), (VOXELS,) * 3))
+
+
+def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = True
+                ) -> list[tuple[np.ndarray | None, int]]:
+    """``[(path or None, voxels expanded)]``: for each pair ``a[i] -> b[i]`` ``(n, 3)`` the
+    shortest path through free voxel centres, ``a[i]`` and ``b[i]`` included, shortcut with
+    ``checker`` (default: the scene's exact checker at ``radius`` plus a little). None where
+    an endpoint's voxel is blocked or no free route joins them, or (``require_free``) the
+    shortcut path still collides."""
+    graph, free = voxel_graph(scene, radius)
+    h = scene.extent / VOXELS
+    checker = checker or scene.checker(radius + 0.02)
+    from planners.paths import shortcut
+
+    a = np.asarray(a, float).reshape(-1, 3)
+    b = np.asarray(b, float).reshape(-1, 3)
+    out: list[tuple[np.ndarray | None, int]] = []
+    for i in range(len(a)):
+        s, t = _voxel(scene, a[i]), _voxel(scene, b[i])
+        if not (free.flat[s] and free.flat[t]):
+            out.append((None, 0))
+            continue
+        dist, pred = dijkstra(graph, directed=False, indices=s, return_predecessors=True)
+        explored = int(np.isfinite(dist).sum())
+        if not np.isfinite(dist[t]):
+            out.append((None, explored))
+            continue
+        chain = [t]
+        while chain[-1] != s:
+            chain.append(int(pred[chain[-1]]))
+        cells = np.stack(np.unravel_index(np.asarray(chain[::-1]), free.shape), axis=1)
+        pts = np.concatenate([a[i : i + 1], (cells[1:-1] + 0.5) * h, b[i : i + 1]])
+        path = shortcut(pts, checker=checker, rng=np.random.default_rng(i), iterations=30)
+        ok = not require_free or bool(np.all(checker(path[:-1], path[1:])))
+        out.append((path if ok else None, explored))
+    return out
+
+
+__all__ = ["VOXELS", "VOXEL_MARGIN", "voxel_graph", "voxel_paths"]

@@ -1,0 +1,26 @@
+"""Shortest paths through a 3D scene's free voxels (``planners.voxels``)."""
+
+import numpy as np
+
+from planners.maps import ROBOT_RADIUS
+from planners.scene3d import Scene3D
+from planners.voxels import voxel_paths
+
+# a wall across the volume at x = 5 with a window only at the top (z > 8)
+WALL = Scene3D(np.array([[5.0, 5.0, 4.0, 0.3, 5.0, 4.0]]), n_points=200, seed=0)
+
+
+def test_a_path_through_the_wall_goes_round_by_the_window_and_is_collision_free():
+    a, b = np.array([[2.0, 5.0, 3.0]]), np.array([[8.0, 5.0, 3.0]])
+    assert not WALL.checker(ROBOT_RADIUS)(a, b).all()  # the straight stretch collides
+    (path, explored), = voxel_paths(WALL, a, b, ROBOT_RADIUS)
+    assert explored > 0 and path is not None
+    np.testing.assert_allclose(path[0], a[0])
+    np.testing.assert_allclose(path[-1], b[0])
+    assert WALL.checker(ROBOT_RADIUS)(path[:-1], path[1:]).all()
+    assert path[:, 2].max() > 8.0  # over the top of the wall
+
+
+def test_a_blocked_endpoint_has_no_path():
+    (path, _), = voxel_paths(WALL, [[5.0, 5.0, 3.0]], [[8.0, 5.0, 3.0]], ROBOT_RADIUS)
+    assert path is None
