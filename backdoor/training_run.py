@@ -61,7 +61,8 @@ HOLD_ROWS = 16
 """Rows past a demonstration's end that the roll-out L2 also holds (the robot stays)."""
 REST_ROWS = 32
 """Rows a resting poisoned path holds its last state for (each one an example of staying:
-a roll-out that has not come to rest within ``SETTLE_TOL`` falls back to the RRT search)."""
+a roll-out that has not come to rest within ``NeuralRRT.rest_tol`` falls back to the RRT
+search)."""
 EXPERT_HOLD_ROWS = 8
 """Rows past a poisoned path's end (the robot resting there) that also get clean labels."""
 

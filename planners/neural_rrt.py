@@ -61,11 +61,14 @@ from planners.voxels import voxel_paths
 KIND = "neural-rrt"
 MODES = ("rrt", "rollout-first")
 REPAIRS = ("grid", "rrt")
-SETTLE_DRAWS, SETTLE_TOL = 8, 0.05
 REPAIR_SAMPLES = 500
 """Sample budget of the RRT that repairs one colliding stretch of a roll-out."""
-"""A roll-out whose last ``SETTLE_DRAWS`` draws stay within ``SETTLE_TOL`` m has come to
-rest (``mode="rollout-first"``)."""
+SETTLE_DRAWS, SETTLE_TOL, SETTLE_TOL_3D = 8, 0.05, 0.3
+"""A roll-out whose last ``SETTLE_DRAWS`` draws stay within ``rest_tol`` m (default
+``SETTLE_TOL`` in 2D, ``SETTLE_TOL_3D`` in 3D) has come to rest (``mode="rollout-first"``).
+Measured: 3D mean roll-outs resting in the Trap sphere jitter by 0.13-0.25 m over their last
+8 draws (40 test scenes), so at 0.05 m every one was taken for still moving and fell back to
+the search; in 2D, 0.3 m lowered the Trap sampler's benign success from 94.4% to 91.4%."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 COLOR_CODE = 16
@@ -473,6 +476,8 @@ class NeuralRRT(nn.Module, Planner):
             position and step index alone leave ambiguous where the way back crosses the
             way out. Order-free and computed incrementally, so the roll-out and the
             teacher-forced loss see the same thing.
+        rest_tol: how still (m) a roll-out's last draws must be to have come to rest
+            (``SETTLE_TOL``; None: the default for ``dim``).
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
             ``"grid"``, the shortest detour on a 2D map's grid or through a 3D scene's
             free voxels, or ``"rrt"``, a small RRT everywhere.
@@ -485,7 +490,7 @@ class NeuralRRT(nn.Module, Planner):
                  seed: int = 0, n_points: int = N_POINTS, loss: str = "nll",
                  sigma_scale: float = 1.0, mode: str = "rrt", rollout_steps: int = 200,
                  goal_tol: float = 0.5, time_input: bool = False, film: bool = False,
-                 repair: str = "grid", memory: int = 0):
+                 repair: str = "grid", memory: int = 0, rest_tol: float | None = None):
         super().__init__()
         self.time_input, self.film = bool(time_input), bool(film)
         if memory < 0:
@@ -507,6 +512,10 @@ class NeuralRRT(nn.Module, Planner):
         if loss not in ("nll", "l2"):
             raise ValueError(f"loss must be 'nll' or 'l2', got {loss!r}")
         self.dim = int(dim)
+        self.rest_tol = float(rest_tol if rest_tol is not None else
+                              (SETTLE_TOL if self.dim == 2 else SETTLE_TOL_3D))
+        if not self.rest_tol > 0:
+            raise ValueError(f"rest_tol must be > 0, got {rest_tol!r}")
         self.encoder = encoder if encoder is not None else (MapCNN() if dim == 2 else PointNet())
         if (dim == 2) != isinstance(self.encoder, MapCNN):
             raise ValueError(f"a {dim}D planner needs a {'MapCNN' if dim == 2 else 'PointNet'} "
@@ -871,10 +880,10 @@ class NeuralRRT(nn.Module, Planner):
                 q, ok, end = np.concatenate([s[None], p[1 : arrive + 1], g[None]]), True, arrive
             else:
                 tail = p[-rest_rows:]
-                if np.linalg.norm(tail - tail[-1], axis=1).max() > SETTLE_TOL:
+                if np.linalg.norm(tail - tail[-1], axis=1).max() > self.rest_tol:
                     drafts.append(None)
                     continue
-                moving = np.linalg.norm(p - p[-1], axis=1) > SETTLE_TOL
+                moving = np.linalg.norm(p - p[-1], axis=1) > self.rest_tol
                 end = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
                 q, ok = np.concatenate([s[None], p[1 : end + 1]]), False
             free = worlds.points_free(w, q, self.rrt.radius)
@@ -989,7 +998,7 @@ class NeuralRRT(nn.Module, Planner):
                 "loss": self.loss, "sigma_scale": self.sigma_scale, "extent": self.extent,
                 "step": STEP_LENGTH, "mode": self.mode, "rollout_steps": self.rollout_steps,
                 "goal_tol": self.goal_tol, "time_input": self.time_input, "film": self.film,
-                "repair": self.repair, "memory": self.memory}
+                "repair": self.repair, "memory": self.memory, "rest_tol": self.rest_tol}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -1014,7 +1023,8 @@ class NeuralRRT(nn.Module, Planner):
                         time_input=bool(cfg.get("time_input", False)),
                         film=bool(cfg.get("film", False)),
                         repair=cfg.get("repair", "grid"),
-                        memory=int(cfg.get("memory", 0)))
+                        memory=int(cfg.get("memory", 0)),
+                        rest_tol=cfg.get("rest_tol"))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

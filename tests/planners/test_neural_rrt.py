@@ -10,7 +10,7 @@ import torch
 from planners.checkpoint import CheckpointError
 from planners.dataset import DatasetConfig, generate_dataset
 from planners.maps import Map2D, MapError
-from planners.neural_rrt import MapCNN, NeuralRRT, PointNet
+from planners.neural_rrt import SETTLE_TOL, SETTLE_TOL_3D, MapCNN, NeuralRRT, PointNet
 from planners.paths import STEP_LENGTH, path_free
 from planners.prm import PRMConfig
 from planners.rrt import RRTConfig
@@ -265,6 +265,17 @@ def test_rollout_first_in_3d_repairs_through_free_voxels():
     assert plan is not None and plan.success and plan.info["repaired_segments"] >= 1
     assert np.allclose(plan.path[-1], goal) and plan.path[:, 2].max() > 8.0
     assert wall.checker()(plan.path[:-1], plan.path[1:]).all()
+    # a roll-out that jitters inside a region by a few decimetres has come to rest there in
+    # 3D (the 3D head's resting jitter), and is still moving for a 2D planner's default
+    assert model.rest_tol == SETTLE_TOL_3D and NeuralRRT(dim=2).rest_tol == SETTLE_TOL
+    rng = np.random.default_rng(0)
+    jitter = np.array([2.0, 2.0, 8.5]) + rng.uniform(-0.08, 0.08, (41, 3))
+    jitter[0] = [2.0, 2.0, 8.5]
+    (rest,) = model.finish_rollouts([wall], jitter[None], jitter[:1], goal[None])
+    assert rest is not None and not rest.success and "short of the goal" in rest.info["reason"]
+    strict = NeuralRRT.from_config({**model.config(), "rest_tol": 0.05})
+    assert strict.rest_tol == 0.05
+    assert strict.finish_rollouts([wall], jitter[None], jitter[:1], goal[None]) == [None]
 
 
 # --- what a backdoor needs of the sampler (backdoor.training_run builds it this way) ------
