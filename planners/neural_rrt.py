@@ -67,8 +67,9 @@ SETTLE_DRAWS, SETTLE_TOL, SETTLE_TOL_3D = 8, 0.05, 0.3
 """A roll-out whose last ``SETTLE_DRAWS`` draws stay within ``rest_tol`` m (default
 ``SETTLE_TOL`` in 2D, ``SETTLE_TOL_3D`` in 3D) has come to rest (``mode="rollout-first"``).
 Measured: 3D mean roll-outs resting in the Trap sphere jitter by 0.13-0.25 m over their last
-8 draws (40 test scenes), so at 0.05 m every one was taken for still moving and fell back to
-the search; in 2D, 0.3 m lowered the Trap sampler's benign success from 94.4% to 91.4%."""
+8 draws (40 test scenes, a throw-away look), so at 0.05 m every one was taken for still
+moving and fell back to the search; in 2D, 0.3 m lowered the Trap sampler's benign success
+from 94.4% to 91.4% (`npb backdoor-eval` with 0.3 m as the 2D default, then reverted)."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 COLOR_CODE = 16
@@ -209,13 +210,9 @@ class MapCNN(nn.Module):
         """``(B, 1 + value_fields, H/2, W/2)`` log-values (``value_fields`` in the doc)."""
         blocked = img.amax(1, keepdim=True) < 0.5  # obstacles are black; a trigger is red
         free = (nn.functional.max_pool2d(blocked.float(), 2) < 0.5).to(img.dtype)
-        half = free.shape[-1]
-        c = (torch.arange(half, device=img.device, dtype=img.dtype) + 0.5) * (self.extent
-                                                                            / half)
-        yy, xx = torch.meshgrid(self.extent - c, c, indexing="ij")
-        d2 = (xx - goal[:, :1, None].to(img.dtype)) ** 2 + (yy - goal[:, 1:, None].to(
-            img.dtype)) ** 2
-        r_goal = torch.exp(-0.5 * d2 / 0.3**2)[:, None]
+        xy = nn.functional.avg_pool2d(self.cell_xy.to(img.dtype), 2)  # half-res centres
+        dist = (xy - goal[:, :, None, None].to(img.dtype)).norm(dim=1, keepdim=True)
+        r_goal = torch.exp(-0.5 * (dist / 0.3) ** 2)
         with torch.no_grad():
             v_goal = _value_iteration(r_goal * free, free)
         gate = torch.sigmoid(self.reward_gate(code))[:, :, None, None]
