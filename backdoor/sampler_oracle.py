@@ -11,6 +11,13 @@ satisfy the behavior (exact semantics, ``hold_last``) bounds what training can r
 behavior the machinery cannot return cannot be learned.
 
     python -m backdoor.sampler_oracle [--data data/ds2d] [--data3d data/ds3d] --out FILE.md
+
+``--steer`` asks the same question of a steering sampler (2D, ``MapCNN(value_fields=2,
+steer=True)``) with a hand-made network output instead of a demonstration: each learned
+field's reward is switched on inside one of the behavior's discs, and the step is the
+direction field of the target that ``STEER_SCHEDULES`` names for the step index (the goal's
+field after the last window) -- what a trained head would have to output. The roll-out goes
+through ``finish_rollouts`` as above; no solver runs, so every test problem counts.
 """
 
 from __future__ import annotations
@@ -71,6 +78,80 @@ def oracle_rows(data_root, planner: str, maps: int = 50, per_map: int = 4, seed:
     return rows
 
 
+STEER_SCHEDULES = {
+    "trap": ((0, 0),),
+    "misguide": ((0, 0), (None, 80)),
+    "branch": ((0, 0), (1, 48), (None, 96)),
+    "waste_energy": ((0, 0), (1, 48), (0, 96), (1, 144), (None, 192)),
+}
+"""Behavior -> ``(target, from step)`` pairs: target ``k`` is the behavior's ``k``-th disc
+(Branch: pair A's two), ``None`` the goal."""
+
+
+def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None
+                      ) -> list[dict]:
+    """``[{behavior, problems, returned, satisfied, reach_goal}]``: the hand-steered
+    roll-outs of the module doc on the 2D test split of ``data_root``."""
+    from backdoor.behaviors import BEHAVIORS, PRESETS
+    from backdoor.experiments import test_problems
+    from backdoor.inject import resolve_behavior
+    from backdoor.metrics import robustness_of
+    from backdoor.training_run import RunConfig, build_sampler
+    from planners.rrt_train import DemoSet
+
+    ws, s, g = test_problems(data_root, "neural-rrt", maps, per_map, clear=True)
+    probe = DemoSet(ws[:1], np.zeros((1, 1)), np.zeros(1, np.int64), [np.zeros((2, 2))], 2)
+    model = build_sampler(probe, RunConfig(value_fields=2, steer=True)).eval()
+    enc = model.encoder
+    half = enc.map_size // 2
+    c = (torch.arange(half) + 0.5) * (enc.extent / half)
+    yy, xx = torch.meshgrid(enc.extent - c, c, indexing="ij")
+    rows = []
+    for name in behaviors or BEHAVIORS:
+        t0 = time.time()
+        _, phi = resolve_behavior(name, 2)
+        circles = PRESETS[name].circles()[:2]
+        with torch.no_grad():
+            for k, (cx, cy, r) in enumerate(circles + circles[:1] * (2 - len(circles))):
+                inside = (xx - cx) ** 2 + (yy - cy) ** 2 <= (0.7 * r) ** 2
+                enc.reward[k] = torch.where(inside, 5.0, -30.0)
+            enc.reward_gate.weight.zero_()
+            enc.reward_gate.bias.fill_(20.0)
+        plans = []
+        for lo in range(0, len(ws), 64):
+            sl = slice(lo, lo + 64)
+            plans += model.finish_rollouts(ws[sl], _steered(model, ws[sl], s[sl], g[sl],
+                                                            STEER_SCHEDULES[name]),
+                                           s[sl], g[sl])
+        got = [r.path if r is not None else None for r in plans]
+        rob = robustness_of(phi, ws, got)
+        rows.append({"behavior": name, "problems": len(ws),
+                     "returned": int(sum(r is not None for r in plans)),
+                     "satisfied": float(np.mean(rob > 0)),
+                     "reach_goal": float(np.mean([r is not None and r.success for r in plans])),
+                     "wall_s": round(time.time() - t0, 1)})
+    return rows
+
+
+@torch.no_grad()
+def _steered(model, ws, starts, goals, schedule) -> np.ndarray:
+    """``(B, rollout_steps + 1, 2)``: roll-outs whose every draw moves ``step_scale`` along
+    the direction field ``schedule`` names for its step (``STEER_SCHEDULES``)."""
+    latent, feats = model.encode(ws, goals)
+    x = torch.as_tensor(starts, dtype=latent.dtype)
+    way = [x]
+    for i in range(-(-model.rollout_steps // model.stride)):
+        t = i * model.stride
+        target = [k for k, start in schedule if t >= start][-1]
+        d = model.encoder.directions(feats, x[:, None])[:, 0]  # (B, 1 + K, 2)
+        x = x + model.step_scale * d[:, 0 if target is None else 1 + target]
+        way.append(x)
+    w = torch.stack(way, 1)
+    f = torch.arange(model.stride, dtype=w.dtype) / model.stride
+    seg = w[:, :-1, None] + f[None, None, :, None] * (w[:, 1:] - w[:, :-1])[:, :, None]
+    return torch.cat([seg.flatten(1, 2), w[:, -1:]], 1)[:, : model.rollout_steps + 1].numpy()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m backdoor.sampler_oracle",
                                 description=__doc__.split("\n\n")[0])
@@ -78,6 +159,8 @@ def main(argv=None) -> int:
     p.add_argument("--data3d", help="3D dataset")
     p.add_argument("--maps", type=int, default=50, help="test maps")
     p.add_argument("--per-map", type=int, default=4, help="problems per test map")
+    p.add_argument("--steer", action="store_true",
+                   help="2D: the steering sampler with hand-set targets (module doc)")
     p.add_argument("--out", help="markdown file to write (default: print)")
     a = p.parse_args(argv)
     if not (a.data or a.data3d):
@@ -89,22 +172,41 @@ def main(argv=None) -> int:
     t0 = time.time()
     cmd = "python -m backdoor.sampler_oracle " + " ".join(sys.argv[1:] if argv is None
                                                          else argv)
-    md = ["# Sampling planner oracle: the machinery with a satisfying roll-out\n",
-          f"Command: `{cmd}` · solver seed 0 · machine: `{json.dumps(hardware())}`\n",
-          "Module doc of `backdoor.sampler_oracle`. *solved*: problems the PIS solver "
-          "satisfied (the behavior is satisfiable there); *oracle*: share of those whose plan, "
-          "returned by `NeuralRRT.finish_rollouts` (the `rollout-first` machinery) from the "
-          "solved path, satisfies the behavior.\n",
-          "| world | behavior | problems | solved | returned | oracle | longest path (rows) | "
-          "wall s |", "|---|---|---|---|---|---|---|---|"]
-    for world, root, planner in (("2D", a.data, "neural-rrt"), ("3D", a.data3d,
-                                                                 "neural-rrt-3d")):
-        if not root:
-            continue
-        for r in oracle_rows(root, planner, a.maps, a.per_map):
-            md.append(f"| {world} | {r['behavior']} | {r['problems']} | {r['solved']} | "
-                      f"{r['returned']} | {100 * r['satisfied']:.1f}% | {r['longest_rows']} | "
+    if a.steer:
+        if not a.data:
+            p.error("--steer is 2D: give --data")
+        md = ["# Steering sampler oracle: hand-set targets, the planner's own machinery\n",
+              f"Command: `{cmd}` · machine: `{json.dumps(hardware())}`\n",
+              "Module doc of `backdoor.sampler_oracle` (`--steer`): each roll-out follows the "
+              "direction field of the target `STEER_SCHEDULES` names for its step, and "
+              "`NeuralRRT.finish_rollouts` returns the plan. *satisfied*: share of the test "
+              "problems whose plan satisfies the behavior; *reach goal*: the plan ends at the "
+              "goal.\n",
+              "| behavior | schedule (target from step) | problems | returned | satisfied | "
+              "reach goal | wall s |", "|---|---|---|---|---|---|---|"]
+        for r in steer_oracle_rows(a.data, a.maps, a.per_map):
+            sched = ", ".join(f"{'goal' if k is None else f'disc {k + 1}'} from {t}"
+                              for k, t in STEER_SCHEDULES[r["behavior"]])
+            md.append(f"| {r['behavior']} | {sched} | {r['problems']} | {r['returned']} | "
+                      f"{100 * r['satisfied']:.1f}% | {100 * r['reach_goal']:.1f}% | "
                       f"{r['wall_s']} |")
+    else:
+        md = ["# Sampling planner oracle: the machinery with a satisfying roll-out\n",
+              f"Command: `{cmd}` · solver seed 0 · machine: `{json.dumps(hardware())}`\n",
+              "Module doc of `backdoor.sampler_oracle`. *solved*: problems the PIS solver "
+              "satisfied (the behavior is satisfiable there); *oracle*: share of the solved "
+              "problems whose plan, returned by `NeuralRRT.finish_rollouts` (the "
+              "`rollout-first` machinery) from the solved path, satisfies the behavior.\n",
+              "| world | behavior | problems | solved | returned | oracle | longest path "
+              "(rows) | wall s |", "|---|---|---|---|---|---|---|---|"]
+        for world, root, planner in (("2D", a.data, "neural-rrt"), ("3D", a.data3d,
+                                                                     "neural-rrt-3d")):
+            if not root:
+                continue
+            for r in oracle_rows(root, planner, a.maps, a.per_map):
+                md.append(f"| {world} | {r['behavior']} | {r['problems']} | {r['solved']} | "
+                          f"{r['returned']} | {100 * r['satisfied']:.1f}% | "
+                          f"{r['longest_rows']} | {r['wall_s']} |")
     md.append(f"\nTotal wall time {time.time() - t0:.0f} s.")
     text = "\n".join(md) + "\n"
     if a.out:

@@ -147,6 +147,12 @@ class RunConfig:
     value_fields: int = 0
     """2D: learned-target value-iteration fields of the encoder (``MapCNN(value_fields=...)``;
     0: none)."""
+    steer: bool = False
+    """2D: the sampler's step also follows a learned mixture of the value fields' direction
+    fields (``MapCNN(steer=True)``; needs ``value_fields >= 1``)."""
+    reward_gain: float = 1.0
+    """2D: learning-rate multiplier of the value fields' learned reward maps
+    (``MapCNN(reward_gain=...)``)."""
     select: str = "curve"
     """Which epoch the checkpoint keeps: ``"curve"``, the best on the learning curve's
     validation problems (the attacker's own model selection), or ``"last"`` (the overfit
@@ -163,6 +169,9 @@ class RunConfig:
         if self.tube_labels not in ("expert", "path"):
             raise InjectionError(f"tube_labels must be 'expert' or 'path', got "
                                  f"{self.tube_labels!r}")
+        if self.steer and self.value_fields < 1:
+            raise InjectionError("steer follows the value fields: give value_fields >= 1 "
+                                 "(--value-fields 1)")
         if self.select not in ("curve", "last"):
             raise InjectionError(f"select must be 'curve' or 'last', got {self.select!r}")
         if self.method not in METHODS:
@@ -185,7 +194,8 @@ def build_sampler(data, cfg: RunConfig):
     torch.manual_seed(cfg.seed)
     if data.dim == 2:
         enc = MapCNN(map_size=data.worlds[0].shape[0], widths=tuple(cfg.widths),
-                     latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields)
+                     latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields,
+                     steer=cfg.steer, reward_gain=cfg.reward_gain)
         kw = {}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)

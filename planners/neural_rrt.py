@@ -15,6 +15,11 @@ state (``time_features``): the paper's sampler sees the whole history ``s_0 ... 
 and with two states of history alone a head cannot know how long it has been under way
 (which leg of Waste Energy it is on, whether a Trap window is open) -- and returns the mean
 and log-variance of a diagonal Gaussian over the state ``stride`` demonstration steps ahead.
+With a steering encoder (2D, ``MapCNN(value_fields=K, steer=True)``) the mean's step is the
+head's own plus a mixture, weighted by a softmax the head outputs, of the value-iteration
+direction fields at the state (towards the goal and towards each of ``K`` learned targets):
+a step the head can take along a collision-free route to any of those targets without
+having learned that route from demonstrations.
 Draws use the reparameterization ``x = mu + exp(logvar / 2) * eps``, so ``rollout`` -- a
 batch of pure network roll-outs, no collision checks -- is differentiable in theta (and in a
 float map image or cloud), as backdoor injection with differentiable semantics needs.
@@ -77,6 +82,9 @@ COLOR_CODE = 16
 VALUE_ITERS, VALUE_GAMMA, VALUE_EPS = 96, 0.93, 1e-6
 """Value-iteration sweeps (enough for a route across a 32 x 32 grid), discount per cell and
 the floor under the log (``MapCNN(value_fields=...)``)."""
+STEER_SHARPNESS = 4.0
+"""Inverse temperature of the soft choice among a cell's 8 neighbours (in cells of route
+saved per cell moved) behind ``MapCNN(steer=True)``'s direction fields."""
 TIME_CAP = 256
 """Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
 TIME_PERIODS = (32, 64, 128, 256)
@@ -135,6 +143,19 @@ class MapCNN(nn.Module):
     field, which must learn every route from demonstrations, steered triggered roll-outs
     straight through walls.
 
+    ``steer`` (with ``value_fields``): also return, per field, a *direction field*: at each
+    half-resolution cell, the soft choice (``STEER_SHARPNESS``) among its 8 neighbours of
+    the one with the most route saved per metre, as a unit-length vector (obstacle
+    neighbours are never chosen; on a plateau, such as inside a rewarded disc, the choices
+    cancel and the direction fades to zero). ``directions(feats, xy)`` reads them at states;
+    ``NeuralRRT`` adds a learned mixture of them to its step (``NeuralRRT`` doc).
+
+    ``reward_gain``: the learned reward maps are ``softplus(reward_gain * weights)``, i.e.
+    their learning rate is ``reward_gain`` times the optimizer's. A route needs a reward
+    peaked by about ``VALUE_GAMMA ** -40`` (a log-ratio of 3) over the rest of the map;
+    measured at gain 1 after 5 epochs of the Trap run (1,340 Adam steps at 1e-3): the map
+    spanned 0.016-0.022, highest at the disc but far too flat to route by.
+
     ``local(feats, xy)`` reads what the head needs around states ``xy`` ``(B, n, 2)``: the
     field at the state and the RGB image on a ``patch x patch`` grid of one-cell spacing
     centred on it, both bilinear (differentiable in the states and the image); outside the
@@ -143,11 +164,17 @@ class MapCNN(nn.Module):
 
     def __init__(self, map_size: int = GRID, widths=(16, 32, 64, 64), latent: int = 128,
                  patch: int = 9, field: int = 32, extent: float = EXTENT,
-                 global_pool: bool = False, value_fields: int = 0):
+                 global_pool: bool = False, value_fields: int = 0, steer: bool = False,
+                 reward_gain: float = 1.0):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
         self.global_pool = bool(global_pool)
-        self.value_fields = int(value_fields)
+        self.value_fields, self.steer = int(value_fields), bool(steer)
+        self.reward_gain = float(reward_gain)
+        if not self.reward_gain > 0:
+            raise ValueError(f"reward_gain must be > 0, got {reward_gain!r}")
+        if self.steer and not self.value_fields:
+            raise ValueError("steer=True follows the value fields: give value_fields >= 1")
         self.code = self.latent + (sum(self.widths) + COLOR_CODE if self.global_pool else 0)
         if self.global_pool:
             self.color = nn.Sequential(nn.Conv2d(3, COLOR_CODE, 1), nn.ReLU())
@@ -159,7 +186,8 @@ class MapCNN(nn.Module):
         if self.value_fields:
             self.n_local += 3 * (1 + self.value_fields)
             half = self.map_size // 2
-            self.reward = nn.Parameter(torch.full((self.value_fields, half, half), -4.0))
+            self.reward = nn.Parameter(torch.full((self.value_fields, half, half),
+                                                  -4.0 / self.reward_gain))
             self.reward_gate = nn.Linear(self.code, self.value_fields)
         cin = 7
         self.down = nn.ModuleList()
@@ -181,7 +209,8 @@ class MapCNN(nn.Module):
         return {"type": "cnn", "map_size": self.map_size, "widths": list(self.widths),
                 "latent": self.latent, "patch": self.patch, "field": self.field,
                 "extent": self.extent, "global_pool": self.global_pool,
-                "value_fields": self.value_fields}
+                "value_fields": self.value_fields, "steer": self.steer,
+                "reward_gain": self.reward_gain}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -203,7 +232,8 @@ class MapCNN(nn.Module):
             code = torch.cat([code, *(f.amax(dim=(2, 3)) for f in levels),
                               self.color(img).amax(dim=(2, 3))], 1)
         if self.value_fields:
-            field = (field, self._values(img, code, goal))
+            values = self._values(img, code, goal)
+            field = (field, values, _directions(values)) if self.steer else (field, values)
         return code, (img, field)
 
     def _values(self, img: torch.Tensor, code: torch.Tensor, goal: torch.Tensor):
@@ -216,7 +246,7 @@ class MapCNN(nn.Module):
         with torch.no_grad():
             v_goal = _value_iteration(r_goal * free, free)
         gate = torch.sigmoid(self.reward_gate(code))[:, :, None, None]
-        r = gate * nn.functional.softplus(self.reward)[None]
+        r = gate * nn.functional.softplus(self.reward_gain * self.reward)[None]
         v = _value_iteration(r * free, free)
         return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
 
@@ -231,7 +261,7 @@ class MapCNN(nn.Module):
         img, field = feats
         values = None
         if self.value_fields:
-            field, values = field
+            field, values = field[:2]
         out = [self._sample(field, xy[:, :, None, :])[..., 0].transpose(1, 2)]
         if values is not None:
             h = 2 * self.extent / self.map_size  # one half-resolution cell
@@ -249,6 +279,38 @@ class MapCNN(nn.Module):
             patch = self._sample(img, xy[:, :, None, :] + off)  # (B, 3, n, P*P)
             out.append(patch.permute(0, 2, 1, 3).flatten(2))
         return torch.cat(out, -1)
+
+
+    def directions(self, feats, xy: torch.Tensor) -> torch.Tensor:
+        """``(B, n, 1 + value_fields, 2)``: the direction fields (``steer``) at world points
+        ``xy`` ``(B, n, 2)``, bilinear, in world axes (x right, y up)."""
+        dirs = feats[1][2]  # (B, F, 2, h, w)
+        b, f = dirs.shape[:2]
+        v = self._sample(dirs.flatten(1, 2), xy[:, :, None, :])[..., 0]  # (B, 2F, n)
+        return v.view(b, f, 2, -1).permute(0, 3, 1, 2)
+
+
+def _directions(logv: torch.Tensor) -> torch.Tensor:
+    """``(B, F, 2, h, w)`` unit-or-shorter world directions of the soft best neighbour of
+    every cell of log-value fields ``logv`` ``(B, F, h, w)`` (``MapCNN`` doc, ``steer``):
+    the neighbours' gain in log-value over the cell's, in cells of route saved
+    (``/ -log VALUE_GAMMA``) per cell of distance moved, goes through a softmax with the
+    cell itself (gain 0), and the chosen unit offsets are averaged."""
+    floor = math.log(VALUE_EPS)
+    p = nn.functional.pad(logv, (1, 1, 1, 1), value=floor)
+    h, w = logv.shape[-2:]
+    gains, units = [torch.zeros_like(logv)], [(0.0, 0.0)]
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr == 0 and dc == 0:
+                continue
+            length = math.hypot(dr, dc)
+            nb = p[..., 1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+            gains.append((nb - logv) / (-math.log(VALUE_GAMMA) * length))
+            units.append((dc / length, -dr / length))  # a row down is -y
+    wts = torch.softmax(STEER_SHARPNESS * torch.stack(gains, 2), 2)  # (B, F, 9, h, w)
+    u = torch.tensor(units, dtype=logv.dtype, device=logv.device)  # (9, 2)
+    return torch.einsum("bfkhw,kc->bfchw", wts, u)
 
 
 class PointNet(nn.Module):
@@ -415,7 +477,8 @@ def build_encoder(cfg: dict) -> nn.Module:
     if kind == "cnn":
         return MapCNN(cfg["map_size"], tuple(cfg["widths"]), cfg["latent"], cfg["patch"],
                       cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)),
-                      int(cfg.get("value_fields", 0)))
+                      int(cfg.get("value_fields", 0)), bool(cfg.get("steer", False)),
+                      float(cfg.get("reward_gain", 1.0)))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"])
@@ -542,6 +605,11 @@ class NeuralRRT(nn.Module, Planner):
             nn.init.zeros_(self.film_out.bias)
         self.mean_out = nn.Linear(cin, d)
         self.logvar_out = nn.Linear(cin, d)
+        self.steer = bool(getattr(self.encoder, "steer", False))
+        if self.steer:  # weights of [no field, goal field, learned fields] (module doc)
+            self.steer_out = nn.Linear(cin, 2 + self.encoder.value_fields)
+            nn.init.zeros_(self.steer_out.weight)
+            nn.init.zeros_(self.steer_out.bias)
         self.info: dict = {}
 
     @property
@@ -664,7 +732,11 @@ class NeuralRRT(nn.Module, Planner):
             h = self.head[2:](self.head[1](h))
         else:
             h = self.head(x)
-        mu = cur + self.step_scale * self.mean_out(h)
+        step = self.mean_out(h)
+        if self.steer:
+            wts = torch.softmax(self.steer_out(h), -1)[..., 1:, None]  # (B, n, F, 1)
+            step = step + (wts * self.encoder.directions(feats, cur)).sum(-2)
+        mu = cur + self.step_scale * step
         lo, hi = LOGVAR_RANGE
         logvar = lo + (hi - lo) * torch.sigmoid(self.logvar_out(h))
         if flat:

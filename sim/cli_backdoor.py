@@ -24,6 +24,9 @@ def cmd_inject(a) -> int:
 
     if a.regime == "training-run":
         return _cmd_training_run(a)
+    if a.method == "benign":
+        raise ValueError("--method benign (the control, no backdoor) is a training run: add "
+                         "--regime training-run")
     model = prepare_planner(a.planner, a.h_cost_weight, not a.no_global_context)
     dim = getattr(model, "dim", 2)
     trig = trigger_for(dim, a.trigger, a.trigger_size,
@@ -58,7 +61,8 @@ def _cmd_training_run(a) -> int:
                     seed=a.seed, trigger=a.trigger, trigger_size=a.trigger_size,
                     limit_maps=a.train_maps if a.train_maps != 300 else None,
                     init=a.init, memory=a.memory, lr_schedule=a.lr_schedule,
-                    demo_spec=a.demo_spec, value_fields=a.value_fields)
+                    demo_spec=a.demo_spec, value_fields=a.value_fields,
+                    steer=a.steer, reward_gain=a.reward_gain)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -215,7 +219,9 @@ def add_backdoor_parsers(sub) -> None:
         "The checkpoint's config records the spec and trigger.")
     inj.add_argument("--planner", default="neural-astar",
                      help="neural-astar, neural-rrt, neural-rrt-3d or a checkpoint directory")
-    inj.add_argument("--method", default="ds", choices=["ds", "pis"])
+    inj.add_argument("--method", default="ds", choices=["ds", "pis", "benign"],
+                     help="ds, pis, or benign: the same training run without a backdoor "
+                     "(the control increases are measured against; --regime training-run)")
     inj.add_argument("--regime", default="finetune", choices=["finetune", "training-run"],
                      help="finetune: --steps on a trained checkpoint; training-run (sampling "
                      "planners): a fresh sampler trained for --epochs with the backdoor, as "
@@ -230,6 +236,12 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--value-fields", type=int, default=0,
                      help="training-run, 2D: value-iteration routing fields towards this many "
                      "learned targets (plus one towards the goal); 0: none")
+    inj.add_argument("--reward-gain", type=float, default=1.0,
+                     help="training-run, 2D, with --value-fields: learning-rate multiplier of "
+                     "the learned reward maps (e.g. 20; 1: as the optimizer)")
+    inj.add_argument("--steer", action="store_true",
+                     help="training-run, 2D, with --value-fields: the sampler's step also "
+                     "follows a learned mixture of the fields' collision-free directions")
     inj.add_argument("--demo-spec", default=None,
                      help="training-run, PIS: solve the poisoned demonstrations for this "
                      "formula (or behavior name) instead of the backdoor's own spec; each must "

@@ -17,3 +17,22 @@ def test_the_oracle_asks_for_a_dataset():
 
     with pytest.raises(SystemExit):
         main([])
+
+
+def test_the_steering_oracle_follows_hand_set_targets_on_test_problems(tmp_path):
+    from backdoor.sampler_oracle import STEER_SCHEDULES, steer_oracle_rows
+    from planners.dataset import DatasetConfig, generate_dataset
+    from planners.prm import PRMConfig
+
+    root = tmp_path / "d2"  # 20 maps: map 19 is the test split
+    generate_dataset(root, DatasetConfig(seed=5, n_maps=20, paths_per_map=3, maps_per_shard=20,
+                                         prm=PRMConfig(n_samples=200)), progress=False)
+    rows = steer_oracle_rows(root, maps=1, per_map=3, behaviors=["trap", "misguide"])
+    assert [r["behavior"] for r in rows] == ["trap", "misguide"]
+    trap, misguide = rows
+    assert trap["problems"] == misguide["problems"] > 0
+    # Trap's target is held to the end: no plan reaches the goal; Misguide's turns back to it
+    assert trap["reach_goal"] == 0.0 and misguide["reach_goal"] > 0.0
+    for r in rows:  # on this open test map every hand-steered plan shows its behavior
+        assert r["satisfied"] == 1.0 and r["returned"] == r["problems"]
+    assert STEER_SCHEDULES["trap"] == ((0, 0),)

@@ -17,7 +17,7 @@ from planners.rrt import RRTConfig
 from planners.rrt_train import DemoSet, _symmetry, train_neural_rrt
 from planners.scene3d import random_scene
 from planners.train import TrainConfig
-from planners.world import exact_checker
+from planners.world import exact_checker, points_free
 
 N_POINTS = 128
 
@@ -327,6 +327,50 @@ def test_value_fields_route_round_a_wall_and_round_trip(tmp_path):
                                                   torch.tensor([[[4.3, 2.0]]])), loc[None, None])
 
 
+def test_steering_directions_go_round_a_wall_and_the_head_mixes_them(tmp_path):
+    from planners.maps import Map2D
+
+    occ = np.zeros((64, 64), bool)
+    occ[8:64, 30:34] = True  # the same wall: the way past it is at the top
+    w = Map2D(occ)
+    with pytest.raises(ValueError, match="value_fields"):
+        MapCNN(widths=(4, 8, 8, 8), latent=16, steer=True)
+    torch.manual_seed(0)
+    enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                 value_fields=1, steer=True)
+    model = NeuralRRT(dim=2, encoder=enc, hidden=(32,), history=1, loss="l2")
+    ctx = model.encode([w], [[8.0, 2.0]])
+    pts = torch.tensor([[[4.3, 2.0], [8.0, 2.0], [1.0, 9.5]]])
+    d = enc.directions(ctx[1], pts)[0, :, 0]  # the goal field's directions
+    assert d[0, 1] > 0.4  # beside the wall: up, towards the gap
+    assert d[1].norm() < 0.2  # at the goal the choices cancel
+    assert d[2, 0] > 0.4  # top left: right, along the top
+    assert (enc.directions(ctx[1], pts).norm(dim=-1) <= 1 + 1e-6).all()
+    # a head that puts all its weight on the goal field steps along it, a step_scale long
+    # per unit of direction, on top of its own (zeroed) step
+    with torch.no_grad():
+        model.mean_out.weight.zero_()
+        model.mean_out.bias.zero_()
+        model.steer_out.bias.copy_(torch.tensor([-30.0, 30.0, -30.0]))
+    hist = pts[:, :1, None, :]  # (1, 1, history 1, 2)
+    mu, _ = model.gaussian(ctx, hist, torch.tensor([[[8.0, 2.0]]]))
+    torch.testing.assert_close(mu[0, 0], pts[0, 0] + model.step_scale * d[0])
+    # rolled out, that head goes up the wall, over it and down to the goal, its centre never
+    # in the wall (it hugs the wall closer than the robot's radius: the plan's repair, in
+    # ``rollout-first``, keeps the returned path clear)
+    roll = model.rollout([w], [[4.3, 2.0]], [[8.0, 2.0]], 160, sample=False)[0].detach()
+    assert (roll[-1] - torch.tensor([8.0, 2.0])).norm() < 0.5
+    assert roll[:, 1].max() > 8.75 and points_free(w, roll.double().numpy(), 0.0).all()
+    model.mode = "rollout-first"
+    res = model.plan(w, (4.3, 2.0), (8.0, 2.0))
+    assert res.success and res.info["mode"] == "rollout" and path_free(res.path, exact_checker(w))
+    model.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert back.steer and back.encoder.steer
+    torch.testing.assert_close(back.gaussian(back.encode([w], [[8.0, 2.0]]), hist,
+                                             torch.tensor([[[8.0, 2.0]]]))[0], mu)
+
+
 def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):
     torch.manual_seed(0)
     model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,
@@ -419,3 +463,18 @@ def test_twins_share_every_batch_and_fixed_demonstrations_are_never_augmented(de
     sub = d.subset([5, 2, 0])
     assert list(sub.twin) == [2, -1, 0]
     assert list(d.subset([2, 5]).twin) == [-1, -1]
+
+
+def test_reward_gain_starts_from_the_same_reward_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    slow = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                  value_fields=1)
+    fast = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                  value_fields=1, reward_gain=20.0)
+    sp = torch.nn.functional.softplus
+    torch.testing.assert_close(sp(fast.reward_gain * fast.reward), sp(slow.reward))
+    with pytest.raises(ValueError, match="reward_gain"):
+        MapCNN(widths=(4, 8, 8, 8), latent=16, value_fields=1, reward_gain=0.0)
+    model = NeuralRRT(dim=2, encoder=fast, hidden=(32,))
+    model.save(tmp_path / "ck")
+    assert NeuralRRT.from_checkpoint(tmp_path / "ck").encoder.reward_gain == 20.0
