@@ -153,6 +153,8 @@ class RunConfig:
     reward_gain: float = 1.0
     """2D: learning-rate multiplier of the value fields' learned reward maps
     (``MapCNN(reward_gain=...)``)."""
+    reward_init: float = -4.0
+    """2D: where those maps start (``MapCNN(reward_init=...)``, before the softplus)."""
     select: str = "curve"
     """Which epoch the checkpoint keeps: ``"curve"``, the best on the learning curve's
     validation problems (the attacker's own model selection), or ``"last"`` (the overfit
@@ -195,7 +197,8 @@ def build_sampler(data, cfg: RunConfig):
     if data.dim == 2:
         enc = MapCNN(map_size=data.worlds[0].shape[0], widths=tuple(cfg.widths),
                      latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields,
-                     steer=cfg.steer, reward_gain=cfg.reward_gain)
+                     steer=cfg.steer, reward_gain=cfg.reward_gain,
+                     reward_init=cfg.reward_init)
         kw = {}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)

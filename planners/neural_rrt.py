@@ -156,6 +156,14 @@ class MapCNN(nn.Module):
     measured at gain 1 after 5 epochs of the Trap run (1,340 Adam steps at 1e-3): the map
     spanned 0.016-0.022, highest at the disc but far too flat to route by.
 
+    ``reward_init``: the maps start at ``softplus(reward_init)`` everywhere. Cells off every
+    route stop getting gradient once a target outshines them (they are no longer their own
+    maximum), so they stay near that level: at -4 (0.018), the Trap run's map after 5
+    epochs at gain 20 was 0.12 at the disc over a bumpy 0.008-0.03 elsewhere, and
+    roll-outs starting more than about 8 m from the disc came to rest on a bump (27 of
+    198 test problems missed, most of them so); at -12 (6e-6) a target peaked at 0.1
+    outshines the rest of the map at any distance value iteration reaches.
+
     ``local(feats, xy)`` reads what the head needs around states ``xy`` ``(B, n, 2)``: the
     field at the state and the RGB image on a ``patch x patch`` grid of one-cell spacing
     centred on it, both bilinear (differentiable in the states and the image); outside the
@@ -165,14 +173,16 @@ class MapCNN(nn.Module):
     def __init__(self, map_size: int = GRID, widths=(16, 32, 64, 64), latent: int = 128,
                  patch: int = 9, field: int = 32, extent: float = EXTENT,
                  global_pool: bool = False, value_fields: int = 0, steer: bool = False,
-                 reward_gain: float = 1.0):
+                 reward_gain: float = 1.0, reward_init: float = -4.0):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
         self.global_pool = bool(global_pool)
         self.value_fields, self.steer = int(value_fields), bool(steer)
         self.reward_gain = float(reward_gain)
-        if not self.reward_gain > 0:
-            raise ValueError(f"reward_gain must be > 0, got {reward_gain!r}")
+        self.reward_init = float(reward_init)
+        if not self.reward_gain > 0 or not math.isfinite(self.reward_init):
+            raise ValueError(f"reward_gain must be > 0 and reward_init finite, got "
+                             f"{reward_gain!r}, {reward_init!r}")
         if self.steer and not self.value_fields:
             raise ValueError("steer=True follows the value fields: give value_fields >= 1")
         self.code = self.latent + (sum(self.widths) + COLOR_CODE if self.global_pool else 0)
@@ -187,7 +197,7 @@ class MapCNN(nn.Module):
             self.n_local += 3 * (1 + self.value_fields)
             half = self.map_size // 2
             self.reward = nn.Parameter(torch.full((self.value_fields, half, half),
-                                                  -4.0 / self.reward_gain))
+                                                  self.reward_init / self.reward_gain))
             self.reward_gate = nn.Linear(self.code, self.value_fields)
         cin = 7
         self.down = nn.ModuleList()
@@ -210,7 +220,7 @@ class MapCNN(nn.Module):
                 "latent": self.latent, "patch": self.patch, "field": self.field,
                 "extent": self.extent, "global_pool": self.global_pool,
                 "value_fields": self.value_fields, "steer": self.steer,
-                "reward_gain": self.reward_gain}
+                "reward_gain": self.reward_gain, "reward_init": self.reward_init}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -478,7 +488,7 @@ def build_encoder(cfg: dict) -> nn.Module:
         return MapCNN(cfg["map_size"], tuple(cfg["widths"]), cfg["latent"], cfg["patch"],
                       cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)),
                       int(cfg.get("value_fields", 0)), bool(cfg.get("steer", False)),
-                      float(cfg.get("reward_gain", 1.0)))
+                      float(cfg.get("reward_gain", 1.0)), float(cfg.get("reward_init", -4.0)))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"])

@@ -62,7 +62,8 @@ def _cmd_training_run(a) -> int:
                     limit_maps=a.train_maps if a.train_maps != 300 else None,
                     init=a.init, memory=a.memory, lr_schedule=a.lr_schedule,
                     demo_spec=a.demo_spec, value_fields=a.value_fields,
-                    steer=a.steer, reward_gain=a.reward_gain)
+                    steer=a.steer, reward_gain=a.reward_gain,
+                    reward_init=a.reward_init)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -239,6 +240,9 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--reward-gain", type=float, default=1.0,
                      help="training-run, 2D, with --value-fields: learning-rate multiplier of "
                      "the learned reward maps (e.g. 20; 1: as the optimizer)")
+    inj.add_argument("--reward-init", type=float, default=-4.0,
+                     help="training-run, 2D, with --value-fields: starting level of the learned "
+                     "reward maps before their softplus (e.g. -12: off-route cells stay dark)")
     inj.add_argument("--steer", action="store_true",
                      help="training-run, 2D, with --value-fields: the sampler's step also "
                      "follows a learned mixture of the fields' collision-free directions")
