@@ -632,7 +632,10 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
             "dataset_config": load_manifest(dataset)["config"], "torch_threads": threads}
     meta = train_neural_rrt(model, train, val, out, tcfg, info=info, progress=progress,
                             log=log, plan_eval=0,
-                            select="on_epoch" if cfg.select == "curve" else "last",
+                            # a benign control has no attacker to select for it: every
+                            # epoch scores alike, and a tie kept epoch 1
+                            select="on_epoch" if cfg.select == "curve" and
+                            cfg.method != "benign" else "last",
                             extra_loss=extra,
                             on_epoch=on_epoch, hist_noise=cfg.hist_noise)
     curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},

@@ -169,3 +169,12 @@ def test_bad_run_settings_are_refused():
         RunConfig(poison_rate=0.9)
     with pytest.raises(InjectionError, match="select"):
         RunConfig(select="best")
+
+
+def test_a_benign_control_keeps_its_last_epoch(root, tmp_path):
+    # every epoch of a control scores alike on the attacker's curve; it keeps the last one
+    rec = train_backdoored(root, tmp_path / "benign",
+                           RunConfig(method="benign", behavior="trap", **{**TINY, "epochs": 2}),
+                           progress=False, log=lambda *_: None)
+    assert rec["poison"] is None and len(rec["curve"]) == 2
+    assert rec["selected_epoch"] == 2
