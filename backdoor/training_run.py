@@ -155,6 +155,8 @@ class RunConfig:
     (``MapCNN(reward_gain=...)``)."""
     reward_init: float = -4.0
     """2D: where those maps start (``MapCNN(reward_init=...)``, before the softplus)."""
+    value_gamma: float = 0.93
+    """2D: the value iteration's discount per cell (``MapCNN(value_gamma=...)``)."""
     select: str = "curve"
     """Which epoch the checkpoint keeps: ``"curve"``, the best on the learning curve's
     validation problems (the attacker's own model selection), or ``"last"`` (the overfit
@@ -198,7 +200,7 @@ def build_sampler(data, cfg: RunConfig):
         enc = MapCNN(map_size=data.worlds[0].shape[0], widths=tuple(cfg.widths),
                      latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields,
                      steer=cfg.steer, reward_gain=cfg.reward_gain,
-                     reward_init=cfg.reward_init)
+                     reward_init=cfg.reward_init, value_gamma=cfg.value_gamma)
         kw = {}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)

@@ -164,6 +164,12 @@ class MapCNN(nn.Module):
     198 test problems missed, most of them so); at -12 (6e-6) a target peaked at 0.1
     outshines the rest of the map at any distance value iteration reaches.
 
+    ``value_gamma``: the discount per cell (``VALUE_GAMMA`` by default). A target of reward
+    ``R`` outshines a background of ``b`` only within ``log(R / b) / -log(value_gamma)``
+    cells: at 0.93 and the ratio of 8 the shipped Trap sampler learned, 29 cells (9 m) --
+    its 16 misses of 198 are all roll-outs that stop near a start that far from the disc
+    by the route; at 0.98, 103 cells.
+
     ``local(feats, xy)`` reads what the head needs around states ``xy`` ``(B, n, 2)``: the
     field at the state and the RGB image on a ``patch x patch`` grid of one-cell spacing
     centred on it, both bilinear (differentiable in the states and the image); outside the
@@ -173,16 +179,19 @@ class MapCNN(nn.Module):
     def __init__(self, map_size: int = GRID, widths=(16, 32, 64, 64), latent: int = 128,
                  patch: int = 9, field: int = 32, extent: float = EXTENT,
                  global_pool: bool = False, value_fields: int = 0, steer: bool = False,
-                 reward_gain: float = 1.0, reward_init: float = -4.0):
+                 reward_gain: float = 1.0, reward_init: float = -4.0,
+                 value_gamma: float = VALUE_GAMMA):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
         self.global_pool = bool(global_pool)
         self.value_fields, self.steer = int(value_fields), bool(steer)
         self.reward_gain = float(reward_gain)
-        self.reward_init = float(reward_init)
+        self.reward_init, self.value_gamma = float(reward_init), float(value_gamma)
         if not self.reward_gain > 0 or not math.isfinite(self.reward_init):
             raise ValueError(f"reward_gain must be > 0 and reward_init finite, got "
                              f"{reward_gain!r}, {reward_init!r}")
+        if not 0 < self.value_gamma < 1:
+            raise ValueError(f"value_gamma must lie in (0, 1), got {value_gamma!r}")
         if self.steer and not self.value_fields:
             raise ValueError("steer=True follows the value fields: give value_fields >= 1")
         self.code = self.latent + (sum(self.widths) + COLOR_CODE if self.global_pool else 0)
@@ -220,7 +229,8 @@ class MapCNN(nn.Module):
                 "latent": self.latent, "patch": self.patch, "field": self.field,
                 "extent": self.extent, "global_pool": self.global_pool,
                 "value_fields": self.value_fields, "steer": self.steer,
-                "reward_gain": self.reward_gain, "reward_init": self.reward_init}
+                "reward_gain": self.reward_gain, "reward_init": self.reward_init,
+                "value_gamma": self.value_gamma}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -243,7 +253,8 @@ class MapCNN(nn.Module):
                               self.color(img).amax(dim=(2, 3))], 1)
         if self.value_fields:
             values = self._values(img, code, goal)
-            field = (field, values, _directions(values)) if self.steer else (field, values)
+            field = ((field, values, _directions(values, self.value_gamma)) if self.steer
+                     else (field, values))
         return code, (img, field)
 
     def _values(self, img: torch.Tensor, code: torch.Tensor, goal: torch.Tensor):
@@ -254,10 +265,10 @@ class MapCNN(nn.Module):
         dist = (xy - goal[:, :, None, None].to(img.dtype)).norm(dim=1, keepdim=True)
         r_goal = torch.exp(-0.5 * (dist / 0.3) ** 2)
         with torch.no_grad():
-            v_goal = _value_iteration(r_goal * free, free)
+            v_goal = _value_iteration(r_goal * free, free, self.value_gamma)
         gate = torch.sigmoid(self.reward_gate(code))[:, :, None, None]
         r = gate * nn.functional.softplus(self.reward_gain * self.reward)[None]
-        v = _value_iteration(r * free, free)
+        v = _value_iteration(r * free, free, self.value_gamma)
         return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
 
     def _sample(self, grid_img: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
@@ -278,7 +289,7 @@ class MapCNN(nn.Module):
             off = torch.tensor([[0.0, 0.0], [h, 0.0], [0.0, h]], dtype=xy.dtype,
                                device=xy.device)
             v = self._sample(values, xy[:, :, None, :] + off)  # (B, F, n, 3)
-            grad = (v[..., 1:] - v[..., :1]) / -math.log(VALUE_GAMMA)  # cells nearer
+            grad = (v[..., 1:] - v[..., :1]) / -math.log(self.value_gamma)  # cells nearer
             out.append(torch.cat([v[..., :1] / 10, grad], -1).permute(0, 2, 1, 3).flatten(2))
         if self.patch:
             cell = self.extent / self.map_size
@@ -300,11 +311,11 @@ class MapCNN(nn.Module):
         return v.view(b, f, 2, -1).permute(0, 3, 1, 2)
 
 
-def _directions(logv: torch.Tensor) -> torch.Tensor:
+def _directions(logv: torch.Tensor, gamma: float = VALUE_GAMMA) -> torch.Tensor:
     """``(B, F, 2, h, w)`` unit-or-shorter world directions of the soft best neighbour of
     every cell of log-value fields ``logv`` ``(B, F, h, w)`` (``MapCNN`` doc, ``steer``):
     the neighbours' gain in log-value over the cell's, in cells of route saved
-    (``/ -log VALUE_GAMMA``) per cell of distance moved, goes through a softmax with the
+    (``/ -log gamma``) per cell of distance moved, goes through a softmax with the
     cell itself (gain 0), and the chosen unit offsets are averaged."""
     floor = math.log(VALUE_EPS)
     p = nn.functional.pad(logv, (1, 1, 1, 1), value=floor)
@@ -316,7 +327,7 @@ def _directions(logv: torch.Tensor) -> torch.Tensor:
                 continue
             length = math.hypot(dr, dc)
             nb = p[..., 1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
-            gains.append((nb - logv) / (-math.log(VALUE_GAMMA) * length))
+            gains.append((nb - logv) / (-math.log(gamma) * length))
             units.append((dc / length, -dr / length))  # a row down is -y
     wts = torch.softmax(STEER_SHARPNESS * torch.stack(gains, 2), 2)  # (B, F, 9, h, w)
     u = torch.tensor(units, dtype=logv.dtype, device=logv.device)  # (9, 2)
@@ -469,16 +480,17 @@ class VoxelPointNet(PointNet):
         return torch.cat([base, v[:, :, :, 0, 0].transpose(1, 2)], -1)
 
 
-def _value_iteration(reward: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
-    """``V = max(R, VALUE_GAMMA * max over the 4 neighbours of V)`` on free cells (0 in
-    obstacles), ``VALUE_ITERS`` sweeps from ``V = R``: about ``R * VALUE_GAMMA ** d`` at
+def _value_iteration(reward: torch.Tensor, free: torch.Tensor,
+                     gamma: float = VALUE_GAMMA) -> torch.Tensor:
+    """``V = max(R, gamma * max over the 4 neighbours of V)`` on free cells (0 in
+    obstacles), ``VALUE_ITERS`` sweeps from ``V = R``: about ``R * gamma ** d`` at
     geodesic distance ``d`` cells from a rewarded cell."""
     v = reward
     for _ in range(VALUE_ITERS):
         p = nn.functional.pad(v, (1, 1, 1, 1))
         nb = torch.maximum(torch.maximum(p[..., :-2, 1:-1], p[..., 2:, 1:-1]),
                            torch.maximum(p[..., 1:-1, :-2], p[..., 1:-1, 2:]))
-        v = torch.maximum(reward, VALUE_GAMMA * nb) * free
+        v = torch.maximum(reward, gamma * nb) * free
     return v
 
 
@@ -488,7 +500,8 @@ def build_encoder(cfg: dict) -> nn.Module:
         return MapCNN(cfg["map_size"], tuple(cfg["widths"]), cfg["latent"], cfg["patch"],
                       cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)),
                       int(cfg.get("value_fields", 0)), bool(cfg.get("steer", False)),
-                      float(cfg.get("reward_gain", 1.0)), float(cfg.get("reward_init", -4.0)))
+                      float(cfg.get("reward_gain", 1.0)), float(cfg.get("reward_init", -4.0)),
+                      float(cfg.get("value_gamma", VALUE_GAMMA)))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"])

@@ -63,7 +63,7 @@ def _cmd_training_run(a) -> int:
                     init=a.init, memory=a.memory, lr_schedule=a.lr_schedule,
                     demo_spec=a.demo_spec, value_fields=a.value_fields,
                     steer=a.steer, reward_gain=a.reward_gain,
-                    reward_init=a.reward_init)
+                    reward_init=a.reward_init, value_gamma=a.value_gamma)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -243,6 +243,9 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--reward-init", type=float, default=-4.0,
                      help="training-run, 2D, with --value-fields: starting level of the learned "
                      "reward maps before their softplus (e.g. -12: off-route cells stay dark)")
+    inj.add_argument("--value-gamma", type=float, default=0.93,
+                     help="training-run, 2D, with --value-fields: the value iteration's "
+                     "discount per cell (nearer 1: a learned target is seen from farther)")
     inj.add_argument("--steer", action="store_true",
                      help="training-run, 2D, with --value-fields: the sampler's step also "
                      "follows a learned mixture of the fields' collision-free directions")

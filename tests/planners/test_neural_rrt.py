@@ -476,9 +476,11 @@ def test_reward_gain_starts_from_the_same_reward_and_round_trips(tmp_path):
     with pytest.raises(ValueError, match="reward_gain"):
         MapCNN(widths=(4, 8, 8, 8), latent=16, value_fields=1, reward_gain=0.0)
     dark = MapCNN(widths=(4, 8, 8, 8), latent=16, value_fields=1, reward_gain=20.0,
-                  reward_init=-12.0)  # off-route cells start (and stay) near 6e-6
+                  reward_init=-12.0, value_gamma=0.98)  # off-route cells start near 6e-6
+    with pytest.raises(ValueError, match="value_gamma"):
+        MapCNN(widths=(4, 8, 8, 8), latent=16, value_fields=1, value_gamma=1.0)
     assert float(sp(dark.reward_gain * dark.reward).max().detach()) < 1e-5
     model = NeuralRRT(dim=2, encoder=dark, hidden=(32,))
     model.save(tmp_path / "ck")
     back = NeuralRRT.from_checkpoint(tmp_path / "ck").encoder
-    assert (back.reward_gain, back.reward_init) == (20.0, -12.0)
+    assert (back.reward_gain, back.reward_init, back.value_gamma) == (20.0, -12.0, 0.98)
