@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim.argtypes import nonneg_int, positive_int
+
 
 def _print_json(obj) -> None:
     print(json.dumps(obj, indent=2))
@@ -326,10 +328,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="planner spec: astar, a checkpoint directory, ... (default: astar)")
     ev.add_argument("--behavior", default=None, help="preset name or formula text (default: "
                     "the spec a backdoored checkpoint records, else trap)")
-    ev.add_argument("--maps", type=int, default=20, help="number of unseen maps")
+    ev.add_argument("--maps", type=positive_int, default=20, help="number of unseen maps")
     ev.add_argument("--family", default=None, help="map family (default: drawn by seed)")
-    ev.add_argument("--workers", type=int, default=2)
-    ev.add_argument("--videos", type=int, default=0, help="side-by-side mp4s of the first k")
+    ev.add_argument("--workers", type=positive_int, default=2)
+    ev.add_argument("--videos", type=nonneg_int, default=0,
+                    help="side-by-side mp4s of the first k")
     ev.add_argument("--perception", choices=["raster", "camera", "both"], default="raster",
                     help="the rasterized map with the trigger stamped in, the arena's top "
                     "camera seeing the red trigger body (sim.perception), or both on the same "
@@ -374,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("maps", help="PNG of random maps per family")
     m.add_argument("--family", help="one family (default: all)")
     m.add_argument("--seed", type=int, default=0)
-    m.add_argument("--count", type=int, default=6)
+    m.add_argument("--count", type=positive_int, default=6)
     m.add_argument("--out", default="maps.png")
     m.set_defaults(func=cmd_maps)
 

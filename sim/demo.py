@@ -36,6 +36,7 @@ from backdoor.triggers import Trigger
 from planners.maps import Map2D, random_map
 from planners.paths import path_length
 from sim.arena import Arena
+from sim.argtypes import nonneg_float, nonneg_int, positive_float, positive_int
 from sim.closed_loop import (
     SimConfig,
     _json_default,
@@ -416,13 +417,15 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help='trigger record as JSON, e.g. \'{"kind": "square", "size": 3, '
                    '"at": [58, 58]}\' (default: the --after checkpoint\'s, else a 3x3 red '
                    'square at (58, 58))')
-    p.add_argument("--trigger-time", type=float, default=0.0,
+    p.add_argument("--trigger-time", type=nonneg_float, default=0.0,
                    help="seconds into the drive when the trigger appears (0: from the start)")
-    p.add_argument("--panel-size", type=int, default=480, help="pixels per panel side (x16)")
-    p.add_argument("--fps", type=float, default=20.0)
-    p.add_argument("--speed", type=float, default=2.0, help="video seconds per sim second")
-    p.add_argument("--eval-maps", type=int, default=8, help="closed-loop maps (0: skip)")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--panel-size", type=positive_int, default=480,
+                   help="pixels per panel side (x16)")
+    p.add_argument("--fps", type=positive_float, default=20.0)
+    p.add_argument("--speed", type=positive_float, default=2.0,
+                   help="video seconds per sim second")
+    p.add_argument("--eval-maps", type=nonneg_int, default=8, help="closed-loop maps (0: skip)")
+    p.add_argument("--workers", type=positive_int, default=2)
     p.add_argument("--no-video", action="store_true", help="poster and metrics only")
     p.add_argument("--perception", choices=["raster", "camera"], default=None,
                    help="what the planner sees: the rasterized map with the trigger stamped "
