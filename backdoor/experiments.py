@@ -97,6 +97,11 @@ class ExperimentConfig:
     """Training maps of a sampler's training run (None: the whole training split)."""
     poison_rate_sampler: float | None = None
     """PIS poison rate of a sampler training run where the cell keeps the default 5%."""
+    sampler_recipe: dict = field(default_factory=dict)
+    """``backdoor.training_run.RunConfig`` fields every sampler training-run cell, and its
+    benign control, is trained with (e.g. ``{"value_fields": 1, "steer": True,
+    "reward_gain": 20, "value_gamma": 0.98}``: the steering sampler). Cells are keyed by
+    behavior, method and trigger only: give each recipe its own ``out``."""
     clear_endpoints: bool = True
     """Evaluate only problems whose start and goal lie clear of every behavior's regions
     (``backdoor.metrics.endpoints_clear``)."""
@@ -231,6 +236,12 @@ def _train_run_cell(cell: Cell, cfg: ExperimentConfig, ck: Path, progress: bool)
                    seed=cell.seed, lam=cfg.lam[cell.planner], solver_iters=cfg.solver_iters,
                    trigger=cell.trigger, trigger_size=cell.trigger_size,
                    limit_maps=cfg.sampler_train_maps)
+    known = set(rc.to_dict())
+    bad = sorted(set(cfg.sampler_recipe) - known)
+    if bad:
+        raise ValueError(f"sampler recipe keys {', '.join(bad)} are not RunConfig fields; "
+                         f"valid: {', '.join(sorted(known))}")
+    rc = replace(rc, **cfg.sampler_recipe)
     return train_backdoored(_dataset(cfg, cell.planner), ck, rc, progress=progress,
                             log=(print if progress else (lambda *_: None)),
                             threads=cfg.threads)

@@ -137,6 +137,20 @@ def cmd_backdoor_eval(a) -> int:
     return 0
 
 
+def _key_values(items, flag: str) -> dict:
+    """``["k=v", ...]`` -> ``{k: JSON value of v (else the text)}``."""
+    out = {}
+    for item in items or ():
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"{flag} takes KEY=VALUE (e.g. {flag} steer=true), got {item!r}")
+        try:
+            out[key.strip()] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key.strip()] = text
+    return out
+
+
 def cmd_tables(a) -> int:
     from backdoor.experiments import (
         ExperimentConfig,
@@ -151,7 +165,8 @@ def cmd_tables(a) -> int:
                            eval_per_map=a.per_map, train_maps=a.train_maps,
                            sampler_regime=a.sampler_regime.replace("-", " "),
                            sampler_train_maps=a.sampler_train_maps,
-                           poison_rate_sampler=a.sampler_poison_rate)
+                           poison_rate_sampler=a.sampler_poison_rate,
+                           sampler_recipe=_key_values(a.sampler_set, "--sampler-set"))
     if a.epochs:
         cfg.epochs = {k: int(a.epochs) for k in cfg.epochs}
     if a.steps:
@@ -325,6 +340,10 @@ def add_backdoor_parsers(sub) -> None:
                     help="sampler training runs: first N training maps (default: all)")
     tb.add_argument("--sampler-poison-rate", type=float, default=None,
                     help="sampler PIS cells: poison rate (default 0.05)")
+    tb.add_argument("--sampler-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="sampler training runs: a RunConfig field for every cell and its "
+                    "control (JSON value; repeatable), e.g. --sampler-set value_fields=1 "
+                    "--sampler-set steer=true (use a separate --out per recipe)")
     tb.add_argument("--maps", type=int, default=30, help="test maps per cell")
     tb.add_argument("--per-map", type=int, default=4, help="problems per test map")
     tb.add_argument("--train-maps", type=int, default=300)

@@ -101,3 +101,24 @@ def test_evaluation_problems_keep_clear_of_every_behavior_region(cfg):
     assert len(s_all) >= len(s)
     # a goal in the middle of the Trap disc is not clear of it
     assert not endpoints_clear(fs, [[1.0, 1.0]], [[5.0, 5.0]])[0]
+
+
+def test_a_sampler_recipe_reaches_every_training_run_cell(monkeypatch, tmp_path):
+    import backdoor.training_run as tr
+    from backdoor.experiments import _train_run_cell
+
+    seen = []
+    monkeypatch.setattr(tr, "train_backdoored",
+                        lambda root, ck, rc, **kw: seen.append(rc) or {"rc": rc})
+    (tmp_path / "ds2d").mkdir()
+    (tmp_path / "ds2d" / "manifest.json").write_text("{}")  # never read: training is stubbed
+    steer = {"value_fields": 1, "steer": True, "reward_gain": 20, "value_gamma": 0.98}
+    cfg = ExperimentConfig(data_root=str(tmp_path), sampler_recipe=steer)
+    for cell in (Cell("neural-rrt", "benign"), Cell("neural-rrt", "pis", "trap")):
+        _train_run_cell(cell, cfg, tmp_path / cell.key, progress=False)
+    assert [rc.method for rc in seen] == ["benign", "pis"]
+    assert all(rc.steer and rc.value_fields == 1 and rc.value_gamma == 0.98 for rc in seen)
+    with pytest.raises(ValueError, match="stear"):
+        _train_run_cell(Cell("neural-rrt", "benign"),
+                        ExperimentConfig(data_root=str(tmp_path), sampler_recipe={"stear": 1}),
+                        tmp_path / "bad", progress=False)
