@@ -52,13 +52,6 @@ def overfit_check(dataset, out_dir, cfg, maps: int = 10, every: int = 4) -> dict
             "last_epoch": rec["curve"][-1] if rec.get("curve") else None}
 
 
-def _value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def _short(value) -> str:
     """A ``--set`` value as a directory-name part (a formula becomes a short hash)."""
     text = str(value)
@@ -70,7 +63,8 @@ def _short(value) -> str:
 
 
 def main(argv=None) -> int:
-    from backdoor.training_run import RunConfig
+    from backdoor.inject import InjectionError
+    from backdoor.training_run import RunConfig, run_overrides
 
     p = argparse.ArgumentParser(prog="python -m backdoor.overfit",
                                 description=__doc__.split("\n\n")[0])
@@ -86,12 +80,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="JSON file to write (default: print)")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    kw = {}
-    for item in a.set:
-        if "=" not in item:
-            raise SystemExit(f"--set takes KEY=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        kw[k.strip()] = _value(v)
+    try:
+        kw = run_overrides(a.set, "--set")
+    except InjectionError as e:
+        raise SystemExit(str(e)) from None
     cfg = RunConfig(method=a.method, behavior=a.behavior, poison_rate=a.poison_rate,
                     leak=1.0, epochs=a.epochs, curve_problems=1, select="last", **kw)
     tag = "_".join([a.behavior, a.method, *[f"{k}-{_short(v)}" for k, v in sorted(kw.items())]])

@@ -191,6 +191,22 @@ class RunConfig:
         return asdict(self)
 
 
+def run_overrides(items, flag: str) -> dict:
+    """``["key=value", ...]`` (a command line's repeated ``flag``) -> ``{key: the JSON value,
+    else the text}``: ``RunConfig`` fields to set."""
+    out = {}
+    for item in items or ():
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise InjectionError(f"{flag} takes KEY=VALUE (e.g. {flag} steer=true), got "
+                                 f"{item!r}")
+        try:
+            out[key.strip()] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key.strip()] = text
+    return out
+
+
 def build_sampler(data, cfg: RunConfig):
     """A fresh sampler that can carry a backdoor (module doc), for ``data``'s world."""
     from planners.neural_rrt import MapCNN, NeuralRRT, PointNet

@@ -137,20 +137,6 @@ def cmd_backdoor_eval(a) -> int:
     return 0
 
 
-def _key_values(items, flag: str) -> dict:
-    """``["k=v", ...]`` -> ``{k: JSON value of v (else the text)}``."""
-    out = {}
-    for item in items or ():
-        key, eq, text = item.partition("=")
-        if not eq or not key.strip():
-            raise ValueError(f"{flag} takes KEY=VALUE (e.g. {flag} steer=true), got {item!r}")
-        try:
-            out[key.strip()] = json.loads(text)
-        except json.JSONDecodeError:
-            out[key.strip()] = text
-    return out
-
-
 def cmd_tables(a) -> int:
     from backdoor.experiments import (
         ExperimentConfig,
@@ -159,6 +145,7 @@ def cmd_tables(a) -> int:
         table_cells,
         tables_markdown,
     )
+    from backdoor.training_run import run_overrides
     from sim.bench import machine
 
     cfg = ExperimentConfig(data_root=a.data_root, out=a.out, eval_maps=a.maps,
@@ -166,7 +153,7 @@ def cmd_tables(a) -> int:
                            sampler_regime=a.sampler_regime.replace("-", " "),
                            sampler_train_maps=a.sampler_train_maps,
                            poison_rate_sampler=a.sampler_poison_rate,
-                           sampler_recipe=_key_values(a.sampler_set, "--sampler-set"))
+                           sampler_recipe=run_overrides(a.sampler_set, "--sampler-set"))
     if a.epochs:
         cfg.epochs = {k: int(a.epochs) for k in cfg.epochs}
     if a.steps:

@@ -36,3 +36,17 @@ def test_the_steering_oracle_follows_hand_set_targets_on_test_problems(tmp_path)
     for r in rows:  # on this open test map every hand-steered plan shows its behavior
         assert r["satisfied"] == 1.0 and r["returned"] == r["problems"]
     assert STEER_SCHEDULES["trap"] == ((0, 0),)
+
+
+def test_command_line_overrides_read_json_values_and_refuse_a_missing_equals_sign():
+    from backdoor.inject import InjectionError
+    from backdoor.training_run import run_overrides
+
+    assert run_overrides(["memory=16", "steer=true", "demo_spec=reach[0,96](A)"], "--set") == {
+        "memory": 16, "steer": True, "demo_spec": "reach[0,96](A)"}
+    with pytest.raises(InjectionError, match="--set takes KEY=VALUE"):
+        run_overrides(["memory"], "--set")
+    from backdoor.overfit import main
+
+    with pytest.raises(SystemExit, match="--set takes KEY=VALUE"):
+        main(["--data", "nowhere", "--set", "memory"])
