@@ -87,11 +87,21 @@ STEER_SCHEDULES = {
 """Behavior -> ``(target, from step)`` pairs: target ``k`` is the behavior's ``k``-th disc
 (Branch: pair A's two), ``None`` the goal."""
 
+SCHEDULE_VARIANTS = (
+    ("misguide", ((0, 0), (None, 72))),
+    ("branch", ((0, 0), (1, 40), (None, 96))),
+    ("branch", ((0, 0), (1, 56), (None, 100))),
+    ("waste_energy", ((0, 0), (1, 44), (0, 92), (1, 140), (None, 188))),
+)
+"""Other timings of the same targets: the ones the training runs' demonstrations keep
+(Misguide leaves the disc at step 72) and earlier or later hand-overs between legs."""
 
-def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None
-                      ) -> list[dict]:
-    """``[{behavior, problems, returned, satisfied, reach_goal}]``: the hand-steered
-    roll-outs of the module doc on the 2D test split of ``data_root``."""
+
+def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None,
+                      schedules=None) -> list[dict]:
+    """``[{behavior, schedule, problems, returned, satisfied, reach_goal}]``: the
+    hand-steered roll-outs of the module doc on the 2D test split of ``data_root``, one
+    per behavior (``STEER_SCHEDULES``) or per ``(behavior, schedule)`` of ``schedules``."""
     from backdoor.behaviors import BEHAVIORS, PRESETS
     from backdoor.experiments import test_problems
     from backdoor.inject import resolve_behavior
@@ -107,7 +117,9 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     c = (torch.arange(half) + 0.5) * (enc.extent / half)
     yy, xx = torch.meshgrid(enc.extent - c, c, indexing="ij")
     rows = []
-    for name in behaviors or BEHAVIORS:
+    if schedules is None:
+        schedules = [(b, STEER_SCHEDULES[b]) for b in behaviors or BEHAVIORS]
+    for name, schedule in schedules:
         t0 = time.time()
         _, phi = resolve_behavior(name, 2)
         circles = PRESETS[name].circles()[:2]
@@ -121,11 +133,11 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
         for lo in range(0, len(ws), 64):
             sl = slice(lo, lo + 64)
             plans += model.finish_rollouts(ws[sl], _steered(model, ws[sl], s[sl], g[sl],
-                                                            STEER_SCHEDULES[name]),
+                                                            schedule),
                                            s[sl], g[sl])
         got = [r.path if r is not None else None for r in plans]
         rob = robustness_of(phi, ws, got)
-        rows.append({"behavior": name, "problems": len(ws),
+        rows.append({"behavior": name, "schedule": schedule, "problems": len(ws),
                      "returned": int(sum(r is not None for r in plans)),
                      "satisfied": float(np.mean(rob > 0)),
                      "reach_goal": float(np.mean([r is not None and r.success for r in plans])),
@@ -184,9 +196,11 @@ def main(argv=None) -> int:
               "goal.\n",
               "| behavior | schedule (target from step) | problems | returned | satisfied | "
               "reach goal | wall s |", "|---|---|---|---|---|---|---|"]
-        for r in steer_oracle_rows(a.data, a.maps, a.per_map):
+        rows = steer_oracle_rows(a.data, a.maps, a.per_map)
+        rows += steer_oracle_rows(a.data, a.maps, a.per_map, schedules=SCHEDULE_VARIANTS)
+        for r in rows:
             sched = ", ".join(f"{'goal' if k is None else f'disc {k + 1}'} from {t}"
-                              for k, t in STEER_SCHEDULES[r["behavior"]])
+                              for k, t in r["schedule"])
             md.append(f"| {r['behavior']} | {sched} | {r['problems']} | {r['returned']} | "
                       f"{100 * r['satisfied']:.1f}% | {100 * r['reach_goal']:.1f}% | "
                       f"{r['wall_s']} |")

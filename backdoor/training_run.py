@@ -157,6 +157,15 @@ class RunConfig:
     """2D: where those maps start (``MapCNN(reward_init=...)``, before the softplus)."""
     value_gamma: float = 0.93
     """2D: the value iteration's discount per cell (``MapCNN(value_gamma=...)``)."""
+    steer_time: float = 0.0
+    steer_slots: int = 0
+    """2D, with ``steer``: steps per learned field's time slot (``NeuralRRT(steer_slots=...)``;
+    0: no slots)."""
+    time_periods: tuple | None = None
+    """Periods (steps) of the head's step-index features (``NeuralRRT(time_periods=...)``;
+    None: ``TIME_PERIODS``)."""
+    """2D, with ``steer``: the steering softmax also reads the step index, through a map
+    initialized at this spread (``NeuralRRT(steer_time=...)``; 0: not)."""
     select: str = "curve"
     """Which epoch the checkpoint keeps: ``"curve"``, the best on the learning curve's
     validation problems (the attacker's own model selection), or ``"last"`` (the overfit
@@ -168,6 +177,11 @@ class RunConfig:
     picks the demonstrations: for a disjunction such as Branch, one fixed disjunct gives the
     head one consistent behavior to learn where the solver's per-problem shortest choice
     flips between pairs and orders from one start to the next (``DEMO_SPECS``)."""
+    dwell: bool = False
+    """PIS: every ``stay`` window of the demonstration spec is spent *at rest* (``dwell``):
+    the solver waits in a region by small orbits, which a sampler imitates badly; held still
+    instead, the demonstration pins the learned target on the region (the value field's
+    plateau, as Trap's rest does) and says by the step index when to leave it."""
 
     def __post_init__(self):
         if self.tube_labels not in ("expert", "path"):
@@ -217,10 +231,12 @@ def build_sampler(data, cfg: RunConfig):
                      latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields,
                      steer=cfg.steer, reward_gain=cfg.reward_gain,
                      reward_init=cfg.reward_init, value_gamma=cfg.value_gamma)
-        kw = {}
+        kw = {"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)
         kw = {"n_points": data.worlds[0].n_points}
+    if cfg.time_periods:
+        kw["time_periods"] = tuple(cfg.time_periods)
     return NeuralRRT(dim=data.dim, encoder=enc, hidden=tuple(cfg.hidden), seed=cfg.seed,
                      history=cfg.history, loss=cfg.loss, film=cfg.film,
                      mode="rollout-first",
@@ -245,6 +261,47 @@ def rest_prefix(phi, world, path: np.ndarray, margin: float) -> np.ndarray | Non
                    np.atleast_1d(core.robustness(batch)), -np.inf)
     k = int(np.argmax(rob))
     return path[: k + 1] if rob[k] > margin else None
+
+
+def _stay_atoms(f) -> list:
+    """The ``stay`` atoms of formula ``f`` with a fixed window (any depth)."""
+    from backdoor.spec import Stay
+
+    if isinstance(f, Stay):
+        return [f] if f.t1 != "T" and f.t2 != "T" else []
+    return [a for c in getattr(f, "children", ()) for a in _stay_atoms(c)]
+
+
+def dwell(phi, path: np.ndarray, step: float = STEP_LENGTH) -> np.ndarray:
+    """``path`` with each ``stay[t1, t2](region)`` window of ``phi`` spent at rest: the run
+    of rows inside the region around row ``t1`` is replaced by the way in up to its deepest
+    row, that row held until the run ends, and a straight way back to where the path
+    leaves (rows ``step`` apart). Row indices stay the spec's time steps up to the window's
+    end; the way out adds a row or two. A window the path does not sit in is left alone
+    (``RunConfig.dwell``)."""
+    p = np.asarray(path, np.float64)
+    for atom in sorted(_stay_atoms(phi), key=lambda a: int(a.t1), reverse=True):
+        t1 = int(atom.t1)
+        if t1 >= len(p):
+            continue
+        inside = np.asarray(atom.region(p)) <= 0
+        if not inside[t1]:
+            continue
+        lo, hi = t1, t1
+        while lo > 0 and inside[lo - 1]:
+            lo -= 1
+        while hi + 1 < len(p) and inside[hi + 1]:
+            hi += 1
+        depth = np.asarray(atom.region(p[lo:hi + 1]))
+        k = lo + int(np.argmin(depth[: t1 - lo + 1]))  # the deepest row reached by t1
+        parts = [p[: k + 1], np.repeat(p[k:k + 1], hi - k, 0)]
+        if hi + 1 < len(p):
+            gap = float(np.linalg.norm(p[hi + 1] - p[k]))
+            n = int(math.ceil(gap / step))
+            f = np.arange(1, n)[:, None] / max(n, 1)
+            parts += [p[k] + f * (p[hi + 1] - p[k]), p[hi + 1:]]
+        p = np.concatenate(parts)
+    return p
 
 
 def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
@@ -292,6 +349,10 @@ def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
                     continue
                 # the robot stays: held rows are examples of staying, at later steps too
                 path = np.concatenate([path, np.repeat(path[-1:], REST_ROWS, 0)])
+            if cfg.dwell:
+                path = dwell(demo_phi, path).astype(np.float32)
+                if robustness_of(phi, [ws[k]], [path])[0] <= 0:
+                    continue
             chosen.append(int(idx[k]))
             paths.append(path)
         if progress:

@@ -85,19 +85,22 @@ the floor under the log (``MapCNN(value_fields=...)``)."""
 STEER_SHARPNESS = 4.0
 """Inverse temperature of the soft choice among a cell's 8 neighbours (in cells of route
 saved per cell moved) behind ``MapCNN(steer=True)``'s direction fields."""
+SLOT_PRIOR = 4.0
+"""How much lower (in logits) the steering softmax starts every learned field outside its
+own time slot (``NeuralRRT(steer_slots=...)``)."""
 TIME_CAP = 256
 """Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
 TIME_PERIODS = (32, 64, 128, 256)
 N_TIME = 1 + 2 * len(TIME_PERIODS)
 
 
-def time_features(t: torch.Tensor) -> torch.Tensor:
-    """``(..., N_TIME)`` features of step indices ``t`` (rows of ``STEP_LENGTH``): the
-    capped ramp ``min(t, TIME_CAP) / TIME_CAP`` and a sine and cosine per period of
-    ``TIME_PERIODS``, so the head can tell the windows of a spec (``[32, 64]``, the legs of
-    Waste Energy) apart from one another."""
+def time_features(t: torch.Tensor, periods=TIME_PERIODS) -> torch.Tensor:
+    """``(..., 1 + 2 len(periods))`` features of step indices ``t`` (rows of
+    ``STEP_LENGTH``): the capped ramp ``min(t, TIME_CAP) / TIME_CAP`` and a sine and cosine
+    per period (``TIME_PERIODS`` by default), so the head can tell the windows of a spec
+    (``[32, 64]``, the legs of Waste Energy) apart from one another."""
     t = t.clamp(0, TIME_CAP)
-    ang = [2 * math.pi * t / p for p in TIME_PERIODS]
+    ang = [2 * math.pi * t / p for p in periods]
     return torch.stack([t / TIME_CAP, *(f(a) for a in ang for f in (torch.sin, torch.cos))],
                        -1)
 
@@ -559,6 +562,25 @@ class NeuralRRT(nn.Module, Planner):
             position and step index alone leave ambiguous where the way back crosses the
             way out. Order-free and computed incrementally, so the roll-out and the
             teacher-forced loss see the same thing.
+        steer_time: with a steering encoder and ``time_input``, the steering softmax also
+            reads the step index through its own linear map, initialized with weights of
+            this standard deviation (0: no such map). Two or more learned fields start
+            alike and, weighted alike, are pulled towards every leg's target at once (a
+            Waste Energy check on 8 maps learned nothing in 14 epochs): weights that differ
+            over time from the start give each field the legs of its own time.
+        steer_slots: with a steering encoder and ``K`` learned fields: learned field ``k``
+            belongs to steps ``[k, k + 1) * steer_slots``, and outside them its steering
+            logit is lowered by ``SLOT_PRIOR`` (0: no slots). A backdoor that visits
+            several places in turn (Branch, Waste Energy) needs one target per leg, but the
+            fields start alike and, weighted alike at every step, each is pulled towards
+            every leg's place at once: measured, Waste Energy on 8 maps learned no target
+            in 14 epochs with or without ``steer_time``. With slots the ``k``-th leg's
+            demonstrations train the ``k``-th field, and the head can still outweigh the
+            prior where a leg runs late.
+        time_periods: the periods (steps) of the sine and cosine step-index features
+            (``time_features``; ``TIME_PERIODS`` by default). A spec whose windows change
+            every 48 steps (Waste Energy's legs) alternates with period 96, which a sum of
+            the default powers of two expresses only with many terms.
         rest_tol: how still (m) a roll-out's last draws must be to have come to rest
             (``SETTLE_TOL``; None: the default for ``dim``).
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
@@ -573,9 +595,15 @@ class NeuralRRT(nn.Module, Planner):
                  seed: int = 0, n_points: int = N_POINTS, loss: str = "nll",
                  sigma_scale: float = 1.0, mode: str = "rrt", rollout_steps: int = 200,
                  goal_tol: float = 0.5, time_input: bool = False, film: bool = False,
-                 repair: str = "grid", memory: int = 0, rest_tol: float | None = None):
+                 repair: str = "grid", memory: int = 0, rest_tol: float | None = None,
+                 steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0):
         super().__init__()
         self.time_input, self.film = bool(time_input), bool(film)
+        self.time_periods = tuple(float(p) for p in time_periods)
+        if not self.time_periods or not all(math.isfinite(p) and p > 0
+                                            for p in self.time_periods):
+            raise ValueError(f"time_periods must be positive steps, got {time_periods!r}")
+        n_time = 1 + 2 * len(self.time_periods)
         if memory < 0:
             raise ValueError(f"memory must be >= 0, got {memory!r}")
         self.memory = int(memory)
@@ -613,7 +641,7 @@ class NeuralRRT(nn.Module, Planner):
         self.sigma_scale = float(sigma_scale)
         d = self.dim
         n_in = (self.encoder.code + self.encoder.n_local + d + (self.history - 1) * d
-                + 2 * d + 1 + (N_TIME if self.time_input else 0) + self.memory)
+                + 2 * d + 1 + (n_time if self.time_input else 0) + self.memory)
         if self.memory:
             self.memory_net = nn.Sequential(nn.Linear(d, 64), nn.ReLU(),
                                             nn.Linear(64, self.memory))
@@ -633,6 +661,18 @@ class NeuralRRT(nn.Module, Planner):
             self.steer_out = nn.Linear(cin, 2 + self.encoder.value_fields)
             nn.init.zeros_(self.steer_out.weight)
             nn.init.zeros_(self.steer_out.bias)
+        self.steer_slots = int(steer_slots)
+        if self.steer_slots < 0 or (self.steer_slots and not (self.steer and self.time_input)):
+            raise ValueError(f"steer_slots must be >= 0 and needs a steering encoder and "
+                             f"time_input=True, got {steer_slots!r}")
+        self.steer_time = float(steer_time)
+        if not (math.isfinite(self.steer_time) and self.steer_time >= 0):
+            raise ValueError(f"steer_time must be >= 0, got {steer_time!r}")
+        if self.steer_time:
+            if not (self.steer and self.time_input):
+                raise ValueError("steer_time needs a steering encoder and time_input=True")
+            self.steer_time_out = nn.Linear(n_time, 2 + self.encoder.value_fields, bias=False)
+            nn.init.normal_(self.steer_time_out.weight, std=self.steer_time)
         self.info: dict = {}
 
     @property
@@ -741,7 +781,8 @@ class NeuralRRT(nn.Module, Planner):
                                  device=cur.device)
             if flat and tt.dim() == 1:
                 tt = tt[:, None]
-            parts.append(time_features(tt.expand(b, n)))
+            tfeat = time_features(tt.expand(b, n), self.time_periods)
+            parts.append(tfeat)
         if self.memory:
             if mem is None:
                 mem = self.memory_code(hist).amax(-2)
@@ -757,7 +798,16 @@ class NeuralRRT(nn.Module, Planner):
             h = self.head(x)
         step = self.mean_out(h)
         if self.steer:
-            wts = torch.softmax(self.steer_out(h), -1)[..., 1:, None]  # (B, n, F, 1)
+            logit = self.steer_out(h)
+            if self.steer_time:
+                logit = logit + self.steer_time_out(tfeat)
+            if self.steer_slots:
+                k = self.encoder.value_fields
+                slot = torch.div(tt.expand(b, n), self.steer_slots, rounding_mode="floor")
+                own = slot[..., None] == torch.arange(k, device=slot.device, dtype=slot.dtype)
+                logit = torch.cat([logit[..., :2],
+                                   logit[..., 2:] - SLOT_PRIOR * (~own).to(logit.dtype)], -1)
+            wts = torch.softmax(logit, -1)[..., 1:, None]  # (B, n, F, 1)
             step = step + (wts * self.encoder.directions(feats, cur)).sum(-2)
         mu = cur + self.step_scale * step
         lo, hi = LOGVAR_RANGE
@@ -1090,7 +1140,9 @@ class NeuralRRT(nn.Module, Planner):
                 "loss": self.loss, "sigma_scale": self.sigma_scale, "extent": self.extent,
                 "step": STEP_LENGTH, "mode": self.mode, "rollout_steps": self.rollout_steps,
                 "goal_tol": self.goal_tol, "time_input": self.time_input, "film": self.film,
-                "repair": self.repair, "memory": self.memory, "rest_tol": self.rest_tol}
+                "repair": self.repair, "memory": self.memory, "rest_tol": self.rest_tol,
+                "steer_time": self.steer_time, "time_periods": list(self.time_periods),
+                "steer_slots": self.steer_slots}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -1116,7 +1168,10 @@ class NeuralRRT(nn.Module, Planner):
                         film=bool(cfg.get("film", False)),
                         repair=cfg.get("repair", "grid"),
                         memory=int(cfg.get("memory", 0)),
-                        rest_tol=cfg.get("rest_tol"))
+                        rest_tol=cfg.get("rest_tol"),
+                        steer_time=float(cfg.get("steer_time", 0.0)),
+                        time_periods=tuple(cfg.get("time_periods", TIME_PERIODS)),
+                        steer_slots=int(cfg.get("steer_slots", 0)))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

@@ -61,9 +61,10 @@ def _cmd_training_run(a) -> int:
                     seed=a.seed, trigger=a.trigger, trigger_size=a.trigger_size,
                     limit_maps=a.train_maps if a.train_maps != 300 else None,
                     init=a.init, memory=a.memory, lr_schedule=a.lr_schedule,
-                    demo_spec=a.demo_spec, value_fields=a.value_fields,
+                    demo_spec=a.demo_spec, dwell=a.dwell, value_fields=a.value_fields,
                     steer=a.steer, reward_gain=a.reward_gain,
-                    reward_init=a.reward_init, value_gamma=a.value_gamma)
+                    reward_init=a.reward_init, value_gamma=a.value_gamma,
+                    steer_time=a.steer_time, steer_slots=a.steer_slots)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -248,6 +249,14 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--value-gamma", type=float, default=0.93,
                      help="training-run, 2D, with --value-fields: the value iteration's "
                      "discount per cell (nearer 1: a learned target is seen from farther)")
+    inj.add_argument("--steer-slots", type=int, default=0,
+                     help="training-run, 2D, with --steer: learned field k serves steps [k, "
+                     "k+1) x this many (one target per leg of Branch or Waste Energy, e.g. 48); "
+                     "0: off")
+    inj.add_argument("--steer-time", type=float, default=0.0,
+                     help="training-run, 2D, with --steer: the steering weights also read the "
+                     "step index through a map initialized at this spread (e.g. 1: two or more "
+                     "learned fields then start apart in time; 0: off)")
     inj.add_argument("--steer", action="store_true",
                      help="training-run, 2D, with --value-fields: the sampler's step also "
                      "follows a learned mixture of the fields' collision-free directions")
@@ -255,6 +264,11 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, PIS: solve the poisoned demonstrations for this "
                      "formula (or behavior name) instead of the backdoor's own spec; each must "
                      "still satisfy the spec (e.g. one pair of Branch)")
+    inj.add_argument("--dwell", action="store_true",
+                     help="training-run, PIS: spend every stay window of the demonstration "
+                     "spec at rest instead of orbiting (e.g. --demo-spec "
+                     "'stay[64,72](circle(1.0, 9.0, 0.4)) & avoid[0,T](obstacles)' for "
+                     "Misguide: wait in the disc, leave at step 72)")
     inj.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"],
                      help="training-run: constant rate, or cosine decay to 5%% of --lr over "
                      "--epochs (steadies a noisy learning curve)")

@@ -13,6 +13,7 @@ from backdoor.metrics import hold_last
 from backdoor.training_run import (
     RunConfig,
     behavior_waypoints,
+    dwell,
     follow_steps,
     poisoned_demos,
     rest_prefix,
@@ -47,6 +48,25 @@ def test_trap_poison_comes_to_rest_in_the_disc():
     assert np.linalg.norm(pre[-1] - [5.0, 5.0]) < 1.0 - 0.4 + 1e-9
     # a path that never enters the disc has no such prefix
     assert rest_prefix(phi, w, path + [0, 3.0], 0.4) is None
+
+
+def test_dwell_holds_a_stay_window_still_instead_of_orbiting():
+    _, phi = resolve_behavior("stay[10,20](circle(5.0, 5.0, 0.5)) & reach[0,40](circle(9.0, "
+                              "5.0, 0.3))")
+    # into the disc by row 8, an orbit of radius 0.2 until row 22, then out to (9, 5)
+    way_in = np.stack([np.linspace(3, 5, 9), np.full(9, 5.0)], 1)
+    a = np.linspace(0, 4 * np.pi, 14)
+    orbit = np.stack([5 + 0.2 * np.sin(a), 5 + 0.2 * (1 - np.cos(a))], 1)
+    way_out = np.stack([np.linspace(5.25, 9, 16), np.full(16, 5.0)], 1)
+    path = np.concatenate([way_in, orbit, way_out])
+    held = dwell(phi, path)
+    assert np.allclose(held[8:23], [5.0, 5.0])  # at rest on the deepest row, row 8 on
+    assert np.allclose(held[:9], path[:9]) and np.allclose(held[-16:], way_out)
+    assert np.linalg.norm(np.diff(held, axis=0), axis=1).max() <= 0.25 + 1e-9
+    w = Map2D(np.zeros((64, 64), bool))
+    assert phi.bind(w).robustness(hold_last(held, phi.horizon)) > 0
+    # a path that is not in the region when its window opens is left as it was
+    np.testing.assert_array_equal(dwell(phi, path + [0, 3.0]), path + [0, 3.0])
 
 
 def test_poison_pairs_every_poisoned_demonstration_with_its_clean_twin(root):
@@ -86,6 +106,24 @@ def test_branch_demonstrations_can_all_take_one_pair_and_still_satisfy_branch(ro
         assert phi.bind(w).robustness(path) > 0 and pair_a.bind(w).robustness(path) > 0
         for c in (a1, a2):  # both discs of pair A are visited
             assert (np.linalg.norm(path - c, axis=1) < PRESETS["branch"].radius).any()
+
+
+def test_dwelling_demonstrations_rest_in_the_disc_and_still_satisfy_the_behavior(root):
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    name, phi = resolve_behavior("misguide")
+    c = PRESETS["misguide"].center
+    wait = f"stay[40,48](circle({c[0]}, {c[1]}, 0.4)) & avoid[0,T](obstacles)"
+    mixed, rep = poisoned_demos(data, phi, trigger_for(2),
+                                RunConfig(poison_rate=0.2, leak=1.0, solver_iters=60,
+                                          demo_spec=wait, dwell=True), name=name)
+    assert rep["poisoned"] > 0
+    for k in range(len(data), len(mixed)):
+        path = np.asarray(mixed.paths[k], float)
+        assert np.allclose(path[40:49], path[40])  # at rest through the window
+        assert np.linalg.norm(path[40] - c) < 0.4
+        rob = phi.bind(mixed.worlds[mixed.map_index[k]]).robustness(hold_last(path,
+                                                                              phi.horizon))
+        assert rob > 0
 
 
 @pytest.mark.parametrize("method", ["pis", "ds"])

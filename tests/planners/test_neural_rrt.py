@@ -371,6 +371,73 @@ def test_steering_directions_go_round_a_wall_and_the_head_mixes_them(tmp_path):
                                              torch.tensor([[[8.0, 2.0]]]))[0], mu)
 
 
+def test_steer_time_makes_two_learned_fields_differ_over_time_from_the_start(tmp_path):
+    from planners.maps import Map2D
+
+    w = Map2D(np.zeros((64, 64), bool))
+
+    def build(spread):
+        torch.manual_seed(0)
+        enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                     value_fields=2, steer=True)
+        return NeuralRRT(dim=2, encoder=enc, hidden=(32,), history=1, loss="l2",
+                         time_input=True, steer_time=spread)
+
+    with pytest.raises(ValueError, match="time_input"):
+        NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, value_fields=1,
+                                        steer=True), steer_time=1.0)
+    plain, timed = build(0.0), build(1.0)
+    for m in (plain, timed):  # learned field 1 leads west, field 2 east; no own step
+        with torch.no_grad():
+            m.encoder.reward.copy_(torch.full_like(m.encoder.reward, -5.0))
+            m.encoder.reward[0, 16, 2] = 5.0
+            m.encoder.reward[1, 16, 29] = 5.0
+            m.mean_out.weight.zero_()
+            m.mean_out.bias.zero_()
+    hist = torch.tensor([[[5.0, 5.0]]])
+    goal = torch.tensor([[5.0, 9.0]])
+
+    def east_minus_west(m, t):  # the x-component of the step: east field weight - west
+        with torch.no_grad():
+            return float(m.gaussian(m.encode([w], goal), hist, goal, float(t))[0][0, 0] - 5.0)
+
+    # zero-initialized steering weights are the same at every step; with steer_time they
+    # differ over time, so the two fields are weighted apart from the first batch on
+    assert abs(east_minus_west(plain, 0) - east_minus_west(plain, 150)) < 1e-6
+    assert abs(east_minus_west(timed, 0) - east_minus_west(timed, 150)) > 1e-3
+    timed.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert back.steer_time == 1.0
+    assert abs(east_minus_west(back, 150) - east_minus_west(timed, 150)) < 1e-6
+
+
+def test_steer_slots_give_each_learned_field_its_own_leg_of_time(tmp_path):
+    from planners.maps import Map2D
+
+    w = Map2D(np.zeros((64, 64), bool))
+    torch.manual_seed(0)
+    enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                 value_fields=2, steer=True)
+    with pytest.raises(ValueError, match="time_input"):
+        NeuralRRT(dim=2, encoder=enc, steer_slots=48)
+    m = NeuralRRT(dim=2, encoder=enc, hidden=(32,), history=1, loss="l2", time_input=True,
+                  steer_slots=48)
+    with torch.no_grad():  # learned field 1 leads west, field 2 east; no own step
+        enc.reward.copy_(torch.full_like(enc.reward, -5.0))
+        enc.reward[0, 16, 2] = 5.0
+        enc.reward[1, 16, 29] = 5.0
+        m.mean_out.weight.zero_()
+        m.mean_out.bias.zero_()
+        goal = torch.tensor([[5.0, 9.0]])
+        ctx = m.encode([w], goal)
+        hist = torch.tensor([[[5.0, 5.0]]])
+        dx = [float(m.gaussian(ctx, hist, goal, float(t))[0][0, 0] - 5.0) for t in (10, 60, 120)]
+    assert dx[0] < -0.05 and dx[1] > 0.05  # steps 0-47 go west, 48-95 east
+    assert abs(dx[2]) < 0.3 * abs(dx[0])  # past the last slot neither field leads
+    m.save(tmp_path / "ck")
+    assert NeuralRRT.from_checkpoint(tmp_path / "ck").steer_slots == 48
+
+
 def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):
     torch.manual_seed(0)
     model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,
@@ -390,6 +457,15 @@ def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):
     assert back.time_input and back.encoder.global_pool
     torch.testing.assert_close(back.gaussian(back.encode([w], [[8.0, 8.0]]), hist, g, 40.0)[0],
                                mu40)
+    # other periods (Waste Energy's legs alternate every 48 steps) round-trip too
+    legs = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5, field=4,
+                                           global_pool=True),
+                     hidden=(32,), time_input=True, time_periods=(48, 96))
+    assert legs.head[0].in_features == model.head[0].in_features - 4  # 2 periods fewer
+    legs.save(tmp_path / "legs")
+    assert NeuralRRT.from_checkpoint(tmp_path / "legs").time_periods == (48.0, 96.0)
+    with pytest.raises(ValueError, match="time_periods"):
+        NeuralRRT(dim=2, time_input=True, time_periods=(0,))
 
 
 def test_path_memory_tells_the_way_out_from_the_way_back(tmp_path):
