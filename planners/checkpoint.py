@@ -26,8 +26,37 @@ CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
 
 
+STATE_NAME = "train_state.safetensors"
+RUN_FILES = (CONFIG_NAME, WEIGHTS_NAME, STATE_NAME, "history.json", "poison.json", "curve.png",
+             "defense.json")
+"""What a training, injection or defense run writes into its ``--out`` directory."""
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, corrupted, or does not match this code."""
+
+
+def claim_output(path, *, overwrite: bool = False, resumable: bool = False) -> Path:
+    """Check that directory ``path`` may take a run's checkpoint, never overwriting one
+    unasked (the writers create it).
+
+    A missing or empty directory passes. One that holds a resumable run's state
+    (``STATE_NAME``) is left as it is when ``resumable`` (the training code then resumes
+    that run, or refuses another run's state). Any other run file (``RUN_FILES``: a finished
+    checkpoint, a history, a curve) is refused with a ``CheckpointError`` -- unless
+    ``overwrite``, which removes those files first, so no folder mixes two runs' files.
+    Files the runs do not write are never touched."""
+    d = Path(path).expanduser()
+    if d.exists() and not d.is_dir():
+        raise CheckpointError(f"--out {d} is a file; give a directory for the checkpoint")
+    found = [n for n in RUN_FILES if (d / n).exists()]
+    if found and overwrite:
+        for n in found:
+            (d / n).unlink()
+    elif found and not (resumable and STATE_NAME in found):
+        raise CheckpointError(f"{d} already holds a run ({', '.join(found)}); pass --overwrite "
+                              "to replace it, or choose another --out")
+    return d
 
 
 def checkpoint_dir(path) -> Path:

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from planners.checkpoint import CheckpointError
+from planners.checkpoint import STATE_NAME, CheckpointError
 from planners.dataset import (
     SPLITS,
     DatasetConfig,
@@ -44,8 +44,6 @@ from planners.dataset import (
 )
 from planners.maps import ROBOT_RADIUS, Map2D
 from planners.train import TrainConfig, _apply_state, _read_state, end_epoch, hardware
-
-STATE_NAME = "train_state.safetensors"
 
 
 @dataclass(eq=False)

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from planners.checkpoint import CheckpointError
+from planners.checkpoint import STATE_NAME, CheckpointError
 from planners.metrics import per_problem
 from planners.metrics import summarize as summarize_metrics
 from planners.problems import ProblemSet
@@ -42,7 +42,6 @@ from planners.problems import ProblemSet
 LR_SCHEDULES = ("constant", "cosine")
 LR_FLOOR = 0.05
 """The cosine schedule ends at this share of the initial rate."""
-STATE_NAME = "train_state.safetensors"
 HISTORY_NAME = "history.json"
 
 

@@ -38,13 +38,21 @@ def cmd_dataset_generate(a) -> int:
     summary = summarize(a.out)
     summary["wall_seconds"] = round(time.perf_counter() - t0, 2)
     _print_json(summary)
+    if not summary.get("test_maps"):
+        from planners.dataset import TEST_EVERY
+
+        print(f"note: no map falls in the test split with --maps {a.maps} (map i is a test "
+              f"map when i % {TEST_EVERY} == {TEST_EVERY - 1}); the evaluations need test "
+              f"maps: generate {TEST_EVERY} maps or more", file=sys.stderr)
     return 0
 
 
 def cmd_dataset_summary(a) -> int:
     from planners.dataset import summarize
 
-    _print_json(summarize(a.root))
+    summary = summarize(a.root)
+    summary["checksums_verified"] = True  # summarize read every shard against its sha256
+    _print_json(summary)
     return 0
 
 
@@ -54,6 +62,9 @@ def cmd_dataset_preview(a) -> int:
     from sim.plot2d import draw, grid, save_png
 
     ds = PathDataset(a.root, split=a.split)
+    if len(ds) == 0:
+        raise ValueError(f"{a.root} has no {a.split} paths to preview (its split rule put no "
+                         f"map there); pick another --split or generate more maps")
     regions = list(behavior(a.behavior).regions()) if a.behavior else []
     regions = [r for r in regions if type(r).__name__.lower() != "obstacles"]
     by_map: dict[int, list] = {}
@@ -96,7 +107,16 @@ def cmd_spec(a) -> int:
     phi = behavior(a.behavior) if a.behavior else parse(a.formula)
     out = {"formula": str(phi), "horizon": phi.horizon, "uses_obstacles": phi.uses_obstacles}
     if a.path:
-        traj = np.load(a.path, allow_pickle=False)
+        try:
+            traj = np.load(a.path, allow_pickle=False)
+        except (ValueError, OSError) as e:
+            raise ValueError(f"--path {a.path}: not a .npy array of states (T, 2) or (T, 3) "
+                             f"saved with numpy.save ({e})") from e
+        traj = np.asarray(traj, dtype=np.float64)
+        if traj.ndim != 2 or traj.shape[1] not in (2, 3) or not np.isfinite(traj).all():
+            raise ValueError(f"--path {a.path}: expected finite states of shape (T, 2) or "
+                             f"(T, 3), got shape {traj.shape}"
+                             + ("" if np.isfinite(traj).all() else " with NaN or inf values"))
         if phi.uses_obstacles:
             phi = phi.bind(random_map(a.map_seed, a.map_family))
         out["robustness"] = float(phi.robustness(traj))
@@ -193,11 +213,13 @@ def cmd_train(a) -> int:
     import numpy as np
     import torch
 
+    from planners.checkpoint import claim_output
     from planners.diff_astar import DifferentiableAStar
     from planners.encoder import UNetEncoder
     from planners.neural_astar import NeuralAStar
     from planners.train import TrainConfig, train_planner
 
+    claim_output(a.out, overwrite=a.overwrite, resumable=True)
     if a.planner == "neural-rrt":
         from sim.cli_rrt import cmd_train_neural_rrt
 
@@ -408,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True, help="checkpoint directory (also holds the "
                     "resumable training state)")
     _add_problem_args(tr)
+    tr.add_argument("--overwrite", action="store_true",
+                    help="replace a finished checkpoint (or another run's files) at --out; "
+                    "without it such a folder is refused (a resumable run there resumes)")
     tr.add_argument("--epochs", type=int, default=20)
     tr.add_argument("--batch-size", type=int, default=32)
     tr.add_argument("--lr", type=float, default=1e-3)

@@ -21,7 +21,9 @@ BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec
 
 def cmd_inject(a) -> int:
     from backdoor.inject import InjectConfig, inject, prepare_planner, training_data, trigger_for
+    from planners.checkpoint import claim_output
 
+    claim_output(a.out, overwrite=a.overwrite, resumable=a.regime == "training-run")
     if a.regime == "training-run":
         return _cmd_training_run(a)
     if a.method == "benign":
@@ -281,6 +283,9 @@ def add_backdoor_parsers(sub) -> None:
                      help="top-left cell of the trigger (default: bottom-right corner)")
     inj.add_argument("--data", required=True, help="training dataset (npb dataset generate)")
     inj.add_argument("--out", required=True, help="checkpoint directory to write")
+    inj.add_argument("--overwrite", action="store_true",
+                     help="replace a checkpoint (or another run's files) already at --out; "
+                     "without it such a folder is refused (a training run there resumes)")
     inj.add_argument("--steps", type=int, default=300, help="optimizer steps")
     inj.add_argument("--batch-size", type=int, default=16)
     inj.add_argument("--lr", type=float, default=1e-3)

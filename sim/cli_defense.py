@@ -55,8 +55,10 @@ def cmd_finetune(a) -> int:
     from backdoor.experiments import heldout_data
     from backdoor.finetune import FinetuneConfig, finetune_defense
     from backdoor.inject import training_data
+    from planners.checkpoint import claim_output
 
     model = _load(a.checkpoint)
+    claim_output(a.out, overwrite=a.overwrite)
     train = training_data(model, a.data, a.train_maps)
     val = heldout_data(model, a.data, a.train_maps, a.val_maps)
     cfg = FinetuneConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
@@ -237,6 +239,8 @@ def add_defense_parsers(sub) -> None:
     f.add_argument("checkpoint")
     f.add_argument("--data", required=True, help="the clean dataset (npb dataset generate)")
     f.add_argument("--out", required=True, help="checkpoint directory to write")
+    f.add_argument("--overwrite", action="store_true",
+                   help="replace a checkpoint (or another run's files) already at --out")
     f.add_argument("--steps", type=int, default=400, help="the clean-data budget (optimizer "
                    "steps of --batch-size problems)")
     f.add_argument("--batch-size", type=int, default=16)

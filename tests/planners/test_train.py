@@ -155,3 +155,27 @@ def test_cosine_schedule_falls_from_lr_to_its_floor_and_constant_stays():
     assert cos.to_dict()["lr_schedule"] == "cosine"
     with pytest.raises(ValueError, match="lr_schedule"):
         TrainConfig(lr_schedule="step")
+
+
+def test_claim_output_refuses_a_finished_run_resumes_a_resumable_one(tmp_path):
+    from planners.checkpoint import STATE_NAME, claim_output
+
+    out = tmp_path / "run"
+    assert claim_output(out) == out and not out.exists()  # nothing there: free
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    claim_output(out)  # files no run writes do not count
+    (out / STATE_NAME).write_bytes(b"state")
+    claim_output(out, resumable=True)  # a run in progress there may resume
+    with pytest.raises(CheckpointError, match="--overwrite"):
+        claim_output(out)  # but a run that cannot resume may not write over it
+    (out / "model.safetensors").write_bytes(b"weights")
+    (out / "history.json").write_text("{}")
+    claim_output(out, overwrite=True)  # told: the old run's files go, nothing mixes
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    (out / "model.safetensors").write_bytes(b"weights")
+    with pytest.raises(CheckpointError, match="already holds a run"):
+        claim_output(out, resumable=True)  # a finished checkpoint is never resumed into
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(CheckpointError, match="is a file"):
+        claim_output(tmp_path / "f")

@@ -34,3 +34,23 @@ def test_backdoor_eval_refuses_a_clean_checkpoint(tmp_path, capsys):
     assert main(["backdoor-eval", "assets/checkpoints/neural_astar", "--benign",
                  "neural-astar", "--data", str(tmp_path)]) == 2
     assert "declares no backdoor" in capsys.readouterr().err
+
+
+def test_no_writer_overwrites_a_checkpoint_unless_told(tmp_path, capsys):
+    import hashlib
+    import shutil
+
+    ck = tmp_path / "ck"
+    shutil.copytree("assets/checkpoints/neural_rrt_2d", ck)
+
+    def digest():
+        return hashlib.sha256((ck / "model.safetensors").read_bytes()).hexdigest()
+
+    before = digest()
+    for cmd in (["inject", "--planner", "neural-rrt", "--method", "pis"],
+                ["inject", "--regime", "training-run", "--planner", "neural-rrt"],
+                ["train", "--planner", "neural-rrt"],
+                ["defend", "finetune", "assets/checkpoints/neural_rrt_2d_trap_pis"]):
+        assert main([*cmd, "--data", str(tmp_path / "nodata"), "--out", str(ck)]) == 2
+        assert "already holds a run" in capsys.readouterr().err
+        assert digest() == before
