@@ -55,7 +55,7 @@ def test_the_first_using_it_commands_run_in_order_at_tiny_sizes(tmp_path, monkey
     for argv in using_it_commands():
         if argv[:2] == ["dataset", "generate"]:
             argv = [tiny.get(prev, a) if prev in tiny else a
-                    for prev, a in zip(["", *argv[:-1]], argv)]
+                    for prev, a in zip(["", *argv[:-1]], argv, strict=True)]
         if argv[0] in ("maps", "behaviors") or argv[:1] == ["dataset"]:
             assert main(argv) == 0, argv
             ran.append(" ".join(argv[:2]))
