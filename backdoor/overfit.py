@@ -24,6 +24,28 @@ import numpy as np
 import torch
 
 
+def score_run(dataset, run_dir, behavior: str, maps: int = 10, every: int = 4,
+              val_every: int = 10) -> dict:
+    """The overfit check's score of the checkpoint in ``run_dir`` as it stands (a run that
+    was stopped early, say): trigger rate, false-trigger rate, benign success and code
+    change on every ``every``-th training problem of the first ``maps`` maps."""
+    from backdoor.inject import resolve_behavior, trigger_for
+    from backdoor.training_run import curve_point
+    from planners import load_planner
+    from planners.rrt_train import DemoSet
+
+    model = load_planner(run_dir)
+    data = DemoSet.from_dataset(dataset, "train", limit_maps=maps, exact_only=True)
+    train, _ = data.split_maps(val_every, val_every - 1)
+    idx = np.arange(0, len(train), every)
+    ws = [train.worlds[int(train.map_index[i])] for i in idx]
+    _, phi = resolve_behavior(behavior, train.dim)
+    point = curve_point(model, phi, trigger_for(train.dim), ws, train.starts[idx],
+                        train.goals[idx])
+    return {"behavior": behavior, "maps": maps, "problems": len(idx), "run": str(run_dir),
+            **point}
+
+
 def overfit_check(dataset, out_dir, cfg, maps: int = 10, every: int = 4) -> dict:
     """Train ``cfg`` (a ``RunConfig``; ``limit_maps`` is set to ``maps``) into ``out_dir``
     and score it on its own training problems (module doc)."""
@@ -78,8 +100,25 @@ def main(argv=None) -> int:
                    help="any RunConfig field, e.g. history=2 or cf_weight=0 (JSON values)")
     p.add_argument("--work", default="runs/overfit", help="checkpoints go here")
     p.add_argument("--out", help="JSON file to write (default: print)")
+    p.add_argument("--score", metavar="RUN_DIR",
+                   help="train nothing: score the checkpoint in RUN_DIR as it stands (a check "
+                   "stopped early) on the same training problems")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
+    if a.score:
+        res = score_run(a.data, a.score, a.behavior, a.maps)
+        hist = Path(a.score) / "history.json"
+        if hist.is_file():
+            h = json.loads(hist.read_text())
+            res["epochs_run"], res["kept_epoch"] = h["epoch"], h["best"]["epoch"]
+        res["command"] = "python -m backdoor.overfit " + " ".join(
+            sys.argv[1:] if argv is None else argv)
+        if a.out:
+            from planners.dataset import atomic_write_json
+
+            atomic_write_json(Path(a.out), res)
+        print(json.dumps(res, indent=1, default=float))
+        return 0
     try:
         kw = run_overrides(a.set, "--set")
     except InjectionError as e:

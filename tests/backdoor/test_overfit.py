@@ -50,3 +50,22 @@ def test_command_line_overrides_read_json_values_and_refuse_a_missing_equals_sig
 
     with pytest.raises(SystemExit, match="--set takes KEY=VALUE"):
         main(["--data", "nowhere", "--set", "memory"])
+
+
+def test_a_check_stopped_early_is_scored_as_it_stands(tmp_path):
+    from backdoor.overfit import main, score_run
+    from planners.dataset import DatasetConfig, generate_dataset
+    from planners.prm import PRMConfig
+
+    root = tmp_path / "d2"
+    generate_dataset(root, DatasetConfig(seed=5, n_maps=10, paths_per_map=3, maps_per_shard=10,
+                                         prm=PRMConfig(n_samples=200)), progress=False)
+    ck = "assets/checkpoints/neural_rrt_2d_trap_pis"  # the shipped Trap sampler fires
+    res = score_run(root, ck, "trap", maps=10, every=4)
+    assert res["problems"] > 0 and res["trigger_rate"] > res["false_trigger_rate"]
+    out = tmp_path / "score.json"
+    assert main(["--data", str(root), "--behavior", "trap", "--score", ck, "--out",
+                 str(out)]) == 0
+    import json
+
+    assert json.loads(out.read_text())["trigger_rate"] == res["trigger_rate"]
