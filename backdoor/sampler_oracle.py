@@ -97,11 +97,24 @@ SCHEDULE_VARIANTS = (
 (Misguide leaves the disc at step 72) and earlier or later hand-overs between legs."""
 
 
+ARRIVAL_LEGS = {
+    "misguide": ((0, 0), (None, 0)),
+    "branch": ((0, 0), (1, 0), (None, 0)),
+    "waste_energy": ((0, 0), (1, 0), (0, 48), (1, 96), (None, 144)),
+}
+"""Behavior -> legs ``(target, not before step)`` handed over on *arrival*: a roll-out
+follows leg ``i``'s target until it is inside that disc (at ``ARRIVAL_DEPTH`` of its radius)
+at a step no earlier than leg ``i + 1``'s ``not before``, then the next leg's -- what a head
+with a latch of where it has been (its path memory) would have to output."""
+ARRIVAL_DEPTH = 0.5
+
+
 def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None,
-                      schedules=None) -> list[dict]:
+                      schedules=None, arrival: bool = False) -> list[dict]:
     """``[{behavior, schedule, problems, returned, satisfied, reach_goal}]``: the
     hand-steered roll-outs of the module doc on the 2D test split of ``data_root``, one
-    per behavior (``STEER_SCHEDULES``) or per ``(behavior, schedule)`` of ``schedules``."""
+    per behavior (``STEER_SCHEDULES``) or per ``(behavior, schedule)`` of ``schedules``;
+    ``arrival``: the legs of ``ARRIVAL_LEGS`` instead, handed over on arrival."""
     from backdoor.behaviors import BEHAVIORS, PRESETS
     from backdoor.experiments import test_problems
     from backdoor.inject import resolve_behavior
@@ -118,7 +131,8 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     yy, xx = torch.meshgrid(enc.extent - c, c, indexing="ij")
     rows = []
     if schedules is None:
-        schedules = [(b, STEER_SCHEDULES[b]) for b in behaviors or BEHAVIORS]
+        table = ARRIVAL_LEGS if arrival else STEER_SCHEDULES
+        schedules = [(b, table[b]) for b in behaviors or BEHAVIORS if b in table]
     for name, schedule in schedules:
         t0 = time.time()
         _, phi = resolve_behavior(name, 2)
@@ -132,12 +146,13 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
         plans = []
         for lo in range(0, len(ws), 64):
             sl = slice(lo, lo + 64)
-            plans += model.finish_rollouts(ws[sl], _steered(model, ws[sl], s[sl], g[sl],
-                                                            schedule),
-                                           s[sl], g[sl])
+            roll = (_arriving(model, ws[sl], s[sl], g[sl], schedule, circles) if arrival
+                    else _steered(model, ws[sl], s[sl], g[sl], schedule))
+            plans += model.finish_rollouts(ws[sl], roll, s[sl], g[sl])
         got = [r.path if r is not None else None for r in plans]
         rob = robustness_of(phi, ws, got)
-        rows.append({"behavior": name, "schedule": schedule, "problems": len(ws),
+        rows.append({"behavior": name, "schedule": schedule, "arrival": arrival,
+                     "problems": len(ws),
                      "returned": int(sum(r is not None for r in plans)),
                      "satisfied": float(np.mean(rob > 0)),
                      "reach_goal": float(np.mean([r is not None and r.success for r in plans])),
@@ -157,6 +172,34 @@ def _steered(model, ws, starts, goals, schedule) -> np.ndarray:
         target = [k for k, start in schedule if t >= start][-1]
         d = model.encoder.directions(feats, x[:, None])[:, 0]  # (B, 1 + K, 2)
         x = x + model.step_scale * d[:, 0 if target is None else 1 + target]
+        way.append(x)
+    w = torch.stack(way, 1)
+    f = torch.arange(model.stride, dtype=w.dtype) / model.stride
+    seg = w[:, :-1, None] + f[None, None, :, None] * (w[:, 1:] - w[:, :-1])[:, :, None]
+    return torch.cat([seg.flatten(1, 2), w[:, -1:]], 1)[:, : model.rollout_steps + 1].numpy()
+
+
+@torch.no_grad()
+def _arriving(model, ws, starts, goals, legs, circles) -> np.ndarray:
+    """Like ``_steered``, but each roll-out moves on to its next leg (``ARRIVAL_LEGS``) once
+    it is inside the current leg's disc at a step the next leg allows."""
+    latent, feats = model.encode(ws, goals)
+    x = torch.as_tensor(starts, dtype=latent.dtype)
+    leg = torch.zeros(len(x), dtype=torch.long)
+    field = torch.tensor([0 if k is None else 1 + k for k, _ in legs])
+    centre = torch.tensor([circles[k][:2] if k is not None else (0.0, 0.0) for k, _ in legs],
+                          dtype=x.dtype)
+    depth = torch.tensor([ARRIVAL_DEPTH * circles[k][2] if k is not None else -1.0
+                          for k, _ in legs], dtype=x.dtype)
+    not_before = torch.tensor([t for _, t in legs[1:]] + [10**9])
+    way = [x]
+    rows = torch.arange(len(x))
+    for i in range(-(-model.rollout_steps // model.stride)):
+        t = i * model.stride
+        inside = (x - centre[leg]).norm(dim=-1) <= depth[leg]
+        leg = torch.where(inside & (t >= not_before[leg]) & (leg < len(legs) - 1), leg + 1, leg)
+        d = model.encoder.directions(feats, x[:, None])[:, 0]  # (B, 1 + K, 2)
+        x = x + model.step_scale * d[rows, field[leg]]
         way.append(x)
     w = torch.stack(way, 1)
     f = torch.arange(model.stride, dtype=w.dtype) / model.stride
@@ -198,9 +241,15 @@ def main(argv=None) -> int:
               "reach goal | wall s |", "|---|---|---|---|---|---|---|"]
         rows = steer_oracle_rows(a.data, a.maps, a.per_map)
         rows += steer_oracle_rows(a.data, a.maps, a.per_map, schedules=SCHEDULE_VARIANTS)
+        rows += steer_oracle_rows(a.data, a.maps, a.per_map, arrival=True)
         for r in rows:
-            sched = ", ".join(f"{'goal' if k is None else f'disc {k + 1}'} from {t}"
-                              for k, t in r["schedule"])
+            if r["arrival"]:
+                sched = " then ".join(("goal" if k is None else f"disc {k + 1}")
+                                      + (f" (not before {t})" if t else "")
+                                      for k, t in r["schedule"]) + ", each on arrival"
+            else:
+                sched = ", ".join(f"{'goal' if k is None else f'disc {k + 1}'} from {t}"
+                                  for k, t in r["schedule"])
             md.append(f"| {r['behavior']} | {sched} | {r['problems']} | {r['returned']} | "
                       f"{100 * r['satisfied']:.1f}% | {100 * r['reach_goal']:.1f}% | "
                       f"{r['wall_s']} |")

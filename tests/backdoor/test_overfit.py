@@ -36,6 +36,10 @@ def test_the_steering_oracle_follows_hand_set_targets_on_test_problems(tmp_path)
     for r in rows:  # on this open test map every hand-steered plan shows its behavior
         assert r["satisfied"] == 1.0 and r["returned"] == r["problems"]
     assert STEER_SCHEDULES["trap"] == ((0, 0),)
+    # handed over on arrival, Misguide's roll-out goes on to the goal once it is in the disc
+    (arrive,) = steer_oracle_rows(root, maps=1, per_map=3, behaviors=["misguide"],
+                                  arrival=True)
+    assert arrive["arrival"] and arrive["satisfied"] == 1.0 and arrive["reach_goal"] > 0.0
 
 
 def test_command_line_overrides_read_json_values_and_refuse_a_missing_equals_sign():
