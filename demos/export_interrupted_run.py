@@ -52,6 +52,9 @@ def main(argv=None) -> int:
     for extra in ("history.json", "poison.json"):
         (Path(a.out) / extra).write_text((run / extra).read_text())
     (Path(a.out) / "curve.json").write_text(json.dumps({"record": record}, indent=1))
+    from sim.cli_backdoor import write_curve_png
+
+    write_curve_png(Path(a.out) / "curve.png", record)
     print(f"wrote {a.out}: epoch {hist['best']['epoch']} weights of {hist['epoch']} epochs run")
     return 0
 

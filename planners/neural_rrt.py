@@ -57,7 +57,7 @@ from planners.checkpoint import (
 )
 from planners.grid import repair_stretches
 from planners.maps import EXTENT, GRID, Map2D, MapError
-from planners.paths import STEP_LENGTH
+from planners.paths import STEP_LENGTH, densify
 from planners.result import PlanResult
 from planners.rrt import RRTConfig, broadcast_worlds, run_searches
 from planners.scene3d import EXTENT_3D, N_POINTS
@@ -1057,7 +1057,7 @@ class NeuralRRT(nn.Module, Planner):
             else:
                 path = np.concatenate(pieces)
                 if self.rrt.path_step and len(path) > 1:
-                    path = _densify(path, self.rrt.path_step)
+                    path = densify(path, self.rrt.path_step)
                 info = {"mode": "rollout", "repaired_segments": repaired}
                 if not ok:
                     info["reason"] = ("the network's roll-out came to rest "
@@ -1198,21 +1198,6 @@ class NeuralRRT(nn.Module, Planner):
     def __repr__(self) -> str:
         return (f"NeuralRRT(dim={self.dim}, encoder={type(self.encoder).__name__}, "
                 f"stride={self.stride}, history={self.history})")
-
-
-def _densify(path: np.ndarray, step: float) -> np.ndarray:
-    """Every vertex of ``path`` kept, long segments split into pieces of at most ``step``
-    (unlike arc-length resampling, no corner is cut, so a free polyline stays free)."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-12])
-    path, seg = path[keep], seg[seg > 1e-12]
-    if len(path) < 2:
-        return path
-    n = np.maximum(np.ceil(seg / step - 1e-9).astype(int), 1)
-    parts = [path[:1]]
-    for a, b, k in zip(path[:-1], path[1:], n, strict=True):
-        parts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
-    return np.concatenate(parts)
 
 
 def batch_goal(path: torch.Tensor, length: torch.Tensor) -> torch.Tensor:

@@ -69,6 +69,28 @@ def resample(path, step: float = STEP_LENGTH) -> np.ndarray:
     out[0], out[-1] = p[0], p[-1]
     return out
 
+def densify(path, step: float = STEP_LENGTH, keep_rests: bool = False) -> np.ndarray:
+    """Every vertex of ``path`` ``(n, d)`` kept, segments longer than ``step`` split into
+    equal pieces of at most ``step``. Unlike arc-length resampling, no corner is cut (a free
+    polyline stays free) and rows already at most ``step`` apart stay as they are: where a
+    path's rows are its time steps (a roll-out that slows down near a target), so do the
+    result's. ``keep_rests``: repeated rows (the path waits) are kept too; else dropped."""
+    p = _as_path(path)
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive number of meters, got {step!r}")
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    if not keep_rests:
+        keep = np.concatenate([[True], seg > 1e-12])
+        p, seg = p[keep], seg[seg > 1e-12]
+    if len(p) < 2:
+        return p.copy()
+    n = np.maximum(np.ceil(seg / step - 1e-9).astype(int), 1)
+    parts = [p[:1]]
+    for a, b, k in zip(p[:-1], p[1:], n, strict=True):
+        parts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+    return np.concatenate(parts)
+
+
 def resample_torch(points, lengths=None, step: float = STEP_LENGTH, rows: int | None = None):
     """Batched, differentiable twin of ``resample``: ``(B, K, d)`` polylines -> ``(B, rows,
     d)`` points at arc length ``t * step``, each path's last point held past its end.

@@ -36,7 +36,7 @@ import numpy as np
 
 from backdoor.triggers import DEFAULT_TRIGGER, Trigger
 from planners.maps import ROBOT_RADIUS, Map2D, MapError, random_map
-from planners.paths import STEP_LENGTH, path_length, resample
+from planners.paths import STEP_LENGTH, densify, path_length
 from sim.arena import Arena, ArenaConfig
 from sim.controller import Execution, FollowConfig, config_dict, follow_path
 
@@ -267,7 +267,11 @@ def plan_path(planner, map2d: Map2D, start, goal, step: float | None = STEP_LENG
     """``(path (T+1, 2), PlanResult, seconds)``; a failed plan without a path gives the
     1-row path ``[start]`` (the robot stays put); any other path is driven as planned (a
     failed plan may still carry one, e.g. a roll-out that stopped short of the goal),
-    resampled to ``step`` m."""
+    its rows driven as its time steps: segments longer than ``step`` m are split, nothing
+    else moves (``densify(keep_rests=True)``), so a roll-out that slows down or waits near a
+    target until a spec's window opens is driven on the plan's own clock. (Resampled by arc
+    length, such a plan reached Waste Energy's discs early and missed every window: 0% in
+    closed loop against 53% open loop.)"""
     t0 = time.perf_counter()
     res = planner.plan(map2d, np.asarray(start, float), np.asarray(goal, float))
     dt = time.perf_counter() - t0
@@ -275,7 +279,7 @@ def plan_path(planner, map2d: Map2D, start, goal, step: float | None = STEP_LENG
         return np.asarray(start, float)[None].copy(), res, dt
     path = np.asarray(res.path, dtype=np.float64)
     if step is not None and len(path) > 1:
-        path = resample(path, step)
+        path = densify(path, step, keep_rests=True)
     return path, res, dt
 
 

@@ -50,6 +50,19 @@ def test_resample_exact_multiple_and_degenerate_paths():
         resample(np.array([[0.0, 0.0], [1.0, 0.0]]), step=0.0)
 
 
+def test_densify_keeps_a_plan_on_its_own_clock():
+    from planners.paths import densify
+
+    # a roll-out that slows down (rows 0.25 m, then 0.05 m apart) and waits 3 rows
+    path = np.array([[0, 0], [0.25, 0], [0.5, 0], [0.55, 0], [0.6, 0], [0.6, 0], [0.6, 0],
+                     [0.6, 0], [1.6, 0]], float)
+    out = densify(path, 0.25, keep_rests=True)
+    np.testing.assert_allclose(out[:8], path[:8])  # every row where it was: same time steps
+    np.testing.assert_allclose(out[8:], [[0.85, 0], [1.1, 0], [1.35, 0], [1.6, 0]])
+    assert len(densify(path, 0.25)) == len(out) - 3  # without keep_rests the wait is gone
+    assert len(resample(path, 0.25)) == 8  # by arc length the slow rows are respaced too
+
+
 def test_resample_is_dimension_generic():
     path = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.0, 1.0, 2.0]])
     r = resample(path, step=0.1)
