@@ -381,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--points", type=int, default=1024, help="cloud points per 3D scene")
     g.add_argument("--prm-samples", type=int, default=600, help="roadmap nodes per map")
     g.add_argument("--prm-k", type=int, default=12, help="nearest neighbours per node")
-    g.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    g.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_dataset_generate)
     s = dsub.add_parser("summary", help="counts and path statistics (verifies checksums)")

@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim.argtypes import positive_int
+
 BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec syntax "
                  "(regions in world meters; `npb behaviors` lists the presets)")
 
@@ -334,7 +336,7 @@ def add_backdoor_parsers(sub) -> None:
     tb.add_argument("--methods", nargs="+", default=None, choices=["ds", "pis"])
     tb.add_argument("--behaviors", nargs="+", default=None,
                     choices=["trap", "misguide", "branch", "waste_energy"])
-    tb.add_argument("--workers", type=int, default=2)
+    tb.add_argument("--workers", type=positive_int, default=2)
     tb.add_argument("--steps", type=int, default=None, help="override the steps per cell")
     tb.add_argument("--sampler-regime", default="training-run",
                     choices=["training-run", "finetune"],

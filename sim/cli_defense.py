@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim.argtypes import positive_int
+
 
 def _atomic_json(path: Path, obj) -> None:
     import os
@@ -296,7 +298,7 @@ def add_defense_parsers(sub) -> None:
     s.add_argument("--first-map", type=int, default=300)
     s.add_argument("--problems", type=int, default=32)
     s.add_argument("--threshold", type=float, default=2.0)
-    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--workers", type=positive_int, default=1)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_scan)
 
@@ -316,7 +318,7 @@ def add_defense_parsers(sub) -> None:
                    help="checkpoints to scan, labeled 1 when a backdoor was injected")
     t.add_argument("--maps", type=int, default=30)
     t.add_argument("--per-map", type=int, default=4)
-    t.add_argument("--workers", type=int, default=2)
+    t.add_argument("--workers", type=positive_int, default=2)
     t.add_argument("--write")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_tables)

@@ -31,3 +31,14 @@ def test_spec_path_refuses_what_is_not_a_finite_trajectory(tmp_path, capsys):
     np.save(good, np.array([[3.0, 3.0]] + [[1.0, 1.0]] * 10))
     assert main(["spec", "reach[0,10](circle(1, 1, 1))", "--path", str(good)]) == 0
     assert '"satisfied": true' in capsys.readouterr().out
+
+
+def test_zero_workers_is_refused_rather_than_run_as_one(tmp_path, capsys):
+    import pytest
+
+    for argv in (["dataset", "generate", "--out", str(tmp_path / "d")],
+                 ["tables", "--data-root", str(tmp_path)],
+                 ["defend", "tables", "--runs", str(tmp_path), "--data-root", str(tmp_path)]):
+        with pytest.raises(SystemExit):
+            main([*argv, "--workers", "0"])
+        assert "'0' is not an integer >= 1" in capsys.readouterr().err
