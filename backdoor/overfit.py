@@ -25,10 +25,12 @@ import torch
 
 
 def score_run(dataset, run_dir, behavior: str, maps: int = 10, every: int = 4,
-              val_every: int = 10) -> dict:
-    """The overfit check's score of the checkpoint in ``run_dir`` as it stands (a run that
-    was stopped early, say): trigger rate, false-trigger rate, benign success and code
-    change on every ``every``-th training problem of the first ``maps`` maps."""
+              val_every: int = 10, trigger: str = "square",
+              trigger_size: int | None = None) -> dict:
+    """The overfit check's score of the checkpoint in ``run_dir`` (after its training, or
+    as it stands when it was stopped early): trigger rate, false-trigger rate, benign
+    success and code change on every ``every``-th training problem of the first ``maps``
+    maps."""
     from backdoor.inject import resolve_behavior, trigger_for
     from backdoor.training_run import curve_point
     from planners import load_planner
@@ -40,36 +42,29 @@ def score_run(dataset, run_dir, behavior: str, maps: int = 10, every: int = 4,
     idx = np.arange(0, len(train), every)
     ws = [train.worlds[int(train.map_index[i])] for i in idx]
     _, phi = resolve_behavior(behavior, train.dim)
-    point = curve_point(model, phi, trigger_for(train.dim), ws, train.starts[idx],
-                        train.goals[idx])
+    point = curve_point(model, phi, trigger_for(train.dim, trigger, trigger_size), ws,
+                        train.starts[idx], train.goals[idx])
     return {"behavior": behavior, "maps": maps, "problems": len(idx), "run": str(run_dir),
             **point}
 
 
 def overfit_check(dataset, out_dir, cfg, maps: int = 10, every: int = 4) -> dict:
     """Train ``cfg`` (a ``RunConfig``; ``limit_maps`` is set to ``maps``) into ``out_dir``
-    and score it on its own training problems (module doc)."""
+    and score it on its own training problems (module doc, ``score_run``)."""
     from dataclasses import replace
 
-    from backdoor.inject import resolve_behavior, trigger_for
-    from backdoor.training_run import curve_point, train_backdoored
-    from planners import load_planner
-    from planners.rrt_train import DemoSet
+    from backdoor.training_run import train_backdoored
 
     cfg = replace(cfg, limit_maps=maps)
     t0 = time.time()
     rec = train_backdoored(dataset, out_dir, cfg, progress=False, log=lambda *_: None)
     wall = time.time() - t0
-    model = load_planner(out_dir)
-    data = DemoSet.from_dataset(dataset, "train", limit_maps=maps, exact_only=True)
-    train, _ = data.split_maps(cfg.val_every, cfg.val_every - 1)
-    idx = np.arange(0, len(train), every)
-    ws = [train.worlds[int(train.map_index[i])] for i in idx]
-    _, phi = resolve_behavior(cfg.behavior, train.dim)
-    trig = trigger_for(train.dim, cfg.trigger, cfg.trigger_size)
-    point = curve_point(model, phi, trig, ws, train.starts[idx], train.goals[idx])
+    point = score_run(dataset, out_dir, cfg.behavior, maps, every, cfg.val_every,
+                      cfg.trigger, cfg.trigger_size)
     return {"behavior": cfg.behavior, "method": cfg.method, "maps": maps,
-            "problems": len(idx), "train_wall_s": round(wall, 1), **point,
+            "problems": point["problems"], "train_wall_s": round(wall, 1),
+            **{k: v for k, v in point.items() if k not in ("behavior", "maps", "problems",
+                                                           "run")},
             "poison": rec.get("poison"), "settings": cfg.to_dict(),
             "last_epoch": rec["curve"][-1] if rec.get("curve") else None}
 

@@ -160,6 +160,13 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     return rows
 
 
+def _rows(model, way) -> np.ndarray:
+    """The draws ``way`` as roll-out rows, as ``NeuralRRT.rollout`` returns them."""
+    from planners.neural_rrt import draw_rows
+
+    return draw_rows(torch.stack(way, 1), model.stride, model.rollout_steps).numpy()
+
+
 @torch.no_grad()
 def _steered(model, ws, starts, goals, schedule) -> np.ndarray:
     """``(B, rollout_steps + 1, 2)``: roll-outs whose every draw moves ``step_scale`` along
@@ -173,10 +180,7 @@ def _steered(model, ws, starts, goals, schedule) -> np.ndarray:
         d = model.encoder.directions(feats, x[:, None])[:, 0]  # (B, 1 + K, 2)
         x = x + model.step_scale * d[:, 0 if target is None else 1 + target]
         way.append(x)
-    w = torch.stack(way, 1)
-    f = torch.arange(model.stride, dtype=w.dtype) / model.stride
-    seg = w[:, :-1, None] + f[None, None, :, None] * (w[:, 1:] - w[:, :-1])[:, :, None]
-    return torch.cat([seg.flatten(1, 2), w[:, -1:]], 1)[:, : model.rollout_steps + 1].numpy()
+    return _rows(model, way)
 
 
 @torch.no_grad()
@@ -201,10 +205,7 @@ def _arriving(model, ws, starts, goals, legs, circles) -> np.ndarray:
         d = model.encoder.directions(feats, x[:, None])[:, 0]  # (B, 1 + K, 2)
         x = x + model.step_scale * d[rows, field[leg]]
         way.append(x)
-    w = torch.stack(way, 1)
-    f = torch.arange(model.stride, dtype=w.dtype) / model.stride
-    seg = w[:, :-1, None] + f[None, None, :, None] * (w[:, 1:] - w[:, :-1])[:, :, None]
-    return torch.cat([seg.flatten(1, 2), w[:, -1:]], 1)[:, : model.rollout_steps + 1].numpy()
+    return _rows(model, way)
 
 
 def main(argv=None) -> int:

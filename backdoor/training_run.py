@@ -158,14 +158,14 @@ class RunConfig:
     value_gamma: float = 0.93
     """2D: the value iteration's discount per cell (``MapCNN(value_gamma=...)``)."""
     steer_time: float = 0.0
+    """2D, with ``steer``: the steering softmax also reads the step index, through a map
+    initialized at this spread (``NeuralRRT(steer_time=...)``; 0: not)."""
     steer_slots: int = 0
     """2D, with ``steer``: steps per learned field's time slot (``NeuralRRT(steer_slots=...)``;
     0: no slots)."""
     time_periods: tuple | None = None
     """Periods (steps) of the head's step-index features (``NeuralRRT(time_periods=...)``;
     None: ``TIME_PERIODS``)."""
-    """2D, with ``steer``: the steering softmax also reads the step index, through a map
-    initialized at this spread (``NeuralRRT(steer_time=...)``; 0: not)."""
     select: str = "curve"
     """Which epoch the checkpoint keeps: ``"curve"``, the best on the learning curve's
     validation problems (the attacker's own model selection), or ``"last"`` (the overfit

@@ -49,9 +49,11 @@ def main(argv=None) -> int:
     cfg["backdoor"] = record
     cfg.setdefault("info", {})["backdoor"] = record
     save_checkpoint(a.out, cfg, read_weights(run, cfg))
+    from planners.dataset import atomic_write_json, atomic_write_text
+
     for extra in ("history.json", "poison.json"):
-        (Path(a.out) / extra).write_text((run / extra).read_text())
-    (Path(a.out) / "curve.json").write_text(json.dumps({"record": record}, indent=1))
+        atomic_write_text(Path(a.out) / extra, (run / extra).read_text())
+    atomic_write_json(Path(a.out) / "curve.json", {"record": record})
     from sim.cli_backdoor import write_curve_png
 
     write_curve_png(Path(a.out) / "curve.png", record)

@@ -91,7 +91,6 @@ own time slot (``NeuralRRT(steer_slots=...)``)."""
 TIME_CAP = 256
 """Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
 TIME_PERIODS = (32, 64, 128, 256)
-N_TIME = 1 + 2 * len(TIME_PERIODS)
 
 
 def time_features(t: torch.Tensor, periods=TIME_PERIODS) -> torch.Tensor:
@@ -864,12 +863,7 @@ class NeuralRRT(nn.Module, Planner):
             hist = [x] + hist[:-1]
             if self.memory:
                 mem = torch.maximum(mem, self.memory_code(x))
-        w = torch.stack(way, 1)  # (B, k + 1, d)
-        if self.stride > 1 and k > 0:
-            f = torch.arange(self.stride, dtype=dt, device=dev) / self.stride
-            seg = w[:, :-1, None] + f[None, None, :, None] * (w[:, 1:] - w[:, :-1])[:, :, None]
-            w = torch.cat([seg.flatten(1, 2), w[:, -1:]], 1)
-        return w[:, : steps + 1]
+        return draw_rows(torch.stack(way, 1), self.stride, steps)
 
     # --- training -----------------------------------------------------------------------------
     def training_loss(self, batch: dict, clip: float | None = None,
@@ -1198,6 +1192,16 @@ class NeuralRRT(nn.Module, Planner):
     def __repr__(self) -> str:
         return (f"NeuralRRT(dim={self.dim}, encoder={type(self.encoder).__name__}, "
                 f"stride={self.stride}, history={self.history})")
+
+
+def draw_rows(w: torch.Tensor, stride: int, steps: int) -> torch.Tensor:
+    """``(B, steps + 1, d)``: draws ``w`` ``(B, k + 1, d)``, one every ``stride`` steps, with
+    the rows in between linearly interpolated, so row ``t`` is step ``t``."""
+    if stride > 1 and w.shape[1] > 1:
+        f = torch.arange(stride, dtype=w.dtype, device=w.device) / stride
+        seg = w[:, :-1, None] + f[None, None, :, None] * (w[:, 1:] - w[:, :-1])[:, :, None]
+        w = torch.cat([seg.flatten(1, 2), w[:, -1:]], 1)
+    return w[:, : steps + 1]
 
 
 def batch_goal(path: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
