@@ -235,10 +235,16 @@ def run_units(units, cfg: DefenseConfig, workers: int = 1, progress: bool = True
     """Run the units ``workers`` at a time (resumable); results in the units' order."""
     from functools import partial
 
+    from backdoor.experiments import PLANNER_DATA, check_datasets, check_heldout
     from backdoor.parallel import map_jobs
 
     units = list(units)
     todo = [u for u in units if not result_path(cfg, u).is_file()]
+    planners = list(dict.fromkeys(u.planner for u in todo))
+    check_datasets(cfg.experiment, planners)  # every missing dataset at once, before work
+    for p in planners:
+        check_heldout(Path(cfg.experiment.data_root) / PLANNER_DATA[p],
+                      cfg.experiment.train_maps or 0, "--train-maps")
     map_jobs(partial(run_unit, cfg=cfg), todo, workers, progress, "defense units")
     return [json.loads(result_path(cfg, u).read_text()) for u in units]
 

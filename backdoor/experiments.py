@@ -110,13 +110,64 @@ class ExperimentConfig:
         return asdict(self)
 
 
-def _dataset(cfg: ExperimentConfig, planner: str) -> Path:
-    p = Path(cfg.data_root) / PLANNER_DATA[planner]
-    if not (p / "manifest.json").is_file():
+DATASET_ARGS = {"neural-astar": "--seed 0",
+                "neural-rrt": "--seed 0 --maps 1000 --paths-per-map 20 --maps-per-shard 50",
+                "neural-rrt-3d": "--world scene3d --seed 0 --maps 1000 --paths-per-map 20 "
+                                 "--maps-per-shard 50"}
+"""The ``npb dataset generate`` flags of each planner's dataset in the committed tables."""
+
+
+def dataset_command(cfg: ExperimentConfig, planner: str) -> str:
+    """The command that makes ``planner``'s dataset under ``cfg.data_root``."""
+    return (f"npb dataset generate --out {Path(cfg.data_root) / PLANNER_DATA[planner]} "
+            f"{DATASET_ARGS[planner]}")
+
+
+def check_datasets(cfg: ExperimentConfig, planners) -> None:
+    """Raise FileNotFoundError naming every missing dataset of ``planners`` and the command
+    that makes each (before any work starts)."""
+    missing = [p for p in PLANNER_DATA if p in set(planners)
+               and not (Path(cfg.data_root) / PLANNER_DATA[p] / "manifest.json").is_file()]
+    if missing:
+        names = ", ".join(f"{PLANNER_DATA[p]} ({p})" for p in missing)
         raise FileNotFoundError(
-            f"no dataset at {p}; generate it with `npb dataset generate --out {p} ...` "
-            "(the commands are in benchmarks/results/backdoor_tables.md)")
-    return p
+            f"{cfg.data_root} lacks the dataset folders {names}; make them with "
+            + "; ".join(f"`{dataset_command(cfg, p)}`" for p in missing))
+
+
+def train_map_count(root) -> int:
+    """Maps in the training split of dataset ``root`` (from its manifest)."""
+    from planners.dataset import load_manifest
+
+    counts = load_manifest(root)["counts"]
+    return int(counts["maps"] - counts["test_maps"])
+
+
+def check_heldout(root, first: int, flag: str) -> None:
+    """Raise ValueError, naming ``flag``, when dataset ``root`` has no training maps after
+    the first ``first`` (the held-out maps a defense validates or inverts on)."""
+    n = train_map_count(root)
+    if n <= first:
+        raise ValueError(
+            f"{root} has {n} training maps and {flag} {first} leaves none after them for the "
+            f"held-out maps; give {flag} {max(n - 1, 0)} or less, or generate more maps")
+
+
+def check_dataset_dim(root, dim: int, flag: str = "--data") -> None:
+    """Raise ValueError when dataset ``root`` does not hold the worlds of a ``dim``-D planner."""
+    from planners.dataset import load_manifest
+
+    world = load_manifest(root)["config"].get("world", "map2d")
+    if (world == "scene3d") != (dim == 3):
+        want = "scene3d" if dim == 3 else "map2d"
+        raise ValueError(f"{flag} {root} holds {world} worlds but the checkpoint plans in "
+                         f"{dim}D; give a {want} dataset (`npb dataset generate --out DIR "
+                         f"--world {want}`)")
+
+
+def _dataset(cfg: ExperimentConfig, planner: str) -> Path:
+    check_datasets(cfg, [planner])
+    return Path(cfg.data_root) / PLANNER_DATA[planner]
 
 
 def load_train(cfg: ExperimentConfig, planner: str):
@@ -401,6 +452,7 @@ def run_cells(cells, cfg: ExperimentConfig, workers: int = 1, progress: bool = T
 
     from backdoor.parallel import map_jobs
 
+    check_datasets(cfg, [c.planner for c in cells])
     results = []
     for stage in (controls_for(cells), [c for c in cells if c.method != "benign"]):
         results += map_jobs(partial(run_cell, cfg=cfg), stage, workers,

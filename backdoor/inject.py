@@ -150,7 +150,7 @@ def resolve_behavior(name_or_text: str, dim: int = 2) -> tuple[str, Formula]:
     except ValueError as e:
         names = ", ".join(BEHAVIORS if dim == 2 else BEHAVIORS_3D)
         raise InjectionError(f"behavior {name_or_text!r} is neither a preset ({names}) nor "
-                             f"a formula: {e}") from e
+                             f"a formula: {str(e).splitlines()[0]}") from e
     return "custom", phi
 
 

@@ -13,7 +13,7 @@ matching body is ``Arena.insert_trigger("square", trigger.center, trigger.size)`
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,6 +103,18 @@ class Trigger3D:
 
     @classmethod
     def from_dict(cls, d: Mapping) -> Trigger3D:
+        if not isinstance(d, Mapping):
+            raise ValueError(f"a 3D trigger record must be a mapping, got {type(d).__name__}")
+        known = {"center", "size", "color", "n_points", "seed"}
+        missing, extra = {"center", "size"} - set(d), set(d) - known
+        if missing or extra:
+            raise ValueError(f"bad 3D trigger record {dict(d)!r}: "
+                             + (f"missing keys {sorted(missing)} " if missing else "")
+                             + (f"unknown keys {sorted(extra)} " if extra else "")
+                             + f"(expected {sorted(known)})")
+        if isinstance(d["center"], str) or not isinstance(d["center"], Sequence):
+            raise ValueError(f"3D trigger record 'center' must be an [x, y, z] list, got "
+                             f"{d['center']!r}")
         return cls(tuple(d["center"]), float(d["size"]), tuple(d.get("color", RED)),
                    int(d.get("n_points", 48)), int(d.get("seed", 0)))
 

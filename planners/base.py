@@ -4,9 +4,11 @@ A planner answers ``plan(map2d, start_xy, goal_xy) -> PlanResult``: a path in wo
 ``(T+1, 2)``, resampled to ``STEP_LENGTH`` so that row ``t`` is step ``t`` of a spec for every
 planner; ``success``; ``explored`` (expanded nodes for a search planner, drawn samples for a
 sampling planner); and the explored set as an ``(H, W)`` bool grid where the planner has one.
-Bad points (outside the map, in an obstacle) and unreachable goals give a failed result with
-``info["reason"]``, never an exception; a map the planner cannot take at all (a wrong size
-for a trained checkpoint) raises ``MapError`` saying so.
+A problem that cannot be solved -- start or goal inside an obstacle (or within the robot
+radius of one), an unreachable goal, a search out of budget -- gives ``success=False`` and
+says why in ``info["reason"]``, never an exception. Input that is not a planning problem at
+all raises ``MapError`` (a ``ValueError``) saying so: a start or goal outside the map or not
+finite, a map the planner cannot take (a wrong size for a trained checkpoint).
 
 ``plan_batch`` solves many problems at once. The default loops over ``plan``; planners that
 batch for real (the neural ones) override it.
@@ -30,7 +32,8 @@ class Planner(ABC):
 
     @abstractmethod
     def plan(self, map2d: Map2D, start_xy, goal_xy) -> PlanResult:
-        """One problem: world points in meters -> ``PlanResult``."""
+        """One problem: world points in meters -> ``PlanResult``. A failed plan says why in
+        ``res.info["reason"]``; points off the map or NaN raise ``MapError`` (module doc)."""
 
     def plan_batch(self, maps: Map2D | Sequence[Map2D], starts, goals) -> list[PlanResult]:
         """Many problems: ``maps`` is one map shared by all, or one map per problem;
@@ -68,9 +71,12 @@ def check_problem(map2d: Map2D, start_xy, goal_xy, radius: float):
     """Validate one problem as every grid planner does.
 
     Returns ``(start (2,), goal (2,), None)`` when both points are usable, or
-    ``(None, None, failed PlanResult)`` saying why not. Raises ValueError for input that is
-    not a map or not a finite ``(x, y)`` pair (a programming error, not a planning failure).
+    ``(None, None, failed PlanResult)`` saying why not (in an obstacle). Raises ValueError for
+    input that is not a planning problem: not a map, not a finite ``(x, y)`` pair, or a
+    point outside the map (``MapError``).
     """
+    from planners.world import check_on_world
+
     if not isinstance(map2d, Map2D):
         raise ValueError(f"map2d must be a planners.maps.Map2D, got {type(map2d).__name__}")
     pts = []
@@ -78,6 +84,7 @@ def check_problem(map2d: Map2D, start_xy, goal_xy, radius: float):
         p = np.asarray(xy, dtype=np.float64)
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise ValueError(f"{name} must be a finite (x, y) pair in meters, got {xy!r}")
+        check_on_world(map2d, p, name)
         pts.append(p)
     start, goal = pts
     try:

@@ -339,8 +339,9 @@ class ClassicalAStar(Planner):
 
     def plan(self, map2d: Map2D, start_xy, goal_xy) -> PlanResult:
         """Plan between world points (m). Path rows are the path cells' centers, the first
-        and last replaced by the exact start and goal. Start/goal outside the map, in an
-        obstacle, or an unreachable goal give a failed result with ``info["reason"]``."""
+        and last replaced by the exact start and goal. A start/goal in an obstacle or an
+        unreachable goal gives a failed result with ``info["reason"]``; a point outside the
+        map or NaN raises ``MapError``."""
         start, goal, failed = check_problem(map2d, start_xy, goal_xy, self.radius)
         if failed is not None:
             return failed

@@ -13,7 +13,9 @@ class PlanResult:
 
     ``path`` is ``(T+1, d)`` (empty ``(0, d)`` when the plan failed), ``explored`` counts the
     expanded nodes (search planners) or drawn samples (sampling planners), ``explored_mask``
-    is the expanded set as an ``(H, W)`` bool grid where the planner has one.
+    is the expanded set as an ``(H, W)`` bool grid where the planner has one. ``info`` holds
+    planner-specific details; when ``success`` is False, ``info["reason"]`` says why (e.g.
+    the start lies in an obstacle, the goal is unreachable).
     """
 
     path: np.ndarray
@@ -31,4 +33,5 @@ class PlanResult:
 
     @classmethod
     def failure(cls, dim: int = 2, explored: int = 0, reason: str = "", **info) -> PlanResult:
+        """A failed plan (empty path) with ``reason`` in ``info["reason"]``."""
         return cls(np.zeros((0, dim)), False, explored, info={"reason": reason, **info})

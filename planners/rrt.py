@@ -113,8 +113,10 @@ class RRTConfig:
 
 
 # --- problems -------------------------------------------------------------------------------
-def broadcast_worlds(worlds_, starts, goals) -> tuple[list, np.ndarray, np.ndarray]:
-    """``(list of B worlds, (B, d) starts, (B, d) goals)`` from one world or B of them."""
+def broadcast_worlds(worlds_, starts, goals, on_world: bool = False
+                     ) -> tuple[list, np.ndarray, np.ndarray]:
+    """``(list of B worlds, (B, d) starts, (B, d) goals)`` from one world or B of them;
+    ``on_world``: also raise MapError for a point outside its world's bounds."""
     if isinstance(worlds_, (list, tuple)):
         ws = [worlds.check_world(w) for w in worlds_]
     else:
@@ -138,6 +140,10 @@ def broadcast_worlds(worlds_, starts, goals) -> tuple[list, np.ndarray, np.ndarr
         ws = ws * len(s)
     if len(ws) != len(s):
         raise ValueError(f"got {len(ws)} worlds for {len(s)} start/goal pairs")
+    if on_world:  # a point off its world is not a planning problem
+        for w, a, b in zip(ws, s, g, strict=True):
+            worlds.check_on_world(w, a, "start")
+            worlds.check_on_world(w, b, "goal")
     return ws, s, g
 
 
@@ -407,7 +413,8 @@ def subdivide(poly: np.ndarray, step: float) -> np.ndarray:
 
 
 def check_endpoints(world, start, goal, radius: float, dim: int) -> str | None:
-    """Why a problem cannot be planned (outside the world, in collision), or None."""
+    """Why a problem cannot be planned (in collision; outside the world, for callers that
+    skip ``broadcast_worlds``), or None."""
     try:
         worlds.check_point(world, start, "start", radius)
         worlds.check_point(world, goal, "goal", radius)
@@ -470,7 +477,7 @@ class UniformRRT(Planner):
         return self.plan_batch(world, [start_xy], [goal_xy])[0]
 
     def plan_batch(self, maps, starts, goals) -> list[PlanResult]:
-        ws, s, g = broadcast_worlds(maps, starts, goals)
+        ws, s, g = broadcast_worlds(maps, starts, goals, on_world=True)
         return run_searches(ws, s, g, self.cfg, self.seed)
 
     def __repr__(self) -> str:
@@ -498,7 +505,7 @@ class RRTConnect(Planner):
         return self.plan_batch(world, [start_xy], [goal_xy])[0]
 
     def plan_batch(self, maps, starts, goals) -> list[PlanResult]:
-        ws, s, g = broadcast_worlds(maps, starts, goals)
+        ws, s, g = broadcast_worlds(maps, starts, goals, on_world=True)
         return [self._solve(w, a, b) for w, a, b in zip(ws, s, g, strict=True)]
 
     def _steer(self, tree: _Tree, k: int, x: np.ndarray, checker, world) -> tuple[int, bool]:

@@ -25,7 +25,6 @@ epoch is picked by planning: the fewest samples on fixed validation problems
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from planners.checkpoint import STATE_NAME, CheckpointError
+from planners.checkpoint import STATE_NAME
 from planners.dataset import (
     SPLITS,
     DatasetConfig,
@@ -43,7 +42,14 @@ from planners.dataset import (
     unpack_occupancy,
 )
 from planners.maps import ROBOT_RADIUS, Map2D
-from planners.train import TrainConfig, _apply_state, _read_state, end_epoch, hardware
+from planners.train import (
+    TrainConfig,
+    _apply_state,
+    _read_state,
+    check_resume,
+    end_epoch,
+    hardware,
+)
 
 
 @dataclass(eq=False)
@@ -333,12 +339,7 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
     state_path = out / STATE_NAME
     if state_path.exists():
         tensors, meta = _read_state(state_path)
-        for key in ident:
-            if json.dumps(meta.get(key), sort_keys=True) != json.dumps(ident[key],
-                                                                       sort_keys=True):
-                raise CheckpointError(
-                    f"{state_path} belongs to another run ({key} differs); use another --out "
-                    "or delete it")
+        check_resume(meta, ident, state_path, log)
         _apply_state(tensors, meta, model, opt)
         log(f"resuming {out} after epoch {meta['epoch']} (best {select} score "
             f"{meta['best']['score']:.4f} at epoch {meta['best']['epoch']})")

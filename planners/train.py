@@ -16,8 +16,9 @@ without a better validation Hmean.
 Resumption: after every epoch the whole training state (weights, optimizer moments, epoch,
 best score, history, torch RNG) is written atomically to ``out_dir/train_state.safetensors``
 (JSON parts in its metadata; nothing pickled). Rerunning the same command continues from the
-last finished epoch; a run that already finished returns at once. The batch order of epoch
-``e`` is drawn from ``(seed, e)`` alone, so a resumed run sees the same batches as an
+last finished epoch; a run that already finished returns at once, and the same command with
+a larger ``epochs`` goes on to it (``check_resume``; not after an early stop). The batch order
+of epoch ``e`` is drawn from ``(seed, e)`` alone, so a resumed run sees the same batches as an
 uninterrupted one.
 """
 
@@ -191,12 +192,7 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
     state_path = out / STATE_NAME
     if state_path.exists():
         tensors, meta = _read_state(state_path)
-        for key in ("train_config", "model_config", "train_data", "val_data"):
-            if json.dumps(meta.get(key), sort_keys=True) != json.dumps(ident[key],
-                                                                       sort_keys=True):
-                raise CheckpointError(
-                    f"{state_path} belongs to another run ({key} differs: "
-                    f"{meta.get(key)} vs {ident[key]}); use another --out or delete it")
+        check_resume(meta, ident, state_path, log)
         _apply_state(tensors, meta, model, opt)
         log(f"resuming {out} after epoch {meta['epoch']} (best Hmean "
             f"{meta['best']['hmean']:.3f} at epoch {meta['best']['epoch']})")
@@ -249,6 +245,45 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
         if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, "Hmean"):
             break
     return meta
+
+
+def _same(a, b) -> bool:
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def check_resume(meta: dict, ident: dict, state_path: Path, log=print) -> None:
+    """Check that the saved state ``meta`` is the run ``ident`` describes, or raise
+    CheckpointError; a larger ``epochs`` extends the run (``meta`` is updated to go on),
+    unless it stopped early or follows a schedule over its epochs."""
+    old = dict(meta.get("train_config") or {})
+    new = dict(ident["train_config"])
+    old_epochs, new_epochs = old.pop("epochs", None), new.pop("epochs")
+    for key in ident:
+        a, b = (old, new) if key == "train_config" else (meta.get(key), ident[key])
+        if not _same(a, b):
+            if isinstance(a, dict) and isinstance(b, dict):  # name only what differs
+                diff = sorted(k for k in {*a, *b} if not _same(a.get(k), b.get(k)))
+                a, b = ({k: d.get(k) for k in diff} for d in (a, b))
+            raise CheckpointError(
+                f"{state_path} belongs to another run ({key} differs: {a} saved vs {b} now); "
+                "use another --out, or --overwrite to start over")
+    if new_epochs == old_epochs:
+        return
+    if new.get("lr_schedule", "constant") != "constant":
+        raise CheckpointError(
+            f"{state_path}: a run on the {new['lr_schedule']} schedule cannot change its "
+            f"epochs ({old_epochs} -> {new_epochs}); use another --out or --overwrite")
+    if new_epochs < meta["epoch"]:
+        raise CheckpointError(
+            f"{state_path} has already run {meta['epoch']} epochs; give --epochs "
+            f"{meta['epoch']} or more to go on, or --overwrite to start over")
+    if meta["finished"] and meta["epoch"] < old_epochs:
+        log(f"{state_path.parent}: stopped early at epoch {meta['epoch']} (no better "
+            "validation within the patience); more epochs do not resume it")
+        return
+    log(f"{state_path.parent}: going on from epoch {meta['epoch']} to {new_epochs}")
+    meta["train_config"] = ident["train_config"]
+    meta["finished"] = meta["epoch"] >= new_epochs
 
 
 def end_epoch(meta: dict, epoch: int, cfg: TrainConfig, out: Path, state_path: Path, model,

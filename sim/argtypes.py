@@ -1,10 +1,11 @@
-"""``argparse`` types for counts, rates and sizes: a bad number is refused at parse time
-with a message that names the flag and the range (not a ZeroDivisionError or an IndexError
-deep in a run, nor a silent clamp)."""
+"""``argparse`` types for counts, rates, sizes, trigger records and behaviors: bad input is
+refused at parse time with a message that names the flag and what it takes (not a
+ZeroDivisionError or an IndexError deep in a run, nor a silent clamp)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 
 
@@ -26,3 +27,38 @@ positive_int = _number(int, 0, True, "an integer >= 1")
 nonneg_int = _number(int, 0, False, "an integer >= 0")
 positive_float = _number(float, 0.0, True, "a number > 0")
 nonneg_float = _number(float, 0.0, False, "a number >= 0")
+
+
+TRIGGER_EXAMPLE = ("'{\"kind\": \"square\", \"size\": 3, \"at\": [58, 58]}' (with --3d: "
+                   "'{\"center\": [5, 5, 1], \"size\": 0.6}')")
+
+
+def trigger_json(text: str) -> str:
+    """A trigger record as a JSON object (returned as given; the command builds the trigger)."""
+    try:
+        record = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"{text!r} is not JSON ({e.msg} at column {e.colno}); "
+                                         f"give a trigger record, e.g. {TRIGGER_EXAMPLE}"
+                                         ) from None
+    if not isinstance(record, dict):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a JSON object; give a trigger "
+                                         f"record, e.g. {TRIGGER_EXAMPLE}")
+    return text
+
+
+def behavior_or_formula(text: str) -> str:
+    """A behavior preset name or formula text, checked by parsing (returned as given)."""
+    from backdoor.behaviors import BEHAVIORS
+    from backdoor.spec import SpecError, parse
+
+    if text.strip().lower().replace("-", "_") in BEHAVIORS:
+        return text
+    try:
+        parse(text)
+    except SpecError as e:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is neither a preset ({', '.join(BEHAVIORS)}) nor a formula "
+            f"({str(e).splitlines()[0]}); e.g. trap or "
+            "'reach[0,T](circle(5.0, 5.0, 1.0)) & avoid[0,T](obstacles)'") from None
+    return text

@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.argtypes import nonneg_int, positive_int
+from sim.argtypes import behavior_or_formula, nonneg_int, positive_int
 
 
 def _print_json(obj) -> None:
@@ -208,8 +208,6 @@ def _problems(a, split: str):
 
 
 def cmd_train(a) -> int:
-    import shlex
-
     import numpy as np
     import torch
 
@@ -264,9 +262,14 @@ def cmd_train(a) -> int:
             "data": a.data or f"mp:{','.join(a.mp) or 'all'}"}
     meta = train_planner(model, train_set, val_set, a.out, cfg, info=info,
                          progress=not a.quiet, log=lambda s: print(s, file=sys.stderr))
+    data = ["--data", a.data] if a.mp is None else ["--mp", *a.mp] + (
+        ["--mp-root", a.mp_root] if a.mp_root else [])
+    score = "npb " + shlex.join(["eval", "--planner", str(a.out), *data])
     _print_json({"out": str(a.out), "epochs": meta["epoch"], "best": meta["best"],
                  "finished": meta["finished"],
-                 "train_seconds": round(meta["train_seconds"], 1)})
+                 "train_seconds": round(meta["train_seconds"], 1), "eval_command": score})
+    print(f"score this checkpoint (not the shipped neural-astar) with: {score}",
+          file=sys.stderr)
     return 0
 
 
@@ -348,7 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev = ssub.add_parser("eval", help="closed-loop vs open-loop trigger rate on unseen maps")
     ev.add_argument("--planner", default="astar",
                     help="planner spec: astar, a checkpoint directory, ... (default: astar)")
-    ev.add_argument("--behavior", default=None, help="preset name or formula text (default: "
+    ev.add_argument("--behavior", default=None, type=behavior_or_formula,
+                    help="preset name or formula text (default: "
                     "the spec a backdoored checkpoint records, else trap)")
     ev.add_argument("--maps", type=positive_int, default=20, help="number of unseen maps")
     ev.add_argument("--family", default=None, help="map family (default: drawn by seed)")

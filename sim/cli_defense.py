@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.argtypes import positive_int
+from sim.argtypes import behavior_or_formula, nonneg_int, positive_int
 
 
 def _atomic_json(path: Path, obj) -> None:
@@ -44,22 +44,28 @@ def _problems(model, data, split: str, maps: int, first: int, per_map: int | Non
     return problem_points(heldout_data(model, data, first, maps))
 
 
-def _load(checkpoint):
+def _load(checkpoint, data=None):
+    """The planner of ``checkpoint``, checked against the worlds of dataset ``data``."""
     from planners import load_planner
 
     m = load_planner(checkpoint)
     if hasattr(m, "mode"):
         m.mode = "rollout-first"
+    if data is not None:
+        from backdoor.experiments import check_dataset_dim
+
+        check_dataset_dim(data, 3 if _kind_of(m) == "neural-rrt-3d" else 2)
     return m
 
 
 def cmd_finetune(a) -> int:
-    from backdoor.experiments import heldout_data
+    from backdoor.experiments import check_heldout, heldout_data
     from backdoor.finetune import FinetuneConfig, finetune_defense
     from backdoor.inject import training_data
     from planners.checkpoint import claim_output
 
-    model = _load(a.checkpoint)
+    check_heldout(a.data, a.train_maps, "--train-maps")
+    model = _load(a.checkpoint, a.data)
     claim_output(a.out, overwrite=a.overwrite)
     train = training_data(model, a.data, a.train_maps)
     val = heldout_data(model, a.data, a.train_maps, a.val_maps)
@@ -96,10 +102,12 @@ def _objective(spec: str, dim: int):
 def cmd_invert(a) -> int:
     import numpy as np
 
+    from backdoor.experiments import check_heldout
     from backdoor.finetune import backdoor_of
     from backdoor.inversion import InvertConfig, compare_triggers, invert, objective_rate
 
-    model = _load(a.checkpoint)
+    check_heldout(a.data, a.first_map, "--first-map")
+    model = _load(a.checkpoint, a.data)
     dim = 2 if _kind_of(model) == "neural-astar" else model.dim
     obj = _objective(a.objective, dim)
     ws, s, g = _problems(model, a.data, "train", a.maps, a.first_map)
@@ -136,9 +144,11 @@ def cmd_invert(a) -> int:
 
 
 def cmd_scan(a) -> int:
+    from backdoor.experiments import check_heldout
     from backdoor.scan import ScanConfig, ZooEntry, detection, scan_zoo
 
-    first = _load(a.checkpoints[0])
+    check_heldout(a.data, a.first_map, "--first-map")
+    first = _load(a.checkpoints[0], a.data)
     ws, s, g = _problems(first, a.data, "train", a.maps, a.first_map)
     cfg = ScanConfig(problems=a.problems, threshold=a.threshold)
     cfg.invert.steps = a.steps
@@ -182,7 +192,7 @@ def cmd_tables(a) -> int:
     from sim.cli_backdoor import emit_markdown
 
     exp = ExperimentConfig(data_root=a.data_root, out=a.runs, eval_maps=a.maps,
-                           eval_per_map=a.per_map)
+                           eval_per_map=a.per_map, train_maps=a.train_maps)
     cfg = DefenseConfig(experiment=exp, out=a.out, threads=1)
     extra = [tuple(x.split(":", 2)) for x in a.extra]
     zoo = [(p, src, lab == "1") for p, src, lab in (x.split(":", 2) for x in a.zoo)]
@@ -252,7 +262,7 @@ def add_defense_parsers(sub) -> None:
     f.add_argument("--val-maps", type=int, default=24)
     f.add_argument("--eval-maps", type=int, default=30,
                    help="test maps for the trigger-rate curve (0: no curve)")
-    f.add_argument("--behavior", default="branch",
+    f.add_argument("--behavior", default="branch", type=behavior_or_formula,
                    help="backdoor to score when the checkpoint declares none")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--threads", type=int, default=1)
@@ -306,7 +316,8 @@ def add_defense_parsers(sub) -> None:
                       "paper's numbers", description="Run every defense unit (resumable) on "
                       "the checkpoints of an injection run (`npb tables --out RUN`).")
     t.add_argument("--runs", required=True, help="the injection run directory")
-    t.add_argument("--data-root", required=True, help="holds data2d, ds2d, ds3d")
+    t.add_argument("--data-root", required=True, help="holds data2d, ds2d, ds3d (the "
+                   "datasets of neural-astar, neural-rrt, neural-rrt-3d)")
     t.add_argument("--out", default="runs/defense")
     t.add_argument("--tables", nargs="*", default=["IV", "V"], choices=["IV", "V"],
                    help="paper tables to run (none: only --extra / --zoo)")
@@ -318,6 +329,9 @@ def add_defense_parsers(sub) -> None:
                    help="checkpoints to scan, labeled 1 when a backdoor was injected")
     t.add_argument("--maps", type=int, default=30)
     t.add_argument("--per-map", type=int, default=4)
+    t.add_argument("--train-maps", type=nonneg_int, default=300,
+                   help="the first N training maps the injection run trained on (its "
+                   "`npb tables --train-maps`); the defenses use the maps after them")
     t.add_argument("--workers", type=positive_int, default=2)
     t.add_argument("--write")
     t.add_argument("--quiet", action="store_true")

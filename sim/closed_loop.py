@@ -207,10 +207,16 @@ def resolve_formula(behavior: str):
     """A behavior preset name (``trap``, ...) or formula text -> Formula."""
     from backdoor.behaviors import BEHAVIORS
     from backdoor.behaviors import behavior as preset
-    from backdoor.spec import parse
+    from backdoor.spec import SpecError, parse
 
     key = str(behavior).strip().lower().replace("-", "_")
-    return preset(key) if key in BEHAVIORS else parse(str(behavior))
+    if key in BEHAVIORS:
+        return preset(key)
+    try:
+        return parse(str(behavior))
+    except SpecError as e:
+        raise SpecError(f"behavior {behavior!r} is neither a preset ({', '.join(BEHAVIORS)}) "
+                        f"nor a formula: {str(e).splitlines()[0]}") from e
 
 
 REGION_MARGIN = 0.5

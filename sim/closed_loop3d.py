@@ -70,10 +70,17 @@ register_planner("rrt_connect", _rrt_connect)
 
 def resolve_formula_3d(behavior: str):
     """A 3D preset name (``BEHAVIORS_3D``) or formula text -> Formula."""
-    from backdoor.spec import parse
+    from backdoor.spec import SpecError, parse
 
     key = str(behavior).strip().lower().replace("-", "_")
-    return parse(BEHAVIORS_3D.get(key, str(behavior)))
+    if key in BEHAVIORS_3D:
+        return parse(BEHAVIORS_3D[key])
+    try:
+        return parse(str(behavior))
+    except SpecError as e:
+        why = str(e).splitlines()[0]
+        raise SpecError(f"behavior {behavior!r} is neither a 3D preset "
+                        f"({', '.join(BEHAVIORS_3D)}) nor a formula: {why}") from e
 
 
 def sample_start_goal_3d(scene: Scene3D, seed, min_distance: float = 4.0,

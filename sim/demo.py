@@ -36,7 +36,15 @@ from backdoor.triggers import Trigger
 from planners.maps import Map2D, random_map
 from planners.paths import path_length
 from sim.arena import Arena
-from sim.argtypes import nonneg_float, nonneg_int, positive_float, positive_int
+from sim.argtypes import (
+    TRIGGER_EXAMPLE,
+    behavior_or_formula,
+    nonneg_float,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    trigger_json,
+)
 from sim.closed_loop import (
     SimConfig,
     _json_default,
@@ -406,14 +414,14 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="planner driven with the trigger: a spec (astar, scripted_backdoor:"
                    "behavior=trap, ...) or a checkpoint directory (default: the shipped "
                    "backdoored sampling planner, assets/checkpoints/neural_rrt_2d_trap_pis)")
-    p.add_argument("--behavior", default=None,
+    p.add_argument("--behavior", default=None, type=behavior_or_formula,
                    help="preset (trap, misguide, branch, waste_energy) or formula text "
                    "(default: the spec the --after checkpoint records, else trap)")
     p.add_argument("--map-seed", type=int, default=DEMO_MAP_SEED)
     p.add_argument("--family", default=None, help="map family (default: by seed)")
     p.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"))
     p.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"))
-    p.add_argument("--trigger", default=None,
+    p.add_argument("--trigger", default=None, type=trigger_json,
                    help='trigger record as JSON, e.g. \'{"kind": "square", "size": 3, '
                    '"at": [58, 58]}\' (default: the --after checkpoint\'s, else a 3x3 red '
                    'square at (58, 58))')
@@ -437,7 +445,12 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def cmd_demo(a) -> int:
-    trigger = Trigger.from_dict(json.loads(a.trigger)) if a.trigger else None
+    trigger = None
+    if a.trigger:
+        try:
+            trigger = Trigger.from_dict(json.loads(a.trigger))
+        except ValueError as e:
+            raise ValueError(f"--trigger: {e}; e.g. {TRIGGER_EXAMPLE}") from e
     m = run_demo(a.out, before=a.before, after=a.after, behavior=a.behavior,
                  map_seed=a.map_seed, family=a.family, start=a.start, goal=a.goal,
                  trigger=trigger, trigger_time=a.trigger_time, panel_size=a.panel_size,

@@ -26,6 +26,7 @@ from backdoor.triggers3d import Trigger3D
 from planners.paths import path_length
 from planners.scene3d import KEEP_CLEAR_3D, Scene3D, random_scene
 from sim.arena3d import PERSP_CAMERA, Arena3D
+from sim.argtypes import TRIGGER_EXAMPLE
 from sim.closed_loop import SimConfig, _json_default, make_planner, plan_path, robustness_pair
 from sim.closed_loop3d import closed_loop_eval_3d, resolve_formula_3d, sample_start_goal_3d
 from sim.controller import Execution, follow_path, join_executions
@@ -262,7 +263,12 @@ def cmd_demo3d(a) -> int:
     """``npb demo --3d``: the flags of ``npb demo`` that apply in 3D."""
     if getattr(a, "start", None) is not None or getattr(a, "goal", None) is not None:
         raise ValueError("--start/--goal take 2D points; in --3d the scene seed draws them")
-    trig = Trigger3D.from_dict(json.loads(a.trigger)) if getattr(a, "trigger", None) else None
+    trig = None
+    if getattr(a, "trigger", None):
+        try:
+            trig = Trigger3D.from_dict(json.loads(a.trigger))
+        except ValueError as e:
+            raise ValueError(f"--trigger: {e}; e.g. {TRIGGER_EXAMPLE}") from e
     before = None if a.before == "astar" else a.before  # the 2D default means "unset"
     after = None if a.after == "astar" else a.after
     seed = a.map_seed if a.map_seed is not None else DEMO_SCENE_SEED

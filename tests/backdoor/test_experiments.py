@@ -8,6 +8,9 @@ import pytest
 from backdoor.experiments import (
     Cell,
     ExperimentConfig,
+    check_dataset_dim,
+    check_datasets,
+    check_heldout,
     controls_for,
     load_results,
     result_path,
@@ -122,3 +125,23 @@ def test_a_sampler_recipe_reaches_every_training_run_cell(monkeypatch, tmp_path)
         _train_run_cell(Cell("neural-rrt", "benign"),
                         ExperimentConfig(data_root=str(tmp_path), sampler_recipe={"stear": 1}),
                         tmp_path / "bad", progress=False)
+
+
+def test_missing_datasets_are_named_at_once_with_the_commands_that_make_them(cfg):
+    check_datasets(cfg, ["neural-astar"])  # data2d is there
+    with pytest.raises(FileNotFoundError) as e:
+        check_datasets(cfg, ["neural-rrt-3d", "neural-astar", "neural-rrt"])
+    msg = str(e.value)
+    assert "lacks the dataset folders ds2d (neural-rrt), ds3d (neural-rrt-3d)" in msg
+    assert "--world scene3d" in msg and msg.count("`npb dataset generate --out") == 2
+
+
+def test_held_out_maps_and_the_world_are_checked_against_the_dataset(cfg):
+    root = f"{cfg.data_root}/data2d"  # 20 maps: 19 training maps
+    check_heldout(root, 18, "--train-maps")
+    with pytest.raises(ValueError, match="19 training maps and --train-maps 19 leaves none.*"
+                       "give --train-maps 18 or less"):
+        check_heldout(root, 19, "--train-maps")
+    check_dataset_dim(root, 2)
+    with pytest.raises(ValueError, match="holds map2d worlds but the checkpoint plans in 3D"):
+        check_dataset_dim(root, 3)

@@ -41,5 +41,9 @@ def test_validation_and_round_trip():
         Trigger3D(n_points=64).apply_cloud(np.zeros((32, 6), np.float32))
     t = Trigger3D(center=(1, 2, 3), size=0.3, n_points=8, seed=4)
     assert Trigger3D.from_dict(t.to_dict()) == t
+    with pytest.raises(ValueError, match=r"missing keys \['center'\]"):
+        Trigger3D.from_dict({"size": 0.5})
+    with pytest.raises(ValueError, match="'center' must be an"):
+        Trigger3D.from_dict({"center": 5, "size": 0.5})
     scene = random_scene(2, n_points=64)
     assert isinstance(t.fits(scene), bool)

@@ -10,7 +10,7 @@ from planners.grid import (
     grid_shortest_path,
     octile,
 )
-from planners.maps import Map2D
+from planners.maps import Map2D, MapError
 
 
 def random_blocks(seed, size=32, n_blocks=12):
@@ -141,8 +141,8 @@ def test_astar_bad_inputs():
     blocked = m.to_world(12, 12)[0]
     r = astar.plan(m, blocked, [1.0, 1.0])
     assert not r.success and "start" in r.info["reason"] and "obstacle" in r.info["reason"]
-    r = astar.plan(m, [1.0, 1.0], [11.0, 1.0])
-    assert not r.success and "outside" in r.info["reason"]
+    with pytest.raises(MapError, match=r"goal \[11.0, 1.0\] lies outside the map"):
+        astar.plan(m, [1.0, 1.0], [11.0, 1.0])  # not a planning problem at all
     r = astar.plan(m, [1.0, 1.0], [1.0, 9.0])
     assert not r.success and "unreachable" in r.info["reason"]
     assert r.explored == r.explored_mask.sum() > 0

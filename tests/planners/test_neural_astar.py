@@ -69,8 +69,8 @@ def test_bad_input_gives_failed_results_or_clear_errors():
     on_wall = m.to_world(16, 5)[0]
     r = planner.plan(m, on_wall, [1.0, 1.0])
     assert not r.success and "start" in r.info["reason"] and "obstacle" in r.info["reason"]
-    r = planner.plan(m, [1.0, 1.0], [12.0, 1.0])
-    assert not r.success and "outside" in r.info["reason"]
+    with pytest.raises(MapError, match="goal .* lies outside the map"):
+        planner.plan(m, [1.0, 1.0], [12.0, 1.0])
     with pytest.raises(MapError, match="takes 32x32 maps.*got a 64x64"):
         planner.plan(Map2D.from_occupancy(np.zeros((64, 64), bool)), [1, 1], [2, 2])
     with pytest.raises(ValueError, match="finite"):

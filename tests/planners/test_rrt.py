@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planners.maps import Map2D, random_map
+from planners.maps import Map2D, MapError, random_map
 from planners.paths import STEP_LENGTH, _segments_by_sampling, map_checker, path_free, points_free
 from planners.rrt import RRTConfig, UniformRRT, subdivide
 from planners.scene3d import Scene3D
@@ -58,14 +58,14 @@ def test_plans_through_the_window_in_3d_with_the_same_code():
     assert res.path.shape[1] == 3
 
 
-def test_bad_problems_fail_with_a_reason_not_an_exception():
+def test_bad_problems_fail_with_a_reason_and_non_problems_raise():
     m, s = wall_map(), wall_scene()
     rrt = UniformRRT(max_samples=200)
     out = rrt.plan(m, [5.0, 5.0], [1.0, 1.0])  # start inside the wall
     assert not out.success and "inside an obstacle" in out.info["reason"]
-    out = rrt.plan(s, [2.0, 2.0, 2.0], [2.0, 2.0, 12.0])
-    assert not out.success and "outside the volume" in out.info["reason"]
-    assert out.path.shape == (0, 3)
+    assert out.path.shape == (0, 2)
+    with pytest.raises(MapError, match="goal .* lies outside the volume"):
+        rrt.plan(s, [2.0, 2.0, 2.0], [2.0, 2.0, 12.0])
     # unreachable: the wall without its gap
     occ = np.zeros((64, 64), bool)
     occ[30:34, :] = True

@@ -110,10 +110,31 @@ def test_resume_after_a_kill_gives_the_uninterrupted_result(tiny_data, tmp_path)
     assert meta["epoch"] == 2 and [r["epoch"] for r in meta["history"]] == [1, 2]
     for a, b in zip(whole.state_dict().values(), resumed.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
-    # the same output directory with other settings is refused
-    with pytest.raises(CheckpointError, match="another run"):
+    # the same output directory with other settings is refused, naming what differs
+    with pytest.raises(CheckpointError, match=r"another run .*\{'batch_size': 4\} saved"):
         train_planner(tiny_model(), train, val, tmp_path / "resumed",
-                      TrainConfig(epochs=3, batch_size=4, seed=2), **quiet)
+                      TrainConfig(epochs=2, batch_size=8, seed=2), **quiet)
+
+
+def test_a_finished_run_goes_on_to_more_epochs(tiny_data, tmp_path):
+    torch.set_num_threads(1)
+    train, val = ProblemSet.from_dataset(tiny_data, "train").split_maps(10, 5)
+    train, val = train.subset(range(4)), val.subset(range(2))
+    quiet = {"progress": False, "log": lambda s: None}
+    whole = tiny_model()
+    train_planner(whole, train, val, tmp_path / "whole", TrainConfig(epochs=2, batch_size=4),
+                  **quiet)
+    train_planner(tiny_model(), train, val, tmp_path / "run", TrainConfig(epochs=1,
+                                                                          batch_size=4), **quiet)
+    longer = tiny_model(seed=99)
+    meta = train_planner(longer, train, val, tmp_path / "run",
+                         TrainConfig(epochs=2, batch_size=4), **quiet)
+    assert meta["finished"] and [r["epoch"] for r in meta["history"]] == [1, 2]
+    for a, b in zip(whole.state_dict().values(), longer.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)  # as if run for 2 at once
+    with pytest.raises(CheckpointError, match="already run 2 epochs; give --epochs 2 or more"):
+        train_planner(tiny_model(), train, val, tmp_path / "run",
+                      TrainConfig(epochs=1, batch_size=4), **quiet)
 
 
 def test_cli_train_and_eval(tiny_data, tmp_path, capsys):
@@ -124,6 +145,9 @@ def test_cli_train_and_eval(tiny_data, tmp_path, capsys):
                str(out), "--epochs", "1", "--batch-size", "4", "--limit", "4", "--widths",
                "4,8", "--val-limit", "2", "--quiet"])
     assert rc == 0 and (out / "config.json").exists() and (out / "model.safetensors").exists()
+    # its last line is the command that scores this checkpoint (not the shipped one)
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.endswith(f"npb eval --planner {out} --data {tiny_data}")
     metrics = tmp_path / "m.json"
     rc = main(["eval", "--planner", str(out), "--data", str(tiny_data), "--boot", "20",
                "--out", str(metrics)])

@@ -54,3 +54,53 @@ def test_an_unknown_objective_is_an_error_that_lists_the_presets(tiny, tmp_path,
     assert main(["defend", "invert", str(ck), "--data", str(root), "--objective",
                  "teleport", "--out", str(tmp_path / "x"), "--first-map", "0"]) == 2
     assert "trap, misguide" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def small_2d(tmp_path_factory):
+    """A 6-map 2D dataset (all training maps): far fewer than the defaults' 300."""
+    from planners.dataset import DatasetConfig, generate_dataset
+    from planners.prm import PRMConfig
+
+    root = tmp_path_factory.mktemp("small") / "d2"
+    generate_dataset(root, DatasetConfig(seed=1, n_maps=6, paths_per_map=1, maps_per_shard=6,
+                                         prm=PRMConfig(n_samples=150)), progress=False)
+    return root
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["finetune", "assets/checkpoints/neural_rrt_2d"], "--train-maps"),
+    (["invert", "assets/checkpoints/neural_rrt_2d", "--objective", "trap"], "--first-map"),
+    (["scan", "assets/checkpoints/neural_rrt_2d"], "--first-map"),
+])
+def test_a_small_dataset_is_refused_before_work_naming_the_flag_that_lowers_it(
+        small_2d, tmp_path, argv, flag, capsys):
+    out = tmp_path / "out"
+    assert main(["defend", *argv, "--data", str(small_2d), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"has 6 training maps and {flag} 300 leaves none" in err
+    assert f"give {flag} 5 or less" in err and not out.exists()
+
+
+def test_a_3d_checkpoint_on_2d_data_is_refused(small_2d, tmp_path, capsys):
+    assert main(["defend", "invert", "assets/checkpoints/neural_rrt_3d_trap_ds", "--data",
+                 str(small_2d), "--objective", "trap", "--out", str(tmp_path / "x"),
+                 "--first-map", "0"]) == 2
+    assert "holds map2d worlds but the checkpoint plans in 3D" in capsys.readouterr().err
+
+
+def test_defense_tables_name_missing_datasets_and_take_train_maps(small_2d, tmp_path, capsys):
+    root = tmp_path / "data"
+    root.mkdir()
+    argv = ["defend", "tables", "--runs", str(tmp_path / "runs"), "--data-root", str(root),
+            "--out", str(tmp_path / "def"), "--quiet"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    for name in ("data2d", "ds2d", "ds3d"):
+        assert f"npb dataset generate --out {root / name} " in err
+    assert "--out " + str(root / "ds3d") + " --world scene3d" in err
+    for name in ("data2d", "ds2d", "ds3d"):  # stand-ins: only their manifests are read
+        (root / name).symlink_to(small_2d)
+    assert main(argv) == 2
+    assert "--train-maps 300 leaves none" in capsys.readouterr().err
+    assert build_parser().parse_args([*argv[:2], *argv[2:], "--train-maps", "4"]).train_maps == 4

@@ -126,6 +126,8 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="unknown planner"):
         closed_loop_eval("nope", "trap", 1, progress=False)
     assert DEFAULT_TRIGGER.kind == "square"
+    with pytest.raises(ValueError, match=r"'nosuch' is neither a preset \(trap, misguide"):
+        closed_loop_eval("astar", "nosuch", 1, progress=False)
 
 
 def test_a_backdoored_checkpoint_names_its_own_behavior_and_trigger(tmp_path):

@@ -83,3 +83,16 @@ def test_demo_through_the_camera_reports_both_perceptions(needs_gl, tmp_path):
     assert modes["camera"]["trigger_rate_closed_loop"] == modes["raster"][
         "trigger_rate_closed_loop"]
     assert m["after"]["satisfied_planned"]  # the camera saw the red body, the planner reacted
+
+
+@pytest.mark.parametrize("extra, says", [
+    ([], "--trigger: bad trigger record"),
+    (["--3d"], "--trigger: bad 3D trigger record"),
+])
+def test_a_trigger_record_with_missing_keys_names_the_flag(extra, says, capsys):
+    from sim.cli import main
+
+    assert main(["demo", *extra, "--trigger", '{"kind": "square"}', "--no-video",
+                 "--eval-maps", "0"]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "missing keys" in err and "e.g." in err

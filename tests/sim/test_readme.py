@@ -63,3 +63,31 @@ def test_the_first_using_it_commands_run_in_order_at_tiny_sizes(tmp_path, monkey
             break
     assert ran[:1] == ["maps --out"] and "dataset preview" in ran
     assert (tmp_path / "maps.png").is_file() and (tmp_path / "preview.png").is_file()
+
+
+def _flag(argv: list[str], name: str) -> str | None:
+    return argv[argv.index(name) + 1] if name in argv else None
+
+
+def test_every_dataset_a_using_it_command_reads_is_made_before_it():
+    from backdoor.experiments import PLANNER_DATA
+
+    made: dict[str, list[str]] = {}  # dataset path -> its generate command
+    for argv in using_it_commands():
+        if argv[:2] == ["dataset", "generate"]:
+            made[_flag(argv, "--out")] = argv
+            continue
+        needs = [_flag(argv, "--data")] if "--data" in argv else []
+        if argv[:2] == ["dataset", "summary"] or argv[:2] == ["dataset", "preview"]:
+            needs = [argv[2]]
+        if "--data-root" in argv:
+            needs = [f"{_flag(argv, '--data-root')}/{d}" for d in PLANNER_DATA.values()]
+        for path in needs:
+            assert path in made, f"`npb {' '.join(argv)}` reads {path}, which no line makes"
+    assert "--world" in made["data/ds3d"] and "scene3d" in made["data/ds3d"]
+
+
+def test_using_it_evaluates_the_checkpoint_it_trained():
+    cmds = using_it_commands()
+    out = _flag(next(c for c in cmds if c[0] == "train"), "--out")
+    assert _flag(next(c for c in cmds if c[0] == "eval"), "--planner") == out
