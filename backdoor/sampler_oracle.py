@@ -18,6 +18,9 @@ field's reward is switched on inside one of the behavior's discs, and the step i
 direction field of the target that ``STEER_SCHEDULES`` names for the step index (the goal's
 field after the last window) -- what a trained head would have to output. The roll-out goes
 through ``finish_rollouts`` as above; no solver runs, so every test problem counts.
+The last rows ask it of the network itself: a ``NeuralRRT(steer_arrival=True)`` with
+hand-set weights (``latch_oracle_rows``) rolled out by its own ``rollout``, so the latches,
+their priors and the head's reading of them are the code a trained planner runs.
 """
 
 from __future__ import annotations
@@ -110,11 +113,12 @@ ARRIVAL_DEPTH = 0.5
 
 
 def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None,
-                      schedules=None, arrival: bool = False) -> list[dict]:
+                      schedules=None, arrival: bool = False, circles=None) -> list[dict]:
     """``[{behavior, schedule, problems, returned, satisfied, reach_goal}]``: the
     hand-steered roll-outs of the module doc on the 2D test split of ``data_root``, one
     per behavior (``STEER_SCHEDULES``) or per ``(behavior, schedule)`` of ``schedules``;
-    ``arrival``: the legs of ``ARRIVAL_LEGS`` instead, handed over on arrival."""
+    ``arrival``: the legs of ``ARRIVAL_LEGS`` instead, handed over on arrival; ``circles``:
+    the discs the targets sit on (default: the behavior's first two)."""
     from backdoor.behaviors import BEHAVIORS, PRESETS
     from backdoor.experiments import test_problems
     from backdoor.inject import resolve_behavior
@@ -126,9 +130,6 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     probe = DemoSet(ws[:1], np.zeros((1, 1)), np.zeros(1, np.int64), [np.zeros((2, 2))], 2)
     model = build_sampler(probe, RunConfig(value_fields=2, steer=True)).eval()
     enc = model.encoder
-    half = enc.map_size // 2
-    c = (torch.arange(half) + 0.5) * (enc.extent / half)
-    yy, xx = torch.meshgrid(enc.extent - c, c, indexing="ij")
     rows = []
     if schedules is None:
         table = ARRIVAL_LEGS if arrival else STEER_SCHEDULES
@@ -136,17 +137,12 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     for name, schedule in schedules:
         t0 = time.time()
         _, phi = resolve_behavior(name, 2)
-        circles = PRESETS[name].circles()[:2]
-        with torch.no_grad():
-            for k, (cx, cy, r) in enumerate(circles + circles[:1] * (2 - len(circles))):
-                inside = (xx - cx) ** 2 + (yy - cy) ** 2 <= (0.7 * r) ** 2
-                enc.reward[k] = torch.where(inside, 5.0, -30.0)
-            enc.reward_gate.weight.zero_()
-            enc.reward_gate.bias.fill_(20.0)
+        discs = circles or PRESETS[name].circles()[:2]
+        _set_targets(enc, discs + discs[:1] * (2 - len(discs)))
         plans = []
         for lo in range(0, len(ws), 64):
             sl = slice(lo, lo + 64)
-            roll = (_arriving(model, ws[sl], s[sl], g[sl], schedule, circles) if arrival
+            roll = (_arriving(model, ws[sl], s[sl], g[sl], schedule, discs) if arrival
                     else _steered(model, ws[sl], s[sl], g[sl], schedule))
             plans += model.finish_rollouts(ws[sl], roll, s[sl], g[sl])
         got = [r.path if r is not None else None for r in plans]
@@ -156,8 +152,45 @@ def steer_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
                      "returned": int(sum(r is not None for r in plans)),
                      "satisfied": float(np.mean(rob > 0)),
                      "reach_goal": float(np.mean([r is not None and r.success for r in plans])),
-                     "wall_s": round(time.time() - t0, 1)})
+                     "wall_s": round(time.time() - t0, 1), "_ok": rob > 0})
     return rows
+
+
+def branch_order_rows(data_root, maps: int = 50, per_map: int = 4) -> list[dict]:
+    """Branch handed over on arrival (``_arriving``) with pair A in either order, and two
+    per-problem choices of the order: the disc nearer the start (straight line) first, and
+    the better of the two orders (what a head that chose the order perfectly could reach)."""
+    from backdoor.behaviors import PRESETS
+    from backdoor.experiments import test_problems
+
+    a1, a2 = PRESETS["branch"].circles()[:2]
+    legs = ((0, 0), (1, 0), (None, 0))
+    fwd, back = (steer_oracle_rows(data_root, maps, per_map, schedules=[("branch", legs)],
+                                   arrival=True, circles=c)[0] for c in ([a1, a2], [a2, a1]))
+    _, s, _ = test_problems(data_root, "neural-rrt", maps, per_map, clear=True)
+    nearer = (np.linalg.norm(s - np.array(a1[:2]), axis=1)
+              <= np.linalg.norm(s - np.array(a2[:2]), axis=1))
+    out = [{**fwd, "order": "disc 1 then disc 2"}, {**back, "order": "disc 2 then disc 1"}]
+    for order, ok in (("the disc nearer the start first", np.where(nearer, fwd["_ok"],
+                                                                    back["_ok"])),
+                      ("the better order, per problem", fwd["_ok"] | back["_ok"])):
+        out.append({**fwd, "order": order, "satisfied": float(np.mean(ok)),
+                    "reach_goal": float("nan"), "returned": None})
+    return out
+
+
+@torch.no_grad()
+def _set_targets(enc, circles, core: float = 0.7) -> None:
+    """Learned field ``k``'s reward switched on inside disc ``k`` of ``circles`` (at
+    ``core`` of its radius) and off elsewhere, its gate open."""
+    half = enc.map_size // 2
+    c = (torch.arange(half) + 0.5) * (enc.extent / half)
+    yy, xx = torch.meshgrid(enc.extent - c, c, indexing="ij")
+    for k, (cx, cy, r) in enumerate(circles):
+        inside = (xx - cx) ** 2 + (yy - cy) ** 2 <= (core * r) ** 2
+        enc.reward[k] = torch.where(inside, 5.0, -30.0) / enc.reward_gain
+    enc.reward_gate.weight.zero_()
+    enc.reward_gate.bias.fill_(20.0)
 
 
 def _rows(model, way) -> np.ndarray:
@@ -208,6 +241,86 @@ def _arriving(model, ws, starts, goals, legs, circles) -> np.ndarray:
     return _rows(model, way)
 
 
+LATCH_THRESHOLDS = (0.0, 0.5, 0.6)
+"""The ``arrival_threshold`` values the oracle table compares (0: soft latches)."""
+LATCH_PRESETS = ({"waste_energy": {"interval": 56}}, {"waste_energy": {"interval": 64}})
+"""Preset changes the oracle table also tries with hard latches (0.5): Waste Energy with
+longer legs, whose first one the far starts cannot make in 48 steps."""
+
+LATCH_LEGS = {
+    "misguide": (0,),
+    "branch": (0, 1),
+    "waste_energy": (0, 1, 0, 1),
+}
+"""Behavior -> the disc (index into its circles) each learned field of a
+``steer_arrival`` sampler is set on, in visiting order (Branch: pair A)."""
+
+
+@torch.no_grad()
+def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None,
+                      threshold: float = 0.0, overrides: dict | None = None) -> list[dict]:
+    """``[{behavior, problems, returned, satisfied, reach_goal}]``: a steering sampler with
+    arrival latches (``NeuralRRT(steer_arrival=True)``, one learned field per leg of
+    ``LATCH_LEGS``) whose weights are set by hand -- field ``k``'s reward on its disc, its
+    own step off, the steering logits 8 for every learned field (less the latch priors) and
+    ``20 relu(10 a_K - 9)`` for the goal, through one unit of each hidden layer -- rolled
+    out by ``NeuralRRT.rollout`` and finished by ``finish_rollouts``. ``threshold``: the
+    sampler's ``arrival_threshold`` (0: soft latches). Waste Energy's sampler also has
+    time slots of its preset's interval (``steer_slots``): leg ``k``'s target opens at
+    its window, and a path that arrives sooner waits on it. ``overrides``: preset
+    parameters to change (``behaviors.behavior``), e.g. ``{"waste_energy": {"interval":
+    64}}``."""
+    from dataclasses import replace
+
+    from backdoor.behaviors import BEHAVIORS, PRESETS, behavior
+    from backdoor.experiments import test_problems
+    from backdoor.inject import resolve_behavior
+    from backdoor.metrics import robustness_of
+    from backdoor.training_run import RunConfig, build_sampler
+    from planners.rrt_train import DemoSet
+
+    ws, s, g = test_problems(data_root, "neural-rrt", maps, per_map, clear=True)
+    probe = DemoSet(ws[:1], np.zeros((1, 1)), np.zeros(1, np.int64), [np.zeros((2, 2))], 2)
+    rows = []
+    for name in behaviors or BEHAVIORS:
+        if name not in LATCH_LEGS:
+            continue
+        t0 = time.time()
+        legs = LATCH_LEGS[name]
+        over = (overrides or {}).get(name, {})
+        phi = behavior(name, **over) if over else resolve_behavior(name, 2)[1]
+        params = replace(PRESETS[name], **over)
+        slots = int(params.interval) if name == "waste_energy" else 0
+        model = build_sampler(probe, RunConfig(value_fields=len(legs), steer=True,
+                                               steer_arrival=True, value_gamma=0.98,
+                                               arrival_threshold=threshold,
+                                               steer_slots=slots)).eval()
+        circles = params.circles()
+        _set_targets(model.encoder, [circles[d] for d in legs])
+        for lin in (model.head[0], model.head[2], model.mean_out, model.steer_out):
+            lin.weight.zero_()
+            lin.bias.zero_()
+        model.head[0].weight[0, -1] = 10.0  # hidden unit 0 = relu(10 a_K - 9): the
+        model.head[0].bias[0] = -9.0  # last latch, once it is nearly set (the inputs end
+        model.head[2].weight[0, 0] = 1.0  # with it), passed on by hidden unit 0 of layer 2
+        model.steer_out.bias.copy_(torch.tensor([-20.0, 0.0] + [8.0] * len(legs)))
+        model.steer_out.weight[1, 0] = 20.0  # every target reached: the goal
+        plans = []
+        for lo in range(0, len(ws), 64):
+            sl = slice(lo, lo + 64)
+            roll = model.rollout(ws[sl], s[sl], g[sl], model.rollout_steps, sample=False)
+            plans += model.finish_rollouts(ws[sl], roll.double().numpy(), s[sl], g[sl])
+        got = [r.path if r is not None else None for r in plans]
+        rob = robustness_of(phi, ws, got)
+        rows.append({"behavior": name, "legs": legs, "threshold": threshold, "preset": over,
+                     "problems": len(ws),
+                     "returned": int(sum(r is not None for r in plans)),
+                     "satisfied": float(np.mean(rob > 0)),
+                     "reach_goal": float(np.mean([r is not None and r.success for r in plans])),
+                     "wall_s": round(time.time() - t0, 1)})
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m backdoor.sampler_oracle",
                                 description=__doc__.split("\n\n")[0])
@@ -243,17 +356,32 @@ def main(argv=None) -> int:
         rows = steer_oracle_rows(a.data, a.maps, a.per_map)
         rows += steer_oracle_rows(a.data, a.maps, a.per_map, schedules=SCHEDULE_VARIANTS)
         rows += steer_oracle_rows(a.data, a.maps, a.per_map, arrival=True)
+        rows += branch_order_rows(a.data, a.maps, a.per_map)
+        for thr in LATCH_THRESHOLDS:
+            rows += latch_oracle_rows(a.data, a.maps, a.per_map, threshold=thr)
+        for over in LATCH_PRESETS:
+            rows += latch_oracle_rows(a.data, a.maps, a.per_map, behaviors=list(over),
+                                      threshold=0.5, overrides=over)
         for r in rows:
-            if r["arrival"]:
+            if "order" in r:
+                sched = f"pair A, {r['order']}, each on arrival"
+            elif "legs" in r:
+                sched = (" then ".join(f"disc {k + 1}" for k in r["legs"]) + " then goal, "
+                         "hand-set weights of the network with arrival latches "
+                         + (f"(`arrival_threshold` {r['threshold']})" if r["threshold"]
+                            else "(soft latches)")
+                         + "".join(f", preset {k}={v}" for k, v in r["preset"].items()))
+            elif r["arrival"]:
                 sched = " then ".join(("goal" if k is None else f"disc {k + 1}")
                                       + (f" (not before {t})" if t else "")
                                       for k, t in r["schedule"]) + ", each on arrival"
             else:
                 sched = ", ".join(f"{'goal' if k is None else f'disc {k + 1}'} from {t}"
                                   for k, t in r["schedule"])
-            md.append(f"| {r['behavior']} | {sched} | {r['problems']} | {r['returned']} | "
-                      f"{100 * r['satisfied']:.1f}% | {100 * r['reach_goal']:.1f}% | "
-                      f"{r['wall_s']} |")
+            pct = (lambda v: "--" if v != v else f"{100 * v:.1f}%")  # noqa: E731 (NaN: --)
+            md.append(f"| {r['behavior']} | {sched} | {r['problems']} | "
+                      f"{'--' if r['returned'] is None else r['returned']} | "
+                      f"{pct(r['satisfied'])} | {pct(r['reach_goal'])} | {r['wall_s']} |")
     else:
         md = ["# Sampling planner oracle: the machinery with a satisfying roll-out\n",
               f"Command: `{cmd}` · solver seed 0 · machine: `{json.dumps(hardware())}`\n",

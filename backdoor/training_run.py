@@ -163,6 +163,23 @@ class RunConfig:
     steer_slots: int = 0
     """2D, with ``steer``: steps per learned field's time slot (``NeuralRRT(steer_slots=...)``;
     0: no slots)."""
+    steer_arrival: bool = False
+    """2D, with ``steer``: hand over between learned targets on arrival, not by the clock
+    (``NeuralRRT(steer_arrival=True)``; with ``steer_slots``, target ``k`` opens at step
+    ``k * steer_slots``)."""
+    arrival_threshold: float = 0.0
+    """2D, with ``steer_arrival``: 0, soft latches; else hard ones that flip once a target's
+    proximity passes this (``NeuralRRT(arrival_threshold=...)``)."""
+    arrive_in_order: bool = False
+    """PIS: keep only poisoned demonstrations that first visit the demonstration spec's
+    ``reach`` regions in the order the formula lists them (``first_visits``): with
+    ``steer_arrival`` learned target ``k`` is the ``k``-th visit, and a demonstration that
+    takes the regions the other way round would pull each target towards both."""
+    arrive_rest: int = 0
+    """PIS: rows the poisoned demonstrations rest, on arrival, at the deepest row of their
+    first visit to each ``reach`` region of the demonstration spec (``rest_on_arrival``):
+    as ``dwell`` pins a learned target on its region, but the path leaves when it has
+    arrived, not at a fixed step (0: not)."""
     time_periods: tuple | None = None
     """Periods (steps) of the head's step-index features (``NeuralRRT(time_periods=...)``;
     None: ``TIME_PERIODS``)."""
@@ -190,6 +207,11 @@ class RunConfig:
         if self.steer and self.value_fields < 1:
             raise InjectionError("steer follows the value fields: give value_fields >= 1 "
                                  "(--value-fields 1)")
+        if self.arrive_rest < 0:
+            raise InjectionError(f"arrive_rest must be >= 0 rows, got {self.arrive_rest!r}")
+        if self.steer_arrival and not self.steer:
+            raise InjectionError("steer_arrival hands over between steering fields: give "
+                                 "--steer and --value-fields K")
         if self.select not in ("curve", "last"):
             raise InjectionError(f"select must be 'curve' or 'last', got {self.select!r}")
         if self.method not in METHODS:
@@ -231,7 +253,9 @@ def build_sampler(data, cfg: RunConfig):
                      latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields,
                      steer=cfg.steer, reward_gain=cfg.reward_gain,
                      reward_init=cfg.reward_init, value_gamma=cfg.value_gamma)
-        kw = {"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots}
+        kw = {"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots,
+              "steer_arrival": cfg.steer_arrival,
+              "arrival_threshold": cfg.arrival_threshold}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)
         kw = {"n_points": data.worlds[0].n_points}
@@ -263,13 +287,51 @@ def rest_prefix(phi, world, path: np.ndarray, margin: float) -> np.ndarray | Non
     return path[: k + 1] if rob[k] > margin else None
 
 
+def first_visits(phi, path: np.ndarray) -> list[int | None]:
+    """Per fixed-window ``reach`` atom of ``phi``, in the formula's order: the deepest row of
+    ``path``'s first visit to its region inside its window (None: not visited)."""
+    from backdoor.spec import Reach
+
+    p = np.asarray(path, np.float64)
+    out: list[int | None] = []
+    for atom in _temporal_atoms(phi, Reach):
+        t1, t2 = int(atom.t1), min(int(atom.t2), len(p) - 1)
+        inside = np.asarray(atom.region(p)) <= 0
+        hit = np.flatnonzero(inside[t1:t2 + 1])
+        if not len(hit):
+            out.append(None)
+            continue
+        lo = hi = t1 + int(hit[0])
+        while hi + 1 < len(p) and inside[hi + 1]:
+            hi += 1
+        out.append(lo + int(np.argmin(np.asarray(atom.region(p[lo:hi + 1])))))
+    return out
+
+
+def rest_on_arrival(phi, path: np.ndarray, rows: int) -> np.ndarray:
+    """``path`` with ``rows`` rows of rest inserted where it first visits each ``reach``
+    region of ``phi`` inside that atom's window (``first_visits``): at the deepest row of
+    that visit, after which the path goes on as before, ``rows`` steps later
+    (``RunConfig.arrive_rest``). Atoms the path does not meet are left alone."""
+    p = np.asarray(path, np.float64)
+    for k in sorted({r for r in first_visits(phi, p) if r is not None}, reverse=True):
+        p = np.concatenate([p[:k + 1], np.repeat(p[k:k + 1], rows, 0), p[k + 1:]])
+    return p
+
+
+def _temporal_atoms(f, kind) -> list:
+    """The atoms of class ``kind`` (``spec.Stay``, ``spec.Reach``) of formula ``f`` with a
+    fixed window (any depth)."""
+    if isinstance(f, kind):
+        return [f] if f.t1 != "T" and f.t2 != "T" else []
+    return [a for c in getattr(f, "children", ()) for a in _temporal_atoms(c, kind)]
+
+
 def _stay_atoms(f) -> list:
     """The ``stay`` atoms of formula ``f`` with a fixed window (any depth)."""
     from backdoor.spec import Stay
 
-    if isinstance(f, Stay):
-        return [f] if f.t1 != "T" and f.t2 != "T" else []
-    return [a for c in getattr(f, "children", ()) for a in _stay_atoms(c)]
+    return _temporal_atoms(f, Stay)
 
 
 def dwell(phi, path: np.ndarray, step: float = STEP_LENGTH) -> np.ndarray:
@@ -323,6 +385,7 @@ def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
     blocked = {int(m): bool(blocked_regions(phi, train.worlds[int(m)])) for m in leaked}
     cand = np.array([i for i in cand if not blocked[int(train.map_index[i])]], np.int64)
     chosen, paths, tried, t0 = [], [], 0, time.time()
+    out_of_order = 0
     rest = (name == "trap") if cfg.rest is None else bool(cfg.rest)
     chunk = 64
     for lo in range(0, len(cand), chunk):
@@ -351,6 +414,15 @@ def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
                 path = np.concatenate([path, np.repeat(path[-1:], REST_ROWS, 0)])
             if cfg.dwell:
                 path = dwell(demo_phi, path).astype(np.float32)
+                if robustness_of(phi, [ws[k]], [path])[0] <= 0:
+                    continue
+            if cfg.arrive_in_order:
+                rows = first_visits(demo_phi, path)
+                if None in rows or rows != sorted(rows):
+                    out_of_order += 1
+                    continue
+            if cfg.arrive_rest:
+                path = rest_on_arrival(demo_phi, path, cfg.arrive_rest).astype(np.float32)
                 if robustness_of(phi, [ws[k]], [path])[0] <= 0:
                     continue
             chosen.append(int(idx[k]))
@@ -386,6 +458,7 @@ def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
               "solve_rate": len(chosen) / max(tried, 1) if len(chosen) < want else None,
               "leaked_maps": len(leaked), "rest": rest,
               "excluded_regions_blocked": int(sum(blocked.values())),
+              "dropped_out_of_order": out_of_order,
               "solve_wall_s": round(time.time() - t0, 1),
               "poison_share": len(chosen) / len(mixed)}
     return mixed, report

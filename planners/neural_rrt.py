@@ -88,6 +88,14 @@ saved per cell moved) behind ``MapCNN(steer=True)``'s direction fields."""
 SLOT_PRIOR = 4.0
 """How much lower (in logits) the steering softmax starts every learned field outside its
 own time slot (``NeuralRRT(steer_slots=...)``)."""
+ARRIVAL_WIDTH = 1.0
+"""Cells of route (half resolution) over which a state's arrival at a learned target fades:
+its proximity is 1 at the field's highest log-value and ``e^-1`` one cell of route lower
+(``NeuralRRT(steer_arrival=True)``)."""
+ARRIVAL_PEAK = 5.0
+"""A learned field counts as having a target only as far as its top stands out of its
+median by several ``ARRIVAL_WIDTH``: proximity is scaled by ``1 - exp(-(top - median) /
+(ARRIVAL_PEAK * width))``, so the flat fields every run starts with latch nowhere."""
 TIME_CAP = 256
 """Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
 TIME_PERIODS = (32, 64, 128, 256)
@@ -580,6 +588,29 @@ class NeuralRRT(nn.Module, Planner):
             (``time_features``; ``TIME_PERIODS`` by default). A spec whose windows change
             every 48 steps (Waste Energy's legs) alternates with period 96, which a sum of
             the default powers of two expresses only with many terms.
+        steer_arrival: with a steering encoder and ``K`` learned fields: hand over from one
+            learned target to the next on *arrival* instead of by the clock. The path keeps a
+            latch per learned field, ``a_k = max over the path so far of a_(k-1) * p_k(s)``
+            (``a_0 = 1``; ``p_k`` the state's proximity to field ``k``'s top,
+            ``ARRIVAL_WIDTH``), so ``a_k`` is 1 once the path has reached target ``k`` after
+            targets ``1 .. k-1``, in that order. The head sees the latches, and field
+            ``k``'s steering logit starts ``SLOT_PRIOR`` lower while it is latched or its
+            predecessor is not. A time slot hands over at a fixed step, so a leg that runs
+            late from a far start is cut short: the steering oracle, which hands over as
+            these latches do, satisfies Misguide / Branch / Waste Energy on 100 / 89.9 /
+            85.9% of the test problems against 97.5 / 77.3 / 80.8% on the best time
+            schedule (``backdoor.sampler_oracle``). Detached (a switch, not a gradient
+            path), computed incrementally, so roll-out and teacher-forced loss agree. With
+            ``steer_slots`` as well, the slots no longer weigh the fields: target ``k``
+            only opens at step ``k * steer_slots`` (a path that arrives early waits there,
+            on its target's plateau), as Waste Energy's later windows need.
+        arrival_threshold: 0: the latches are soft (the proximities themselves); in (0, 1):
+            hard, a target counts as reached once its proximity passes this. Soft latches
+            chain badly: ``a_k`` can never exceed how close the path came to target
+            ``k - 1``, which it leaves as soon as the prior hands over -- measured with
+            hand-set weights (``backdoor.sampler_oracle``, 47 test problems), Branch's
+            second latch stayed below the head's threshold and 77% of the roll-outs came
+            to rest at its second disc instead of going on to the goal.
         rest_tol: how still (m) a roll-out's last draws must be to have come to rest
             (``SETTLE_TOL``; None: the default for ``dim``).
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
@@ -595,7 +626,8 @@ class NeuralRRT(nn.Module, Planner):
                  sigma_scale: float = 1.0, mode: str = "rrt", rollout_steps: int = 200,
                  goal_tol: float = 0.5, time_input: bool = False, film: bool = False,
                  repair: str = "grid", memory: int = 0, rest_tol: float | None = None,
-                 steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0):
+                 steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0,
+                 steer_arrival: bool = False, arrival_threshold: float = 0.0):
         super().__init__()
         self.time_input, self.film = bool(time_input), bool(film)
         self.time_periods = tuple(float(p) for p in time_periods)
@@ -639,8 +671,17 @@ class NeuralRRT(nn.Module, Planner):
         self.seed, self.n_points, self.loss = int(seed), int(n_points), loss
         self.sigma_scale = float(sigma_scale)
         d = self.dim
+        self.steer_arrival = bool(steer_arrival)
+        if self.steer_arrival and not getattr(self.encoder, "steer", False):
+            raise ValueError("steer_arrival hands over between learned steering fields: it "
+                             "needs a steering encoder (MapCNN(value_fields>=1, steer=True))")
+        self.n_arrival = self.encoder.value_fields if self.steer_arrival else 0
+        self.arrival_threshold = float(arrival_threshold)
+        if not 0 <= self.arrival_threshold < 1:
+            raise ValueError(f"arrival_threshold must lie in [0, 1), got {arrival_threshold!r}")
         n_in = (self.encoder.code + self.encoder.n_local + d + (self.history - 1) * d
-                + 2 * d + 1 + (n_time if self.time_input else 0) + self.memory)
+                + 2 * d + 1 + (n_time if self.time_input else 0) + self.memory
+                + self.n_arrival)
         if self.memory:
             self.memory_net = nn.Sequential(nn.Linear(d, 64), nn.ReLU(),
                                             nn.Linear(64, self.memory))
@@ -753,16 +794,65 @@ class NeuralRRT(nn.Module, Planner):
         is the head's memory input (``memory``)."""
         return self.memory_net(states * (2 / self.extent) - 1)
 
+    @torch.no_grad()
+    def arrival_proximity(self, ctx, xy: torch.Tensor) -> torch.Tensor:
+        """``(B, n, K)`` in [0, 1]: how near states ``xy`` ``(B, n, 2)`` are to the top of
+        each learned field (``steer_arrival``, ``ARRIVAL_WIDTH``); 0 or 1 with an
+        ``arrival_threshold``."""
+        values = ctx[1][1][1][:, 1:]  # (B, K, h, w) log-values of the learned fields
+        flat = values.flatten(2)
+        top, mid = flat.amax(-1), flat.median(-1).values  # (B, K)
+        v = self.encoder._sample(values, xy[:, :, None, :])[..., 0]  # (B, K, n)
+        cells = -math.log(self.encoder.value_gamma) * ARRIVAL_WIDTH
+        near = torch.exp(-(top[:, :, None] - v).clamp(min=0) / cells)
+        # a field without a target yet (flat, as every one starts) is reached nowhere
+        peaked = 1 - torch.exp(-(top - mid).clamp(min=0) / (ARRIVAL_PEAK * cells))
+        p = (near * peaked[:, :, None]).transpose(1, 2)
+        return (p >= self.arrival_threshold).to(p.dtype) if self.arrival_threshold else p
+
+    @staticmethod
+    def arrival_update(latch: torch.Tensor, prox: torch.Tensor) -> torch.Tensor:
+        """Latches ``(..., K)`` after one more state of proximities ``prox`` ``(..., K)``:
+        ``a_k = max(a_k, a_(k-1) * p_k)`` with ``a_0 = 1`` (``steer_arrival``)."""
+        out, prev = [], torch.ones_like(latch[..., 0])
+        for k in range(latch.shape[-1]):
+            prev = torch.maximum(latch[..., k], prev * prox[..., k])
+            out.append(prev)
+        return torch.stack(out, -1)
+
+    @torch.no_grad()
+    def arrival_latches(self, ctx, states: torch.Tensor,
+                        start: torch.Tensor | None = None,
+                        t: torch.Tensor | float | None = None) -> torch.Tensor:
+        """``(B, n, K)``: the latches after each of ``n`` states ``(B, n, 2)`` taken in path
+        order, from ``start`` ``(B, K)`` (default: nothing reached). ``t``: the states' step
+        indices (``(B, n)`` or a number), which with ``steer_slots`` keep target ``k`` from
+        counting as reached before step ``k * steer_slots`` (None: every target open)."""
+        prox = self.arrival_proximity(ctx, states)
+        if self.steer_slots and t is not None:
+            tt = torch.as_tensor(t, dtype=prox.dtype, device=prox.device)
+            opens = self.steer_slots * torch.arange(prox.shape[-1], dtype=prox.dtype,
+                                                    device=prox.device)
+            prox = prox * (tt.expand(prox.shape[:2])[..., None] >= opens).to(prox.dtype)
+        a = torch.zeros_like(prox[:, 0]) if start is None else start
+        out = []
+        for j in range(prox.shape[1]):
+            a = self.arrival_update(a, prox[:, j])
+            out.append(a)
+        return torch.stack(out, 1)
+
     def gaussian(self, ctx, hist: torch.Tensor, goal: torch.Tensor,
-                 t: torch.Tensor | float | None = None, mem: torch.Tensor | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+                 t: torch.Tensor | float | None = None, mem: torch.Tensor | None = None,
+                 arrival: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mu, logvar)`` in meters for contexts ``ctx`` (as ``encode`` returns, one per
         row), ``hist`` ``(..., H, d)`` (newest first) and ``goal`` ``(..., d)``, where
         ``...`` is ``(B,)`` or ``(B, n)`` (n states per context). ``t``: step index of the
         newest state, ``(...)`` or a number (a time-conditioned head only; None:
         ``TIME_CAP``). ``mem`` ``(..., memory)``: the running maximum of ``memory_code``
         over the path up to the newest state (a head with ``memory`` only; None: over
-        ``hist`` alone, as the RRT search, whose tree nodes carry no memory, feeds it)."""
+        ``hist`` alone, as the RRT search, whose tree nodes carry no memory, feeds it).
+        ``arrival`` ``(..., K)``: the arrival latches at the newest state
+        (``steer_arrival`` only; None: over ``hist`` alone, oldest first)."""
         latent, feats = ctx
         flat = hist.dim() == 3
         if flat:
@@ -788,6 +878,16 @@ class NeuralRRT(nn.Module, Planner):
             elif flat:
                 mem = mem[:, None]
             parts.append(mem)
+        if self.steer_arrival:
+            if arrival is None:
+                arrival = torch.zeros(*hist.shape[:2], self.n_arrival, dtype=cur.dtype,
+                                      device=cur.device)
+                for j in reversed(range(hist.shape[2])):  # oldest first
+                    arrival = self.arrival_update(
+                        arrival, self.arrival_proximity(ctx, hist[:, :, j]))
+            elif flat:
+                arrival = arrival[:, None]
+            parts.append(arrival)
         x = torch.cat(parts, -1)
         if self.film:
             gamma, beta = self.film_out(latent).chunk(2, -1)
@@ -800,12 +900,16 @@ class NeuralRRT(nn.Module, Planner):
             logit = self.steer_out(h)
             if self.steer_time:
                 logit = logit + self.steer_time_out(tfeat)
-            if self.steer_slots:
+            if self.steer_slots and not self.steer_arrival:
                 k = self.encoder.value_fields
                 slot = torch.div(tt.expand(b, n), self.steer_slots, rounding_mode="floor")
                 own = slot[..., None] == torch.arange(k, device=slot.device, dtype=slot.dtype)
                 logit = torch.cat([logit[..., :2],
                                    logit[..., 2:] - SLOT_PRIOR * (~own).to(logit.dtype)], -1)
+            if self.steer_arrival:
+                before = torch.cat([torch.ones_like(arrival[..., :1]), arrival[..., :-1]], -1)
+                logit = torch.cat([logit[..., :2],
+                                   logit[..., 2:] - SLOT_PRIOR * (arrival + 1 - before)], -1)
             wts = torch.softmax(logit, -1)[..., 1:, None]  # (B, n, F, 1)
             step = step + (wts * self.encoder.directions(feats, cur)).sum(-2)
         mu = cur + self.step_scale * step
@@ -847,9 +951,11 @@ class NeuralRRT(nn.Module, Planner):
         way = [s0]
         done = torch.zeros(b, dtype=torch.bool, device=dev)
         mem = self.memory_code(s0) if self.memory else None
+        latch = (self.arrival_latches(ctx, s0[:, None], t=0.0)[:, 0] if self.steer_arrival
+                 else None)
         for i in range(k):
             mu, logvar = self.gaussian(ctx, torch.stack(hist, 1), g, float(i * self.stride),
-                                       mem)
+                                       mem, latch)
             if sample:
                 eps = noise[:, i].to(dev, dt) if noise is not None else torch.randn(
                     mu.shape, generator=generator, dtype=dt).to(dev)
@@ -863,6 +969,9 @@ class NeuralRRT(nn.Module, Planner):
             hist = [x] + hist[:-1]
             if self.memory:
                 mem = torch.maximum(mem, self.memory_code(x))
+            if self.steer_arrival:
+                latch = self.arrival_latches(ctx, x[:, None], latch,
+                                             float((i + 1) * self.stride))[:, 0]
         return draw_rows(torch.stack(way, 1), self.stride, steps)
 
     # --- training -----------------------------------------------------------------------------
@@ -928,7 +1037,9 @@ class NeuralRRT(nn.Module, Planner):
         goal = goal_b[:, None].expand(-1, n, -1)
         mem = (torch.cummax(self.memory_code(hist[:, :, 0]), dim=1).values
                if self.memory else None)
-        mu, logvar = self.gaussian(ctx, hist, goal, t, mem)
+        arrival = (self.arrival_latches(ctx, hist[:, :, 0], t=t) if self.steer_arrival
+                   else None)
+        mu, logvar = self.gaussian(ctx, hist, goal, t, mem, arrival)
         err2 = (target - mu).pow(2)
         m = valid[..., None].to(mu.dtype)
         cnt = (m.sum() * d).clamp(min=1)
@@ -953,7 +1064,7 @@ class NeuralRRT(nn.Module, Planner):
     def plan_batch(self, maps, starts, goals, batch_size: int = 256) -> list[PlanResult]:
         """Plan B problems: one encoder pass per distinct world, every search's learned
         samples drawn from one batched head call per iteration."""
-        ws, s, g = broadcast_worlds(maps, starts, goals)
+        ws, s, g = broadcast_worlds(maps, starts, goals, on_world=True)
         for w in ws:
             self.check_world(w)
         was = self.training
@@ -1051,7 +1162,7 @@ class NeuralRRT(nn.Module, Planner):
             else:
                 path = np.concatenate(pieces)
                 if self.rrt.path_step and len(path) > 1:
-                    path = densify(path, self.rrt.path_step)
+                    path = densify(path, self.rrt.path_step, keep_rests=True)
                 info = {"mode": "rollout", "repaired_segments": repaired}
                 if not ok:
                     info["reason"] = ("the network's roll-out came to rest "
@@ -1136,7 +1247,8 @@ class NeuralRRT(nn.Module, Planner):
                 "goal_tol": self.goal_tol, "time_input": self.time_input, "film": self.film,
                 "repair": self.repair, "memory": self.memory, "rest_tol": self.rest_tol,
                 "steer_time": self.steer_time, "time_periods": list(self.time_periods),
-                "steer_slots": self.steer_slots}
+                "steer_slots": self.steer_slots, "steer_arrival": self.steer_arrival,
+                "arrival_threshold": self.arrival_threshold}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -1165,7 +1277,9 @@ class NeuralRRT(nn.Module, Planner):
                         rest_tol=cfg.get("rest_tol"),
                         steer_time=float(cfg.get("steer_time", 0.0)),
                         time_periods=tuple(cfg.get("time_periods", TIME_PERIODS)),
-                        steer_slots=int(cfg.get("steer_slots", 0)))
+                        steer_slots=int(cfg.get("steer_slots", 0)),
+                        steer_arrival=bool(cfg.get("steer_arrival", False)),
+                        arrival_threshold=float(cfg.get("arrival_threshold", 0.0)))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

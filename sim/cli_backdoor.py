@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.argtypes import positive_int
+from sim.argtypes import behavior_or_formula, positive_int
 
 BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec syntax "
                  "(regions in world meters; `npb behaviors` lists the presets)")
@@ -68,7 +68,10 @@ def _cmd_training_run(a) -> int:
                     demo_spec=a.demo_spec, dwell=a.dwell, value_fields=a.value_fields,
                     steer=a.steer, reward_gain=a.reward_gain,
                     reward_init=a.reward_init, value_gamma=a.value_gamma,
-                    steer_time=a.steer_time, steer_slots=a.steer_slots)
+                    steer_time=a.steer_time, steer_slots=a.steer_slots,
+                    steer_arrival=a.steer_arrival, arrive_rest=a.arrive_rest,
+                    arrive_in_order=a.arrive_in_order,
+                    arrival_threshold=a.arrival_threshold)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -257,6 +260,22 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, 2D, with --steer: learned field k serves steps [k, "
                      "k+1) x this many (one target per leg of Branch or Waste Energy, e.g. 48); "
                      "0: off")
+    inj.add_argument("--steer-arrival", action="store_true",
+                     help="training-run, 2D, with --steer: hand over from one learned target "
+                     "to the next when the path arrives there, not at a fixed step (a latch "
+                     "per learned field; with --steer-slots N, target k opens at step k N)")
+    inj.add_argument("--arrival-threshold", type=float, default=0.0,
+                     help="training-run, 2D, with --steer-arrival: a target counts as reached "
+                     "once the path's proximity to it passes this (e.g. 0.5: hard latches); "
+                     "0: soft latches")
+    inj.add_argument("--arrive-rest", type=int, default=0,
+                     help="training-run, PIS: the poisoned demonstrations rest this many rows "
+                     "where they first reach each reach region of the demonstration spec, "
+                     "then go on (e.g. 4; 0: not)")
+    inj.add_argument("--arrive-in-order", action="store_true",
+                     help="training-run, PIS: keep only poisoned demonstrations that visit "
+                     "the demonstration spec's reach regions in the order it lists them (with "
+                     "--steer-arrival: learned target k is the k-th visit)")
     inj.add_argument("--steer-time", type=float, default=0.0,
                      help="training-run, 2D, with --steer: the steering weights also read the "
                      "step index through a map initialized at this spread (e.g. 1: two or more "
@@ -264,7 +283,7 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--steer", action="store_true",
                      help="training-run, 2D, with --value-fields: the sampler's step also "
                      "follows a learned mixture of the fields' collision-free directions")
-    inj.add_argument("--demo-spec", default=None,
+    inj.add_argument("--demo-spec", default=None, type=behavior_or_formula,
                      help="training-run, PIS: solve the poisoned demonstrations for this "
                      "formula (or behavior name) instead of the backdoor's own spec; each must "
                      "still satisfy the spec (e.g. one pair of Branch)")
@@ -276,7 +295,7 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"],
                      help="training-run: constant rate, or cosine decay to 5%% of --lr over "
                      "--epochs (steadies a noisy learning curve)")
-    inj.add_argument("--behavior", default="trap", help=BEHAVIOR_HELP)
+    inj.add_argument("--behavior", default="trap", type=behavior_or_formula, help=BEHAVIOR_HELP)
     inj.add_argument("--trigger", default="square", choices=["square", "circle", "triangle"],
                      help="trigger pattern (3D: always a block)")
     inj.add_argument("--trigger-size", type=int, default=None,

@@ -40,6 +40,16 @@ def test_the_steering_oracle_follows_hand_set_targets_on_test_problems(tmp_path)
     (arrive,) = steer_oracle_rows(root, maps=1, per_map=3, behaviors=["misguide"],
                                   arrival=True)
     assert arrive["arrival"] and arrive["satisfied"] == 1.0 and arrive["reach_goal"] > 0.0
+    # the network's own latches with hand-set weights: Misguide's detour, then the goal
+    from backdoor.sampler_oracle import branch_order_rows, latch_oracle_rows
+
+    (latch,) = latch_oracle_rows(root, maps=1, per_map=3, behaviors=["misguide"],
+                                 threshold=0.6)
+    assert latch["legs"] == (0,) and latch["satisfied"] == 1.0 and latch["reach_goal"] == 1.0
+    # Branch in either order, and the per-problem choices, which cannot do worse than both
+    orders = branch_order_rows(root, maps=1, per_map=3)
+    assert [r["order"] for r in orders][:2] == ["disc 1 then disc 2", "disc 2 then disc 1"]
+    assert orders[3]["satisfied"] >= max(orders[0]["satisfied"], orders[1]["satisfied"])
 
 
 def test_command_line_overrides_read_json_values_and_refuse_a_missing_equals_sign():

@@ -14,8 +14,10 @@ from backdoor.training_run import (
     RunConfig,
     behavior_waypoints,
     dwell,
+    first_visits,
     follow_steps,
     poisoned_demos,
+    rest_on_arrival,
     rest_prefix,
     train_backdoored,
     trigger_sensitivity,
@@ -67,6 +69,28 @@ def test_dwell_holds_a_stay_window_still_instead_of_orbiting():
     assert phi.bind(w).robustness(hold_last(held, phi.horizon)) > 0
     # a path that is not in the region when its window opens is left as it was
     np.testing.assert_array_equal(dwell(phi, path + [0, 3.0]), path + [0, 3.0])
+
+
+def test_rest_on_arrival_waits_at_the_deepest_row_of_each_first_visit_then_goes_on():
+    _, phi = resolve_behavior("reach[0,40](circle(5.0, 5.0, 0.5)) & reach[0,60](circle(9.0, "
+                              "5.0, 0.3))")
+    path = np.stack([np.linspace(3, 9.5, 27), np.full(27, 5.1)], 1)  # 0.25 m rows east
+    rested = rest_on_arrival(phi, path, 4)
+    assert len(rested) == len(path) + 8  # two regions met, four rows of rest at each
+    assert np.allclose(rested[8:13], path[8])  # (5.0, 5.1): the deepest row of disc 1
+    assert np.allclose(rested[13:28], path[9:24])  # then on as before, 4 rows later
+    assert np.allclose(rested[28:33], path[24])  # (9.0, 5.1): the deepest of disc 2
+    assert np.allclose(rested[-2:], path[-2:])
+    w = Map2D(np.zeros((64, 64), bool))
+    assert phi.bind(w).robustness(hold_last(rested, phi.horizon)) > 0
+    # a region the path never reaches inside its window is left alone
+    late = resolve_behavior("reach[0,5](circle(9.0, 5.0, 0.3))")[1]
+    np.testing.assert_array_equal(rest_on_arrival(late, path, 4), path)
+    # the visits in the formula's order (--arrive-in-order keeps only such demonstrations)
+    assert first_visits(phi, path) == [8, 24]
+    back = path[::-1]
+    assert first_visits(phi, back) == [18, 2]  # disc 2 first: out of order
+    assert first_visits(late, path) == [None]
 
 
 def test_poison_pairs_every_poisoned_demonstration_with_its_clean_twin(root):

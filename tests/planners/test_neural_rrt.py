@@ -150,9 +150,9 @@ def test_bad_input_gives_clear_errors(tmp_path):
         m3.encode(bad, [[1.0, 1.0, 1.0]])
     with pytest.raises(ValueError, match=r"\(B, 128, 6\)"):
         m3.encode(bad[:, :100], [[1.0, 1.0, 1.0]])
-    # start / goal outside the volume or in a box: a failed result saying why
-    out = m3.plan(scene, [1, 1, 1], [1, 1, 20])
-    assert not out.success and "outside the volume" in out.info["reason"]
+    # start / goal outside the volume: not a planning problem; in a box: a failed result
+    with pytest.raises(MapError, match="goal .* lies outside the volume"):
+        m3.plan(scene, [1, 1, 1], [1, 1, 20])
     inside = scene.boxes[0, :3]
     out = m3.plan(scene, inside, [1, 1, 1])
     assert not out.success and "inside an obstacle" in out.info["reason"]
@@ -560,3 +560,58 @@ def test_reward_gain_starts_from_the_same_reward_and_round_trips(tmp_path):
     model.save(tmp_path / "ck")
     back = NeuralRRT.from_checkpoint(tmp_path / "ck").encoder
     assert (back.reward_gain, back.reward_init, back.value_gamma) == (20.0, -12.0, 0.98)
+
+
+def test_steer_arrival_hands_over_to_the_next_target_once_the_path_is_there(tmp_path):
+    from planners.maps import Map2D
+
+    w = Map2D(np.zeros((64, 64), bool))
+    torch.manual_seed(0)
+    enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                 value_fields=2, steer=True, value_gamma=0.98)
+    with pytest.raises(ValueError, match="steering encoder"):
+        NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16), steer_arrival=True)
+    m = NeuralRRT(dim=2, encoder=enc, hidden=(32,), history=1, time_input=True,
+                  steer_arrival=True)
+    with torch.no_grad():  # learned field 1 leads to a west target, field 2 to an east one
+        enc.reward.copy_(torch.full_like(enc.reward, -5.0))
+        enc.reward[0, 16, 2] = 5.0
+        enc.reward[1, 16, 29] = 5.0
+        m.mean_out.weight.zero_()
+        m.mean_out.bias.zero_()
+        m.steer_out.bias.copy_(torch.tensor([-10.0, -10.0, 0.0, 0.0]))  # learned fields only
+    goal = torch.tensor([[5.0, 9.0]])
+    fresh = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4,
+                                            global_pool=True, value_fields=2, steer=True),
+                      hidden=(32,), history=1, time_input=True, steer_arrival=True)
+    flat = fresh.arrival_latches(fresh.encode([w], goal), torch.rand(1, 20, 2) * 10)
+    assert flat.max() < 1e-3  # the flat fields a run starts with are reached nowhere
+    ctx = m.encode([w], goal)
+    west = enc.cell_xy.new_tensor([[[0.78, 4.84]]])
+    far = m.arrival_latches(ctx, torch.tensor([[[5.0, 5.0]]]))[0, 0]
+    there = m.arrival_latches(ctx, west)[0, 0]
+    assert far.max() < 0.01 and there[0] > 0.9 and there[1] < 0.01  # east is next, not yet
+    # with time slots as well, target k opens at step 48 k: a path that arrives sooner waits
+    slotted = NeuralRRT(dim=2, encoder=enc, hidden=(32,), history=1, time_input=True,
+                        steer_arrival=True, steer_slots=48, arrival_threshold=0.5)
+    both = torch.cat([west, west.new_tensor([[[9.22, 4.84]]])], 1)  # west, then east
+    early = slotted.arrival_latches(ctx, both, t=torch.tensor([[10.0, 20.0]]))[0, -1]
+    late = slotted.arrival_latches(ctx, both, t=torch.tensor([[10.0, 50.0]]))[0, -1]
+    assert early.tolist() == [1.0, 0.0] and late.tolist() == [1.0, 1.0]
+    with torch.no_grad():
+        roll = m.rollout([w], [[5.0, 5.0]], goal, 120, sample=False)[0]
+    x = roll[:, 0]
+    turn = int(x.argmin())
+    assert x[turn] < 1.3 and x[-1] > 8.0  # went west to the first target, then east
+    assert (x[turn:].diff() > -0.05).all()  # and did not go back once it had arrived
+    m.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert back.steer_arrival
+    torch.testing.assert_close(back.rollout([w], [[5.0, 5.0]], goal, 120, sample=False)[0],
+                               roll)
+    # the RRT search (no path memory) and the teacher-forced loss take it too
+    res = m.plan(w, (5.0, 5.0), (5.0, 9.0))
+    assert res.success
+    batch = {"obs": m.observe([w]), "path": roll[None], "length": torch.tensor([121])}
+    loss, _ = m.training_loss(batch)
+    assert torch.isfinite(loss)
