@@ -142,6 +142,13 @@ class RunConfig:
     backdoor is then trained in for ``epochs`` more); None: from scratch."""
     hist_noise: float = 0.05
     """Standard deviation (m) of the history noise of the loss (``training_loss``)."""
+    time_input: bool = True
+    """The head sees the step index (``NeuralRRT(time_input=...)``). A behavior handed over
+    on arrival (``steer_arrival``) needs no clock, and one can hurt: the poisoned
+    demonstrations of Misguide had all reached the disc by step 54, so late steps meant
+    "on the way back" and the head learned to turn back by the clock -- validation TR fell
+    81 -> 64 -> 50% over three epochs as roll-outs from far starts stalled between the two
+    fields (sixth session, ``benchmarks/results/sampler_backdoor.md``)."""
     memory: int = 0
     """Width of the sampler's path memory (``NeuralRRT(memory=...)``; 0: none)."""
     value_fields: int = 0
@@ -207,6 +214,8 @@ class RunConfig:
         if self.steer and self.value_fields < 1:
             raise InjectionError("steer follows the value fields: give value_fields >= 1 "
                                  "(--value-fields 1)")
+        if self.steer_slots and not self.time_input:
+            raise InjectionError("--steer-slots reads the step index: drop --no-time-input")
         if self.arrive_rest < 0:
             raise InjectionError(f"arrive_rest must be >= 0 rows, got {self.arrive_rest!r}")
         if self.steer_arrival and not self.steer:
@@ -264,7 +273,8 @@ def build_sampler(data, cfg: RunConfig):
     return NeuralRRT(dim=data.dim, encoder=enc, hidden=tuple(cfg.hidden), seed=cfg.seed,
                      history=cfg.history, loss=cfg.loss, film=cfg.film,
                      mode="rollout-first",
-                     time_input=True, rollout_steps=cfg.rollout_steps, memory=cfg.memory,
+                     time_input=cfg.time_input, rollout_steps=cfg.rollout_steps,
+                     memory=cfg.memory,
                      **kw)
 
 

@@ -71,7 +71,7 @@ def _cmd_training_run(a) -> int:
                     steer_time=a.steer_time, steer_slots=a.steer_slots,
                     steer_arrival=a.steer_arrival, arrive_rest=a.arrive_rest,
                     arrive_in_order=a.arrive_in_order,
-                    arrival_threshold=a.arrival_threshold)
+                    arrival_threshold=a.arrival_threshold, time_input=not a.no_time_input)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -268,6 +268,10 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, 2D, with --steer-arrival: a target counts as reached "
                      "once the path's proximity to it passes this (e.g. 0.5: hard latches); "
                      "0: soft latches")
+    inj.add_argument("--no-time-input", action="store_true",
+                     help="training-run: the sampler's head does not see the step index (with "
+                     "--steer-arrival, hand-overs need no clock, and a clock lets the head "
+                     "turn back by time instead of on arrival)")
     inj.add_argument("--arrive-rest", type=int, default=0,
                      help="training-run, PIS: the poisoned demonstrations rest this many rows "
                      "where they first reach each reach region of the demonstration spec, "
