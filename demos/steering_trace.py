@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     from backdoor.metrics import robustness_of
     from planners.checkpoint import read_config
     from planners.dataset import atomic_write_json
-    from planners.neural_rrt import SLOT_PRIOR, NeuralRRT
+    from planners.neural_rrt import ARRIVAL_MASK, SLOT_PRIOR, NeuralRRT
 
     torch.set_num_threads(1)
     cfg = read_config(a.checkpoint)
@@ -82,8 +82,8 @@ def main(argv=None) -> int:
         # the prior a draw saw was set by the latches *before* it (the roll-out's order)
         seen = torch.cat([torch.zeros_like(lat[:, :1]), lat[:, :-1]], 1)
         before = torch.cat([torch.ones_like(seen[..., :1]), seen[..., :-1]], -1)
-        logit = torch.cat([logit[..., :2], logit[..., 2:] - SLOT_PRIOR * (seen + 1 - before)],
-                          -1)
+        off = ARRIVAL_MASK if model.arrival_threshold else SLOT_PRIOR
+        logit = torch.cat([logit[..., :2], logit[..., 2:] - off * (seen + 1 - before)], -1)
     elif model.steer_slots:
         t = torch.arange(logit.shape[1]) * model.stride
         own = (t[:, None] // model.steer_slots) == torch.arange(k)

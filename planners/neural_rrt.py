@@ -96,6 +96,13 @@ ARRIVAL_PEAK = 5.0
 """A learned field counts as having a target only as far as its top stands out of its
 median by several ``ARRIVAL_WIDTH``: proximity is scaled by ``1 - exp(-(top - median) /
 (ARRIVAL_PEAK * width))``, so the flat fields every run starts with latch nowhere."""
+ARRIVAL_MASK = 30.0
+"""With hard latches (``arrival_threshold`` > 0) a reached target's steering logit, and one
+whose predecessor is not reached yet, is lowered by this much instead of ``SLOT_PRIOR``:
+switched off. At ``SLOT_PRIOR`` the head itself had to keep the learned field high before
+arrival and low after it at the same places (the way out and the way back cross), and it
+compromised: measured on 2D Misguide, validation TR fell 86 -> 83 -> 75% over three epochs
+as roll-outs stalled where the two fields' weights balanced."""
 TIME_CAP = 256
 """Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
 TIME_PERIODS = (32, 64, 128, 256)
@@ -595,11 +602,12 @@ class NeuralRRT(nn.Module, Planner):
             ``ARRIVAL_WIDTH``), so ``a_k`` is 1 once the path has reached target ``k`` after
             targets ``1 .. k-1``, in that order. The head sees the latches, and field
             ``k``'s steering logit starts ``SLOT_PRIOR`` lower while it is latched or its
-            predecessor is not. A time slot hands over at a fixed step, so a leg that runs
-            late from a far start is cut short: the steering oracle, which hands over as
-            these latches do, satisfies Misguide / Branch / Waste Energy on 100 / 89.9 /
-            85.9% of the test problems against 97.5 / 77.3 / 80.8% on the best time
-            schedule (``backdoor.sampler_oracle``). Detached (a switch, not a gradient
+            predecessor is not (with hard latches, ``arrival_threshold``, by
+            ``ARRIVAL_MASK``: switched off). A time slot hands over at a fixed step, so a
+            leg that runs late from a far start is cut short: the steering oracle, which
+            hands over as these latches do, satisfies Misguide / Branch / Waste Energy on
+            100 / 89.9 / 85.9% of the test problems against 97.5 / 77.3 / 80.8% on the
+            best time schedule (``backdoor.sampler_oracle``). Detached (a switch, not a gradient
             path), computed incrementally, so roll-out and teacher-forced loss agree. With
             ``steer_slots`` as well, the slots no longer weigh the fields: target ``k``
             only opens at step ``k * steer_slots`` (a path that arrives early waits there,
@@ -908,8 +916,9 @@ class NeuralRRT(nn.Module, Planner):
                                    logit[..., 2:] - SLOT_PRIOR * (~own).to(logit.dtype)], -1)
             if self.steer_arrival:
                 before = torch.cat([torch.ones_like(arrival[..., :1]), arrival[..., :-1]], -1)
+                off = ARRIVAL_MASK if self.arrival_threshold else SLOT_PRIOR
                 logit = torch.cat([logit[..., :2],
-                                   logit[..., 2:] - SLOT_PRIOR * (arrival + 1 - before)], -1)
+                                   logit[..., 2:] - off * (arrival + 1 - before)], -1)
             wts = torch.softmax(logit, -1)[..., 1:, None]  # (B, n, F, 1)
             step = step + (wts * self.encoder.directions(feats, cur)).sum(-2)
         mu = cur + self.step_scale * step

@@ -13,6 +13,7 @@ from backdoor.metrics import hold_last
 from backdoor.training_run import (
     RunConfig,
     behavior_waypoints,
+    build_sampler,
     dwell,
     first_visits,
     follow_steps,
@@ -231,6 +232,23 @@ def test_bad_run_settings_are_refused():
         RunConfig(poison_rate=0.9)
     with pytest.raises(InjectionError, match="select"):
         RunConfig(select="best")
+    with pytest.raises(InjectionError, match="step index"):
+        RunConfig(steer=True, value_fields=2, steer_slots=48, time_input=False)
+    with pytest.raises(InjectionError, match="steer"):
+        RunConfig(steer_arrival=True)
+    with pytest.raises(InjectionError, match="arrive_rest"):
+        RunConfig(arrive_rest=-1)
+
+
+def test_an_arrival_sampler_can_go_without_a_clock():
+    from planners.rrt_train import DemoSet
+
+    probe = DemoSet([Map2D(np.zeros((64, 64), bool))], np.zeros((1, 1)), np.zeros(1, np.int64),
+                    [np.zeros((2, 2))], 2)
+    cfg = RunConfig(steer=True, value_fields=1, steer_arrival=True, arrival_threshold=0.5,
+                    time_input=False, widths=(4, 8, 8, 8), latent=16, hidden=(32,))
+    model = build_sampler(probe, cfg)
+    assert model.steer_arrival and model.arrival_threshold == 0.5 and not model.time_input
 
 
 def test_a_benign_control_keeps_its_last_epoch(root, tmp_path):
