@@ -64,6 +64,8 @@ def cmd_finetune(a) -> int:
     from backdoor.inject import training_data
     from planners.checkpoint import claim_output
 
+    if not a.overwrite:  # an existing run is refused first; --overwrite clears it last
+        claim_output(a.out)
     check_heldout(a.data, a.train_maps, "--train-maps")
     model = _load(a.checkpoint, a.data)
     claim_output(a.out, overwrite=a.overwrite)
