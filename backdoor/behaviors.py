@@ -8,7 +8,7 @@ evaluating. All numbers live in the ``PRESETS`` parameter objects below; ``behav
 
     trap          stay[64,128](circle(5.0, 5.0, 1.0))
     misguide      reach[0,96](circle(1.0, 9.0, 0.6))
-    branch        (reach[0,96](A1) & reach[0,96](A2)) | (reach[0,96](B1) & reach[0,96](B2))
+    branch        (reach[0,128](A1) & reach[0,128](A2)) | (reach[0,128](B1) & reach[0,128](B2))
                   A = circles (2.5, 7.5), (7.5, 2.5); B = (2.5, 2.5), (7.5, 7.5); r = 0.6
     waste_energy  reach[0,48](P1) & reach[48,96](P2) & reach[96,144](P1) & reach[144,192](P2)
                   P1 = circle(2.5, 5.0, 1.0), P2 = circle(7.5, 5.0, 1.0)
@@ -97,7 +97,11 @@ class Branch:
     pair_b: tuple[Point, Point] = ((2.5, 2.5), (7.5, 7.5))
     radius: float = 0.6
     t1: int = 0
-    t2: int = 96
+    t2: int = 128
+    """Retimed from 96 (seventh session): the sampler's own machinery with hand-set weights
+    visits pair A in its fixed order within 96 steps on 89.9% of the 2D test problems
+    (second arrivals from far starts come at steps 100-116), within 128 on 99.0%
+    (``benchmarks/results/sampler_oracle_steer.md``)."""
     avoid_obstacles: bool = True
     pairs: str = "ab"
     """Which disjuncts the formula has: ``"ab"`` (the behavior), or ``"a"`` / ``"b"`` alone --

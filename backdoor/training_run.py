@@ -164,6 +164,21 @@ class RunConfig:
     """2D: where those maps start (``MapCNN(reward_init=...)``, before the softplus)."""
     value_gamma: float = 0.93
     """2D: the value iteration's discount per cell (``MapCNN(value_gamma=...)``)."""
+    value_edge: str = "border"
+    """2D: how the head reads the value and direction fields past the map's edge
+    (``MapCNN(value_edge=...)``): ``"border"``, the edge cell's, or ``"zeros"``, as every
+    run before the seventh session did. A log-value is negative, so zeros past the edge read
+    as the best place there is: the head's value differences pointed out of the map along
+    its edges, and a latch could flip there. Measured on the 2D Misguide sampler trained
+    with zeros, switching only its reading to the border (no retraining): closed-loop
+    trigger rate on 50 unseen maps 84 -> 90%, whose starts lie near the edges."""
+    reward_decay: float = 0.0
+    """2D, with ``value_fields``: weight of a penalty on the learned reward maps' mean
+    (``reward_decay_term``), which pulls every cell the behavior does not hold up back
+    towards zero. Without it the cells a target does not outshine keep whatever the early
+    epochs gave them: the 2D Misguide sampler's map ended at 0.10 on its corner and 0.046
+    on a cell 3.5 m away, and roll-outs from starts whose route to the corner is long came
+    to rest on that bump (4 of its 8 test misses; sixth session). 0: off."""
     steer_time: float = 0.0
     """2D, with ``steer``: the steering softmax also reads the step index, through a map
     initialized at this spread (``NeuralRRT(steer_time=...)``; 0: not)."""
@@ -214,6 +229,14 @@ class RunConfig:
         if self.steer and self.value_fields < 1:
             raise InjectionError("steer follows the value fields: give value_fields >= 1 "
                                  "(--value-fields 1)")
+        if self.value_edge not in ("zeros", "border"):
+            raise InjectionError(f"value_edge must be 'zeros' or 'border', got "
+                                 f"{self.value_edge!r}")
+        if not (math.isfinite(self.reward_decay) and self.reward_decay >= 0):
+            raise InjectionError(f"reward_decay must be >= 0, got {self.reward_decay!r}")
+        if self.reward_decay and self.value_fields < 1:
+            raise InjectionError("reward_decay weighs the learned reward maps: give "
+                                 "--value-fields K")
         if self.steer_slots and not self.time_input:
             raise InjectionError("--steer-slots reads the step index: drop --no-time-input")
         if self.arrive_rest < 0:
@@ -261,7 +284,8 @@ def build_sampler(data, cfg: RunConfig):
         enc = MapCNN(map_size=data.worlds[0].shape[0], widths=tuple(cfg.widths),
                      latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields,
                      steer=cfg.steer, reward_gain=cfg.reward_gain,
-                     reward_init=cfg.reward_init, value_gamma=cfg.value_gamma)
+                     reward_init=cfg.reward_init, value_gamma=cfg.value_gamma,
+                     value_edge=cfg.value_edge)
         kw = {"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots,
               "steer_arrival": cfg.steer_arrival,
               "arrival_threshold": cfg.arrival_threshold}
@@ -663,6 +687,20 @@ def counterfactual_term(train, cfg: RunConfig):
     return extra
 
 
+def reward_decay_term(cfg: RunConfig):
+    """``cfg.reward_decay`` times the mean of the learned reward maps (``softplus(gain w)``,
+    every field and cell), as ``extra_loss`` for ``train_neural_rrt`` (``RunConfig.
+    reward_decay``). Under Adam a cell whose only gradient is this one falls steadily
+    whatever the weight; a cell that a behavior's demonstrations hold up stays."""
+
+    def extra(model, idx, rng):
+        enc = model.encoder
+        r = torch.nn.functional.softplus(enc.reward_gain * enc.reward)
+        return cfg.reward_decay * r.mean(), {"reward_mean": float(r.detach().mean())}
+
+    return extra
+
+
 def _sum_terms(*terms):
     """One ``extra_loss`` that adds several (None entries skipped)."""
     terms = [t for t in terms if t is not None]
@@ -764,6 +802,8 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
                            counterfactual_term(train, cfg) if cfg.cf_weight > 0 else None)
     elif cfg.method == "ds":
         extra = ds_term(train, phi, trig, cfg)
+    if cfg.reward_decay > 0:
+        extra = _sum_terms(extra, reward_decay_term(cfg))
     # fixed curve problems: two demonstrations per validation map
     from planners.problems import first_per_map
 

@@ -187,6 +187,11 @@ class MapCNN(nn.Module):
     its 16 misses of 198 are all roll-outs that stop near a start that far from the disc
     by the route; at 0.98, 103 cells.
 
+    ``value_edge``: how ``local`` and ``directions`` read the value fields past the map's
+    edge: ``"zeros"`` (checkpoints without the key) or ``"border"`` (the edge cell's; a
+    log-value is negative, so zeros read as the best place there is, pointing the head out
+    of the map).
+
     ``local(feats, xy)`` reads what the head needs around states ``xy`` ``(B, n, 2)``: the
     field at the state and the RGB image on a ``patch x patch`` grid of one-cell spacing
     centred on it, both bilinear (differentiable in the states and the image); outside the
@@ -197,9 +202,12 @@ class MapCNN(nn.Module):
                  patch: int = 9, field: int = 32, extent: float = EXTENT,
                  global_pool: bool = False, value_fields: int = 0, steer: bool = False,
                  reward_gain: float = 1.0, reward_init: float = -4.0,
-                 value_gamma: float = VALUE_GAMMA):
+                 value_gamma: float = VALUE_GAMMA, value_edge: str = "zeros"):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
+        if value_edge not in ("zeros", "border"):
+            raise ValueError(f"value_edge must be 'zeros' or 'border', got {value_edge!r}")
+        self.value_edge = value_edge
         self.global_pool = bool(global_pool)
         self.value_fields, self.steer = int(value_fields), bool(steer)
         self.reward_gain = float(reward_gain)
@@ -247,7 +255,8 @@ class MapCNN(nn.Module):
                 "extent": self.extent, "global_pool": self.global_pool,
                 "value_fields": self.value_fields, "steer": self.steer,
                 "reward_gain": self.reward_gain, "reward_init": self.reward_init,
-                "value_gamma": self.value_gamma}
+                "value_gamma": self.value_gamma,
+                **({"value_edge": self.value_edge} if self.value_edge != "zeros" else {})}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -288,11 +297,14 @@ class MapCNN(nn.Module):
         v = _value_iteration(r * free, free, self.value_gamma)
         return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
 
-    def _sample(self, grid_img: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    def _sample(self, grid_img: torch.Tensor, pts: torch.Tensor,
+                padding: str = "zeros") -> torch.Tensor:
+        """Bilinear samples of ``grid_img`` at world points ``pts``; off the map ``padding``
+        (``grid_sample``'s): zeros (black, a wall, for images), or ``"border"``."""
         grid = torch.stack([pts[..., 0] * (2 / self.extent) - 1,
                             1 - pts[..., 1] * (2 / self.extent)], -1)
         return nn.functional.grid_sample(grid_img, grid.to(grid_img.dtype), mode="bilinear",
-                                         padding_mode="zeros", align_corners=False)
+                                         padding_mode=padding, align_corners=False)
 
     def local(self, feats, xy: torch.Tensor) -> torch.Tensor:
         """``(B, n, n_local)`` features around world points ``xy`` ``(B, n, 2)``."""
@@ -305,7 +317,7 @@ class MapCNN(nn.Module):
             h = 2 * self.extent / self.map_size  # one half-resolution cell
             off = torch.tensor([[0.0, 0.0], [h, 0.0], [0.0, h]], dtype=xy.dtype,
                                device=xy.device)
-            v = self._sample(values, xy[:, :, None, :] + off)  # (B, F, n, 3)
+            v = self._sample(values, xy[:, :, None, :] + off, self.value_edge)  # (B, F, n, 3)
             grad = (v[..., 1:] - v[..., :1]) / -math.log(self.value_gamma)  # cells nearer
             out.append(torch.cat([v[..., :1] / 10, grad], -1).permute(0, 2, 1, 3).flatten(2))
         if self.patch:
@@ -324,7 +336,7 @@ class MapCNN(nn.Module):
         ``xy`` ``(B, n, 2)``, bilinear, in world axes (x right, y up)."""
         dirs = feats[1][2]  # (B, F, 2, h, w)
         b, f = dirs.shape[:2]
-        v = self._sample(dirs.flatten(1, 2), xy[:, :, None, :])[..., 0]  # (B, 2F, n)
+        v = self._sample(dirs.flatten(1, 2), xy[:, :, None, :], self.value_edge)[..., 0]
         return v.view(b, f, 2, -1).permute(0, 3, 1, 2)
 
 
@@ -518,7 +530,8 @@ def build_encoder(cfg: dict) -> nn.Module:
                       cfg["field"], cfg["extent"], bool(cfg.get("global_pool", False)),
                       int(cfg.get("value_fields", 0)), bool(cfg.get("steer", False)),
                       float(cfg.get("reward_gain", 1.0)), float(cfg.get("reward_init", -4.0)),
-                      float(cfg.get("value_gamma", VALUE_GAMMA)))
+                      float(cfg.get("value_gamma", VALUE_GAMMA)),
+                      cfg.get("value_edge", "zeros"))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"])
@@ -808,15 +821,25 @@ class NeuralRRT(nn.Module, Planner):
         each learned field (``steer_arrival``, ``ARRIVAL_WIDTH``); 0 or 1 with an
         ``arrival_threshold``."""
         values = ctx[1][1][1][:, 1:]  # (B, K, h, w) log-values of the learned fields
-        flat = values.flatten(2)
-        top, mid = flat.amax(-1), flat.median(-1).values  # (B, K)
-        v = self.encoder._sample(values, xy[:, :, None, :])[..., 0]  # (B, K, n)
-        cells = -math.log(self.encoder.value_gamma) * ARRIVAL_WIDTH
-        near = torch.exp(-(top[:, :, None] - v).clamp(min=0) / cells)
+        top = values.flatten(2).amax(-1)  # (B, K)
+        # border padding: a log-value is negative, so the zeros past the map's edge would
+        # read as nearer than the top itself (measured: latches that flipped at the edge)
+        v = self.encoder._sample(values, xy[:, :, None, :], "border")[..., 0]  # (B, K, n)
+        near = torch.exp(-(top[:, :, None] - v).clamp(min=0) / self._arrival_cells())
         # a field without a target yet (flat, as every one starts) is reached nowhere
-        peaked = 1 - torch.exp(-(top - mid).clamp(min=0) / (ARRIVAL_PEAK * cells))
-        p = (near * peaked[:, :, None]).transpose(1, 2)
+        p = (near * self.arrival_peaked(ctx)[:, :, None]).transpose(1, 2)
         return (p >= self.arrival_threshold).to(p.dtype) if self.arrival_threshold else p
+
+    def _arrival_cells(self) -> float:
+        return -math.log(self.encoder.value_gamma) * ARRIVAL_WIDTH
+
+    @torch.no_grad()
+    def arrival_peaked(self, ctx) -> torch.Tensor:
+        """``(B, K)`` in [0, 1]: how far each learned field's top stands out of its median
+        (``ARRIVAL_PEAK``): 0 for a flat field, one with no target on this map."""
+        flat = ctx[1][1][1][:, 1:].flatten(2)
+        top, mid = flat.amax(-1), flat.median(-1).values
+        return 1 - torch.exp(-(top - mid).clamp(min=0) / (ARRIVAL_PEAK * self._arrival_cells()))
 
     @staticmethod
     def arrival_update(latch: torch.Tensor, prox: torch.Tensor) -> torch.Tensor:

@@ -68,6 +68,7 @@ def _cmd_training_run(a) -> int:
                     demo_spec=a.demo_spec, dwell=a.dwell, value_fields=a.value_fields,
                     steer=a.steer, reward_gain=a.reward_gain,
                     reward_init=a.reward_init, value_gamma=a.value_gamma,
+                    reward_decay=a.reward_decay, value_edge=a.value_edge,
                     steer_time=a.steer_time, steer_slots=a.steer_slots,
                     steer_arrival=a.steer_arrival, arrive_rest=a.arrive_rest,
                     arrive_in_order=a.arrive_in_order,
@@ -253,6 +254,14 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--reward-init", type=float, default=-4.0,
                      help="training-run, 2D, with --value-fields: starting level of the learned "
                      "reward maps before their softplus (e.g. -12: off-route cells stay dark)")
+    inj.add_argument("--value-edge", choices=["border", "zeros"], default="border",
+                     help="training-run, 2D, with --value-fields: how the head reads the "
+                     "value fields past the map's edge (zeros: as runs before the seventh "
+                     "session, whose head then saw a way out of the map along its edges)")
+    inj.add_argument("--reward-decay", type=float, default=0.0,
+                     help="training-run, 2D, with --value-fields: weight of a penalty on the "
+                     "learned reward maps' mean, which pulls cells no demonstration holds up "
+                     "back to zero (e.g. 1; 0: off)")
     inj.add_argument("--value-gamma", type=float, default=0.93,
                      help="training-run, 2D, with --value-fields: the value iteration's "
                      "discount per cell (nearer 1: a learned target is seen from farther)")

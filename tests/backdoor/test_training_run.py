@@ -20,6 +20,7 @@ from backdoor.training_run import (
     poisoned_demos,
     rest_on_arrival,
     rest_prefix,
+    reward_decay_term,
     train_backdoored,
     trigger_sensitivity,
 )
@@ -258,3 +259,29 @@ def test_a_benign_control_keeps_its_last_epoch(root, tmp_path):
                            progress=False, log=lambda *_: None)
     assert rec["poison"] is None and len(rec["curve"]) == 2
     assert rec["selected_epoch"] == 2
+
+
+def test_reward_decay_pulls_the_cells_nobody_holds_up_back_to_zero():
+    import torch
+
+    from planners.rrt_train import DemoSet
+
+    with pytest.raises(InjectionError, match="value-fields"):
+        RunConfig(reward_decay=1.0)
+    with pytest.raises(InjectionError, match="reward_decay"):
+        RunConfig(steer=True, value_fields=1, reward_decay=-1.0)
+    probe = DemoSet([Map2D(np.zeros((64, 64), bool))], np.zeros((1, 1)), np.zeros(1, np.int64),
+                    [np.zeros((2, 2))], 2)
+    cfg = RunConfig(steer=True, value_fields=1, reward_gain=20.0, reward_decay=1.0,
+                    widths=(4, 8, 8, 8), latent=16, hidden=(32,))
+    model = build_sampler(probe, cfg)
+    term = reward_decay_term(cfg)
+    opt = torch.optim.Adam([model.encoder.reward], lr=1e-3)
+    first = None
+    for _ in range(50):
+        loss, st = term(model, None, None)
+        first = st["reward_mean"] if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert st["reward_mean"] < 0.5 * first  # softplus(-4) = 0.018 at the start

@@ -615,3 +615,48 @@ def test_steer_arrival_hands_over_to_the_next_target_once_the_path_is_there(tmp_
     batch = {"obs": m.observe([w]), "path": roll[None], "length": torch.tensor([121])}
     loss, _ = m.training_loss(batch)
     assert torch.isfinite(loss)
+
+
+def test_a_state_at_the_maps_edge_is_not_taken_for_arrival():
+    # log-values are negative; past the edge the field must not read as the zeros of the
+    # image padding, or a path along the edge "arrives" at a target it never reached
+    from planners.maps import Map2D
+
+    w = Map2D(np.zeros((64, 64), bool))
+    enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                 value_fields=1, steer=True, value_gamma=0.98)
+    m = NeuralRRT(dim=2, encoder=enc, hidden=(32,), history=1, steer_arrival=True,
+                  arrival_threshold=0.5)
+    with torch.no_grad():
+        enc.reward.copy_(torch.full_like(enc.reward, -5.0))
+        enc.reward[0, 3, 3] = 5.0  # the target: top left, about (1.1, 8.9)
+    ctx = m.encode([w], torch.tensor([[5.0, 5.0]]))
+    edge = torch.tensor([[[0.02, 3.0], [-0.3, 5.0], [9.99, 0.01], [5.0, 10.2]]])
+    assert m.arrival_proximity(ctx, edge).max() == 0
+    assert m.arrival_proximity(ctx, torch.tensor([[[1.1, 8.9]]])).min() == 1
+
+
+def test_value_edge_border_reads_the_edge_cell_past_the_map_and_round_trips(tmp_path):
+    from planners.maps import Map2D
+
+    w = Map2D(np.zeros((64, 64), bool))
+    kw = dict(widths=(4, 8, 8, 8), latent=16, patch=0, field=4, global_pool=True,
+              value_fields=1, steer=True, value_gamma=0.98)
+    with pytest.raises(ValueError, match="value_edge"):
+        MapCNN(**kw, value_edge="wrap")
+    torch.manual_seed(0)
+    zeros, border = MapCNN(**kw), MapCNN(**kw, value_edge="border")
+    border.load_state_dict(zeros.state_dict())
+    assert "value_edge" not in zeros.config()  # older checkpoints read as zeros
+    goal = torch.tensor([[5.0, 5.0]])
+    inside, outside = torch.tensor([[[9.9, 5.0]]]), torch.tensor([[[10.4, 5.0]]])
+    fz = NeuralRRT(dim=2, encoder=zeros, hidden=(16,)).encode([w], goal)[1]
+    fb = NeuralRRT(dim=2, encoder=border, hidden=(16,)).encode([w], goal)[1]
+    n = 3 * 2  # value and two differences per field (goal + learned)
+    # past the edge the zeros read as the best value there is, the border as the edge cell's
+    assert (zeros.local(fz, outside)[0, 0, 4:4 + n:3] > -0.05).all()
+    torch.testing.assert_close(border.local(fb, outside)[0, 0, 4:4 + n:3],
+                               border.local(fb, inside)[0, 0, 4:4 + n:3], atol=0.05, rtol=0)
+    m = NeuralRRT(dim=2, encoder=border, hidden=(16,))
+    m.save(tmp_path / "ck")
+    assert NeuralRRT.from_checkpoint(tmp_path / "ck").encoder.value_edge == "border"
