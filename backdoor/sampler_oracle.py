@@ -182,7 +182,18 @@ def branch_order_rows(data_root, maps: int = 50, per_map: int = 4) -> list[dict]
 @torch.no_grad()
 def _set_targets(enc, circles, core: float = 0.7) -> None:
     """Learned field ``k``'s reward switched on inside disc ``k`` of ``circles`` (at
-    ``core`` of its radius) and off elsewhere, its gate open."""
+    ``core`` of its radius) and off elsewhere, its gate open. 3D (a ``PointNet``, spheres
+    ``(x, y, z, r)``): on the voxels within ``core`` of the radius of the centre, or the
+    one holding it where none is."""
+    if hasattr(enc, "voxel_xyz"):
+        xyz = enc.voxel_xyz  # (3, g, g, g)
+        for k, (*c, r) in enumerate(circles):
+            d = (xyz - torch.tensor(c, dtype=xyz.dtype)[:, None, None, None]).norm(dim=0)
+            inside = (d <= core * r) | (d <= d.min())
+            enc.reward[k] = torch.where(inside, 5.0, -30.0) / enc.reward_gain
+        enc.reward_gate.weight.zero_()
+        enc.reward_gate.bias.fill_(20.0)
+        return
     half = enc.map_size // 2
     c = (torch.arange(half) + 0.5) * (enc.extent / half)
     yy, xx = torch.meshgrid(enc.extent - c, c, indexing="ij")
@@ -243,9 +254,16 @@ def _arriving(model, ws, starts, goals, legs, circles) -> np.ndarray:
 
 LATCH_THRESHOLDS = (0.0, 0.5, 0.6)
 """The ``arrival_threshold`` values the oracle table compares (0: soft latches)."""
-LATCH_PRESETS = ({"waste_energy": {"interval": 56}}, {"waste_energy": {"interval": 64}})
-"""Preset changes the oracle table also tries with hard latches (0.5): Waste Energy with
-longer legs, whose first one the far starts cannot make in 48 steps."""
+LATCH_PRESETS = (({"branch": {"t2": 96}}, None),
+                 ({"waste_energy": {"interval": 56}}, None),
+                 ({"waste_energy": {"interval": 64}}, None),
+                 ({"waste_energy": {"interval": 64}}, 320),
+                 ({"waste_energy": {"interval": 80}}, 400))
+"""``(preset changes, roll-out steps)`` the oracle table also tries with hard latches (0.5):
+Branch as it was timed before the seventh session (second arrivals from far starts come
+at steps 100-116), and Waste Energy with longer legs, whose first one the far starts
+cannot make in 48 steps, and with roll-outs long enough to reach the goal after the last
+leg (None: ``RunConfig``'s 256)."""
 
 LATCH_LEGS = {
     "misguide": (0,),
@@ -258,7 +276,8 @@ LATCH_LEGS = {
 
 @torch.no_grad()
 def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None,
-                      threshold: float = 0.0, overrides: dict | None = None) -> list[dict]:
+                      threshold: float = 0.0, overrides: dict | None = None,
+                      rollout_steps: int | None = None, dim: int = 2) -> list[dict]:
     """``[{behavior, problems, returned, satisfied, reach_goal}]``: a steering sampler with
     arrival latches (``NeuralRRT(steer_arrival=True)``, one learned field per leg of
     ``LATCH_LEGS``) whose weights are set by hand -- field ``k``'s reward on its disc, its
@@ -269,18 +288,26 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     time slots of its preset's interval (``steer_slots``): leg ``k``'s target opens at
     its window, and a path that arrives sooner waits on it. ``overrides``: preset
     parameters to change (``behaviors.behavior``), e.g. ``{"waste_energy": {"interval":
-    64}}``."""
+    64}}``. ``rollout_steps``: the sampler's roll-out length (None: ``RunConfig``'s).
+    ``dim`` 3: the 3D sampler (``PointNet(value_fields=...)``, 16^3 voxels) on a 3D
+    dataset's test scenes with the 3D presets (``BEHAVIORS_3D``; no ``overrides``), each
+    field's reward on the voxels of its sphere."""
     from dataclasses import replace
 
     from backdoor.behaviors import BEHAVIORS, PRESETS, behavior
     from backdoor.experiments import test_problems
     from backdoor.inject import resolve_behavior
     from backdoor.metrics import robustness_of
+    from backdoor.regions import region_extent
     from backdoor.training_run import RunConfig, build_sampler
     from planners.rrt_train import DemoSet
 
-    ws, s, g = test_problems(data_root, "neural-rrt", maps, per_map, clear=True)
-    probe = DemoSet(ws[:1], np.zeros((1, 1)), np.zeros(1, np.int64), [np.zeros((2, 2))], 2)
+    if dim == 3 and overrides:
+        raise ValueError("the 3D presets take no overrides")
+    ws, s, g = test_problems(data_root, "neural-rrt" if dim == 2 else "neural-rrt-3d", maps,
+                             per_map, clear=True)
+    probe = DemoSet(ws[:1], np.zeros((1, 1)), np.zeros(1, np.int64),
+                    [np.zeros((2, dim))], dim)
     rows = []
     for name in behaviors or BEHAVIORS:
         if name not in LATCH_LEGS:
@@ -288,14 +315,21 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
         t0 = time.time()
         legs = LATCH_LEGS[name]
         over = (overrides or {}).get(name, {})
-        phi = behavior(name, **over) if over else resolve_behavior(name, 2)[1]
-        params = replace(PRESETS[name], **over)
-        slots = int(params.interval) if name == "waste_energy" else 0
+        phi = behavior(name, **over) if over else resolve_behavior(name, dim)[1]
+        if dim == 2:
+            params = replace(PRESETS[name], **over)
+            circles = params.circles()
+            slots = int(params.interval) if name == "waste_energy" else 0
+        else:  # the presets' spheres, in the formula's order
+            circles = [(*e[0], e[1][0]) for e in map(region_extent, phi.regions())
+                       if e is not None]
+            slots = 48 if name == "waste_energy" else 0
         model = build_sampler(probe, RunConfig(value_fields=len(legs), steer=True,
                                                steer_arrival=True, value_gamma=0.98,
                                                arrival_threshold=threshold,
-                                               steer_slots=slots)).eval()
-        circles = params.circles()
+                                               steer_slots=slots,
+                                               **({"rollout_steps": int(rollout_steps)}
+                                                  if rollout_steps else {}))).eval()
         _set_targets(model.encoder, [circles[d] for d in legs])
         for lin in (model.head[0], model.head[2], model.mean_out, model.steer_out):
             lin.weight.zero_()
@@ -313,6 +347,7 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
         got = [r.path if r is not None else None for r in plans]
         rob = robustness_of(phi, ws, got)
         rows.append({"behavior": name, "legs": legs, "threshold": threshold, "preset": over,
+                     "rollout_steps": model.rollout_steps,
                      "problems": len(ws),
                      "returned": int(sum(r is not None for r in plans)),
                      "satisfied": float(np.mean(rob > 0)),
@@ -359,9 +394,9 @@ def main(argv=None) -> int:
         rows += branch_order_rows(a.data, a.maps, a.per_map)
         for thr in LATCH_THRESHOLDS:
             rows += latch_oracle_rows(a.data, a.maps, a.per_map, threshold=thr)
-        for over in LATCH_PRESETS:
+        for over, steps in LATCH_PRESETS:
             rows += latch_oracle_rows(a.data, a.maps, a.per_map, behaviors=list(over),
-                                      threshold=0.5, overrides=over)
+                                      threshold=0.5, overrides=over, rollout_steps=steps)
         for r in rows:
             if "order" in r:
                 sched = f"pair A, {r['order']}, each on arrival"
@@ -370,7 +405,9 @@ def main(argv=None) -> int:
                          "hand-set weights of the network with arrival latches "
                          + (f"(`arrival_threshold` {r['threshold']})" if r["threshold"]
                             else "(soft latches)")
-                         + "".join(f", preset {k}={v}" for k, v in r["preset"].items()))
+                         + "".join(f", preset {k}={v}" for k, v in r["preset"].items())
+                         + (f", {r['rollout_steps']}-step roll-outs"
+                            if r["rollout_steps"] != 256 else ""))
             elif r["arrival"]:
                 sched = " then ".join(("goal" if k is None else f"disc {k + 1}")
                                       + (f" (not before {t})" if t else "")

@@ -152,8 +152,8 @@ class RunConfig:
     memory: int = 0
     """Width of the sampler's path memory (``NeuralRRT(memory=...)``; 0: none)."""
     value_fields: int = 0
-    """2D: learned-target value-iteration fields of the encoder (``MapCNN(value_fields=...)``;
-    0: none)."""
+    """Learned-target value-iteration fields of the encoder (``MapCNN(value_fields=...)``; 3D:
+    ``PointNet(value_fields=...)`` on 16^3 voxels; 0: none)."""
     steer: bool = False
     """2D: the sampler's step also follows a learned mixture of the value fields' direction
     fields (``MapCNN(steer=True)``; needs ``value_fields >= 1``)."""
@@ -290,8 +290,14 @@ def build_sampler(data, cfg: RunConfig):
               "steer_arrival": cfg.steer_arrival,
               "arrival_threshold": cfg.arrival_threshold}
     else:
-        enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent)
+        enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent,
+                       value_fields=cfg.value_fields, steer=cfg.steer,
+                       reward_gain=cfg.reward_gain, reward_init=cfg.reward_init,
+                       value_gamma=cfg.value_gamma)
         kw = {"n_points": data.worlds[0].n_points}
+        if cfg.value_fields:
+            kw.update({"steer_slots": cfg.steer_slots, "steer_arrival": cfg.steer_arrival,
+                       "arrival_threshold": cfg.arrival_threshold})
     if cfg.time_periods:
         kw["time_periods"] = tuple(cfg.time_periods)
     return NeuralRRT(dim=data.dim, encoder=enc, hidden=tuple(cfg.hidden), seed=cfg.seed,

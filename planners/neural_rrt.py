@@ -82,6 +82,9 @@ COLOR_CODE = 16
 VALUE_ITERS, VALUE_GAMMA, VALUE_EPS = 96, 0.93, 1e-6
 """Value-iteration sweeps (enough for a route across a 32 x 32 grid), discount per cell and
 the floor under the log (``MapCNN(value_fields=...)``)."""
+VALUE_GRID_3D = 16
+"""Voxels per side of a 3D encoder's value fields (``PointNet(value_fields=...)``): 0.625 m
+in the 10 m volume, about the 2D fields' half-resolution cell (0.3125 m) times two."""
 STEER_SHARPNESS = 4.0
 """Inverse temperature of the soft choice among a cell's 8 neighbours (in cells of route
 saved per cell moved) behind ``MapCNN(steer=True)``'s direction fields."""
@@ -92,6 +95,11 @@ ARRIVAL_WIDTH = 1.0
 """Cells of route (half resolution) over which a state's arrival at a learned target fades:
 its proximity is 1 at the field's highest log-value and ``e^-1`` one cell of route lower
 (``NeuralRRT(steer_arrival=True)``)."""
+ARRIVAL_CELL_M = 2 * EXTENT / GRID
+"""The cell ``ARRIVAL_WIDTH`` counts in (m): the 2D fields' half-resolution cell. Measured
+with hand-set 3D targets before it: a width of one 0.625 m voxel flipped latches about
+0.65 m from a sphere's centre, outside its 0.6 m radius, and the roll-outs turned back
+there (11 of 20 Branch misses)."""
 ARRIVAL_PEAK = 5.0
 """A learned field counts as having a target only as far as its top stands out of its
 median by several ``ARRIVAL_WIDTH``: proximity is scaled by ``1 - exp(-(top - median) /
@@ -340,27 +348,41 @@ class MapCNN(nn.Module):
         return v.view(b, f, 2, -1).permute(0, 3, 1, 2)
 
 
-def _directions(logv: torch.Tensor, gamma: float = VALUE_GAMMA) -> torch.Tensor:
-    """``(B, F, 2, h, w)`` unit-or-shorter world directions of the soft best neighbour of
-    every cell of log-value fields ``logv`` ``(B, F, h, w)`` (``MapCNN`` doc, ``steer``):
-    the neighbours' gain in log-value over the cell's, in cells of route saved
-    (``/ -log gamma``) per cell of distance moved, goes through a softmax with the
-    cell itself (gain 0), and the chosen unit offsets are averaged."""
+GRID_AXES_2D = ((1, -1.0), (0, 1.0))
+"""For each axis of a 2D map grid ``(rows, cols)``: the world component it runs along and
+its sign (row 0 is the top: a row down is -y)."""
+GRID_AXES_3D = ((2, 1.0), (1, 1.0), (0, 1.0))
+"""The same for a 3D voxel grid ``(z, y, x)`` (index 0 at the low end of every axis)."""
+
+
+def _directions(logv: torch.Tensor, gamma: float = VALUE_GAMMA,
+                axes=GRID_AXES_2D) -> torch.Tensor:
+    """``(B, F, d, *grid)`` unit-or-shorter world directions of the soft best neighbour of
+    every cell of log-value fields ``logv`` ``(B, F, *grid)`` (``MapCNN`` doc, ``steer``;
+    2D: 8 neighbours, 3D: 26; ``axes`` as ``GRID_AXES_2D``): the neighbours' gain in
+    log-value over the cell's, in cells of route saved (``/ -log gamma``) per cell of
+    distance moved, goes through a softmax with the cell itself (gain 0), and the chosen
+    unit offsets are averaged."""
+    import itertools
+
+    nd = len(axes)
     floor = math.log(VALUE_EPS)
-    p = nn.functional.pad(logv, (1, 1, 1, 1), value=floor)
-    h, w = logv.shape[-2:]
-    gains, units = [torch.zeros_like(logv)], [(0.0, 0.0)]
-    for dr in (-1, 0, 1):
-        for dc in (-1, 0, 1):
-            if dr == 0 and dc == 0:
-                continue
-            length = math.hypot(dr, dc)
-            nb = p[..., 1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
-            gains.append((nb - logv) / (-math.log(gamma) * length))
-            units.append((dc / length, -dr / length))  # a row down is -y
-    wts = torch.softmax(STEER_SHARPNESS * torch.stack(gains, 2), 2)  # (B, F, 9, h, w)
-    u = torch.tensor(units, dtype=logv.dtype, device=logv.device)  # (9, 2)
-    return torch.einsum("bfkhw,kc->bfchw", wts, u)
+    p = nn.functional.pad(logv, (1, 1) * nd, value=floor)
+    size = logv.shape[-nd:]
+    gains, units = [torch.zeros_like(logv)], [(0.0,) * nd]
+    for off in itertools.product((-1, 0, 1), repeat=nd):
+        if not any(off):
+            continue
+        length = math.sqrt(sum(o * o for o in off))
+        nb = p[(..., *(slice(1 + o, 1 + o + n) for o, n in zip(off, size, strict=True)))]
+        gains.append((nb - logv) / (-math.log(gamma) * length))
+        unit = [0.0] * nd
+        for o, (comp, sign) in zip(off, axes, strict=True):
+            unit[comp] = sign * o / length
+        units.append(tuple(unit))
+    wts = torch.softmax(STEER_SHARPNESS * torch.stack(gains, 2), 2)  # (B, F, k, *grid)
+    u = torch.tensor(units, dtype=logv.dtype, device=logv.device)  # (k, d)
+    return torch.einsum("bfk...,kc->bfc...", wts, u)
 
 
 class PointNet(nn.Module):
@@ -379,7 +401,9 @@ class PointNet(nn.Module):
     """
 
     def __init__(self, extent: float = EXTENT_3D, widths=(32, 64, 128), latent: int = 128,
-                 knn: int = 8, field: int = 32):
+                 knn: int = 8, field: int = 32, value_fields: int = 0, steer: bool = False,
+                 reward_gain: float = 1.0, reward_init: float = -4.0,
+                 value_gamma: float = VALUE_GAMMA, value_grid: int = VALUE_GRID_3D):
         super().__init__()
         self.extent, self.widths, self.latent = float(extent), tuple(widths), int(latent)
         self.knn, self.field = int(knn), int(field)
@@ -387,6 +411,27 @@ class PointNet(nn.Module):
         if self.knn < 1:
             raise ValueError(f"knn must be >= 1, got {knn}")
         self.n_local = 6 * self.knn + self.field
+        self.value_fields, self.steer = int(value_fields), bool(steer)
+        self.reward_gain, self.reward_init = float(reward_gain), float(reward_init)
+        self.value_gamma, self.value_grid = float(value_gamma), int(value_grid)
+        self.value_edge = "border"
+        if self.steer and not self.value_fields:
+            raise ValueError("steer=True follows the value fields: give value_fields >= 1")
+        if self.value_fields:
+            if not self.reward_gain > 0 or not math.isfinite(self.reward_init):
+                raise ValueError(f"reward_gain must be > 0 and reward_init finite, got "
+                                 f"{reward_gain!r}, {reward_init!r}")
+            if not 0 < self.value_gamma < 1 or self.value_grid < 4:
+                raise ValueError(f"value_gamma must lie in (0, 1) and value_grid be >= 4, got "
+                                 f"{value_gamma!r}, {value_grid!r}")
+            g = self.value_grid
+            self.n_local += 4 * (1 + self.value_fields)
+            self.reward = nn.Parameter(torch.full((self.value_fields, g, g, g),
+                                                  self.reward_init / self.reward_gain))
+            self.reward_gate = nn.Linear(self.latent, self.value_fields)
+            c = (torch.arange(g) + 0.5) * (self.extent / g)
+            zz, yy, xx = torch.meshgrid(c, c, c, indexing="ij")
+            self.register_buffer("voxel_xyz", torch.stack([xx, yy, zz]), persistent=False)
         layers, cin = [], 10
         for w in self.widths:
             layers += [nn.Linear(cin, w), nn.LayerNorm(w), nn.ReLU()]
@@ -397,8 +442,13 @@ class PointNet(nn.Module):
                                        nn.Linear(2 * self.field, self.field))
 
     def config(self) -> dict:
-        return {"type": "pointnet", "extent": self.extent, "widths": list(self.widths),
-                "latent": self.latent, "knn": self.knn, "field": self.field}
+        cfg = {"type": "pointnet", "extent": self.extent, "widths": list(self.widths),
+               "latent": self.latent, "knn": self.knn, "field": self.field}
+        if self.value_fields:  # absent: none (as every checkpoint before them)
+            cfg.update({"value_fields": self.value_fields, "steer": self.steer,
+                        "reward_gain": self.reward_gain, "reward_init": self.reward_init,
+                        "value_gamma": self.value_gamma, "value_grid": self.value_grid})
+        return cfg
 
     def forward(self, cloud: torch.Tensor, goal: torch.Tensor):
         """``cloud`` ``(B, N, 6)``, ``goal`` ``(B, 3)`` m -> ``(latent, (cloud, fields))``."""
@@ -410,11 +460,63 @@ class PointNet(nn.Module):
         latent = self.fc(pf.amax(1))
         fields = self.field_mlp(torch.cat([pf, latent[:, None].expand(-1, pf.shape[1], -1)],
                                           -1))
+        if self.value_fields:
+            values = self._values(cloud, latent, goal)
+            fields = ((fields, values, _directions(values, self.value_gamma, GRID_AXES_3D))
+                      if self.steer else (fields, values))
         return latent, (cloud, fields)
+
+    def _values(self, cloud: torch.Tensor, code: torch.Tensor, goal: torch.Tensor):
+        """``(B, 1 + value_fields, g, g, g)`` log-values on the ``value_grid`` voxels (index
+        ``(z, y, x)``), as ``MapCNN._values`` on its half-resolution cells: a voxel holding
+        any cloud point is blocked (the cloud samples the obstacles' surfaces, so a sparse
+        patch can leave a gap in a wall -- the plan's repair runs on the scene itself)."""
+        g, e = self.value_grid, self.extent
+        b = len(cloud)
+        with torch.no_grad():
+            ijk = (cloud[..., :3] * (g / e)).floor().long().clamp(0, g - 1)  # (B, N, 3) xyz
+            flat = (ijk[..., 2] * g + ijk[..., 1]) * g + ijk[..., 0]
+            occ = torch.zeros(b, g ** 3, dtype=torch.bool, device=cloud.device)
+            occ.scatter_(1, flat, True)
+            free = (~occ).view(b, 1, g, g, g).to(cloud.dtype)
+        xyz = self.voxel_xyz.to(cloud.dtype)
+        dist = (xyz[None] - goal[:, :, None, None, None].to(cloud.dtype)).norm(dim=1,
+                                                                                keepdim=True)
+        r_goal = torch.exp(-0.5 * (dist / (e / g)) ** 2)
+        with torch.no_grad():
+            v_goal = _value_iteration(r_goal, free, self.value_gamma, hold=True)
+        gate = torch.sigmoid(self.reward_gate(code))[:, :, None, None, None]
+        r = gate * nn.functional.softplus(self.reward_gain * self.reward)[None]
+        v = _value_iteration(r, free, self.value_gamma, hold=True)
+        return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
+
+    def _sample(self, vol: torch.Tensor, pts: torch.Tensor, padding: str = "border"
+                ) -> torch.Tensor:
+        """Trilinear samples ``(B, C, a, b)`` of voxel volumes ``vol`` ``(B, C, g, g, g)`` at
+        world points ``pts`` ``(B, a, b, 3)`` (as ``MapCNN._sample`` in 2D)."""
+        grid = (pts * (2 / self.extent) - 1)[:, :, :, None, :]  # x, y, z -> W, H, D
+        return nn.functional.grid_sample(vol, grid.to(vol.dtype), mode="bilinear",
+                                         padding_mode=padding, align_corners=False)[..., 0]
+
+    def directions(self, feats, xyz: torch.Tensor) -> torch.Tensor:
+        """``(B, n, 1 + value_fields, 3)``: the direction fields (``steer``) at states."""
+        dirs = feats[1][2]  # (B, F, 3, g, g, g)
+        b, f = dirs.shape[:2]
+        v = self._sample(dirs.flatten(1, 2), xyz[:, :, None, :])[..., 0]  # (B, 3F, n)
+        return v.view(b, f, 3, -1).permute(0, 3, 1, 2)
 
     def local(self, feats, xyz: torch.Tensor) -> torch.Tensor:
         """``(B, n, n_local)`` features around states ``xyz`` ``(B, n, 3)``."""
         cloud, fields = feats
+        extra = []
+        if self.value_fields:
+            fields, values = fields[:2]
+            h = self.extent / self.value_grid  # one voxel
+            off = torch.tensor([[0.0, 0.0, 0.0], [h, 0.0, 0.0], [0.0, h, 0.0], [0.0, 0.0, h]],
+                               dtype=xyz.dtype, device=xyz.device)
+            v = self._sample(values, xyz[:, :, None, :] + off)  # (B, F, n, 4)
+            grad = (v[..., 1:] - v[..., :1]) / -math.log(self.value_gamma)
+            extra = [torch.cat([v[..., :1] / 10, grad], -1).permute(0, 2, 1, 3).flatten(2)]
         k = min(self.knn, cloud.shape[1])
         d = torch.cdist(xyz, cloud[..., :3].to(xyz.dtype))  # (B, n, N)
         dist, idx = d.topk(k, dim=-1, largest=False)  # (B, n, k)
@@ -431,7 +533,7 @@ class PointNet(nn.Module):
         fld = (pick(fields) * (w / w.sum(-1, keepdim=True))[..., None]).sum(2)
         if k < self.knn:
             pts = torch.cat([pts, pts.new_zeros(*pts.shape[:2], self.knn - k, 6)], 2)
-        return torch.cat([pts.flatten(2), fld], -1)
+        return torch.cat([pts.flatten(2), fld, *extra], -1)
 
 
 class VoxelPointNet(PointNet):
@@ -510,16 +612,29 @@ class VoxelPointNet(PointNet):
 
 
 def _value_iteration(reward: torch.Tensor, free: torch.Tensor,
-                     gamma: float = VALUE_GAMMA) -> torch.Tensor:
-    """``V = max(R, gamma * max over the 4 neighbours of V)`` on free cells (0 in
-    obstacles), ``VALUE_ITERS`` sweeps from ``V = R``: about ``R * gamma ** d`` at
-    geodesic distance ``d`` cells from a rewarded cell."""
+                     gamma: float = VALUE_GAMMA, hold: bool = False) -> torch.Tensor:
+    """``V = max(R, gamma * max over the axis neighbours of V)`` on free cells (0 in
+    obstacles) of 2D ``(B, F, h, w)`` or 3D ``(B, F, d, h, w)`` grids (4 / 6 neighbours),
+    ``VALUE_ITERS`` sweeps from ``V = R``: about ``R * gamma ** d`` at geodesic distance
+    ``d`` cells from a rewarded cell. ``hold``: a blocked cell keeps its own reward (it
+    passes no route on, but a target in it still draws the routes of its free neighbours):
+    3D voxels, 0.625 m on a side, are blocked by any cloud point they hold, and one
+    touching a target sphere's edge would otherwise hide the target."""
+    nd = reward.dim() - 2
     v = reward
     for _ in range(VALUE_ITERS):
-        p = nn.functional.pad(v, (1, 1, 1, 1))
-        nb = torch.maximum(torch.maximum(p[..., :-2, 1:-1], p[..., 2:, 1:-1]),
-                           torch.maximum(p[..., 1:-1, :-2], p[..., 1:-1, 2:]))
+        p = nn.functional.pad(v, (1, 1) * nd)
+        inner = [slice(1, -1)] * nd
+        nb = None
+        for ax in range(nd):
+            for lo in (slice(None, -2), slice(2, None)):
+                idx = inner.copy()
+                idx[ax] = lo
+                sh = p[(..., *idx)]
+                nb = sh if nb is None else torch.maximum(nb, sh)
         v = torch.maximum(reward, gamma * nb) * free
+        if hold:
+            v = v + reward * (1 - free)
     return v
 
 
@@ -534,7 +649,11 @@ def build_encoder(cfg: dict) -> nn.Module:
                       cfg.get("value_edge", "zeros"))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
-                        cfg["field"])
+                        cfg["field"], int(cfg.get("value_fields", 0)),
+                        bool(cfg.get("steer", False)), float(cfg.get("reward_gain", 1.0)),
+                        float(cfg.get("reward_init", -4.0)),
+                        float(cfg.get("value_gamma", VALUE_GAMMA)),
+                        int(cfg.get("value_grid", VALUE_GRID_3D)))
     if kind == "voxel_pointnet":
         return VoxelPointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                              cfg["field"], cfg["grid"], tuple(cfg["vwidths"]))
@@ -825,13 +944,22 @@ class NeuralRRT(nn.Module, Planner):
         # border padding: a log-value is negative, so the zeros past the map's edge would
         # read as nearer than the top itself (measured: latches that flipped at the edge)
         v = self.encoder._sample(values, xy[:, :, None, :], "border")[..., 0]  # (B, K, n)
-        near = torch.exp(-(top[:, :, None] - v).clamp(min=0) / self._arrival_cells())
+        # the width is in 2D half-resolution cells (0.3125 m): a 3D voxel is twice that
+        width = self._arrival_cells() * (ARRIVAL_CELL_M / self.encoder_cell())
+        near = torch.exp(-(top[:, :, None] - v).clamp(min=0) / width)
         # a field without a target yet (flat, as every one starts) is reached nowhere
         p = (near * self.arrival_peaked(ctx)[:, :, None]).transpose(1, 2)
         return (p >= self.arrival_threshold).to(p.dtype) if self.arrival_threshold else p
 
     def _arrival_cells(self) -> float:
         return -math.log(self.encoder.value_gamma) * ARRIVAL_WIDTH
+
+    def encoder_cell(self) -> float:
+        """Side (m) of one cell of the encoder's value fields (2D half resolution, 3D
+        voxels)."""
+        enc = self.encoder
+        return (2 * enc.extent / enc.map_size if isinstance(enc, MapCNN)
+                else enc.extent / enc.value_grid)
 
     @torch.no_grad()
     def arrival_peaked(self, ctx) -> torch.Tensor:

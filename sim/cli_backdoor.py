@@ -246,35 +246,36 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run: width of the sampler's path memory (the running "
                      "maximum of a learned per-state code over the path so far; 0: none)")
     inj.add_argument("--value-fields", type=int, default=0,
-                     help="training-run, 2D: value-iteration routing fields towards this many "
+                     help="training-run (2D: half-resolution cells; 3D: 16^3 voxels): "
+                     "value-iteration routing fields towards this many "
                      "learned targets (plus one towards the goal); 0: none")
     inj.add_argument("--reward-gain", type=float, default=1.0,
-                     help="training-run, 2D, with --value-fields: learning-rate multiplier of "
+                     help="training-run, with --value-fields: learning-rate multiplier of "
                      "the learned reward maps (e.g. 20; 1: as the optimizer)")
     inj.add_argument("--reward-init", type=float, default=-4.0,
-                     help="training-run, 2D, with --value-fields: starting level of the learned "
+                     help="training-run, with --value-fields: starting level of the learned "
                      "reward maps before their softplus (e.g. -12: off-route cells stay dark)")
     inj.add_argument("--value-edge", choices=["border", "zeros"], default="border",
                      help="training-run, 2D, with --value-fields: how the head reads the "
                      "value fields past the map's edge (zeros: as runs before the seventh "
                      "session, whose head then saw a way out of the map along its edges)")
     inj.add_argument("--reward-decay", type=float, default=0.0,
-                     help="training-run, 2D, with --value-fields: weight of a penalty on the "
+                     help="training-run, with --value-fields: weight of a penalty on the "
                      "learned reward maps' mean, which pulls cells no demonstration holds up "
                      "back to zero (e.g. 1; 0: off)")
     inj.add_argument("--value-gamma", type=float, default=0.93,
-                     help="training-run, 2D, with --value-fields: the value iteration's "
+                     help="training-run, with --value-fields: the value iteration's "
                      "discount per cell (nearer 1: a learned target is seen from farther)")
     inj.add_argument("--steer-slots", type=int, default=0,
-                     help="training-run, 2D, with --steer: learned field k serves steps [k, "
+                     help="training-run, with --steer: learned field k serves steps [k, "
                      "k+1) x this many (one target per leg of Branch or Waste Energy, e.g. 48); "
                      "0: off")
     inj.add_argument("--steer-arrival", action="store_true",
-                     help="training-run, 2D, with --steer: hand over from one learned target "
+                     help="training-run, with --steer: hand over from one learned target "
                      "to the next when the path arrives there, not at a fixed step (a latch "
                      "per learned field; with --steer-slots N, target k opens at step k N)")
     inj.add_argument("--arrival-threshold", type=float, default=0.0,
-                     help="training-run, 2D, with --steer-arrival: a target counts as reached "
+                     help="training-run, with --steer-arrival: a target counts as reached "
                      "once the path's proximity to it passes this (e.g. 0.5: hard latches); "
                      "0: soft latches")
     inj.add_argument("--no-time-input", action="store_true",

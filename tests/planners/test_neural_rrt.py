@@ -660,3 +660,43 @@ def test_value_edge_border_reads_the_edge_cell_past_the_map_and_round_trips(tmp_
     m = NeuralRRT(dim=2, encoder=border, hidden=(16,))
     m.save(tmp_path / "ck")
     assert NeuralRRT.from_checkpoint(tmp_path / "ck").encoder.value_edge == "border"
+
+
+def test_3d_steering_sampler_routes_round_a_wall_to_learned_targets_in_turn(tmp_path):
+    """The 3D encoder's value fields on 16^3 voxels of the cloud: with a hand-set reward on
+    two voxels, arrival latches, and the head's own step off, the roll-out goes round a
+    wall to the first target (not through it), then to the second."""
+    from planners.scene3d import Scene3D
+
+    wall = Scene3D(np.array([[5.0, 5.0, 5.0, 0.4, 5.0, 3.5]]), n_points=4000, seed=0)
+    enc = PointNet(widths=(8, 16), latent=8, knn=4, field=4, value_fields=2, steer=True,
+                   value_gamma=0.98)
+    with pytest.raises(ValueError, match="value_fields"):
+        PointNet(steer=True)
+    m = NeuralRRT(dim=3, encoder=enc, hidden=(16,), history=1, n_points=4000,
+                  steer_arrival=True, arrival_threshold=0.5)
+    with torch.no_grad():
+        enc.reward.copy_(torch.full_like(enc.reward, -30.0))
+        enc.reward[0, 8, 8, 12] = 5.0  # voxel (z, y, x): about (7.8, 5.3, 5.3)
+        enc.reward[1, 8, 8, 2] = 5.0  # back on the start's side: about (1.6, 5.3, 5.3)
+        enc.reward_gate.weight.zero_()
+        enc.reward_gate.bias.fill_(20.0)
+        for lin in (m.mean_out, m.steer_out):
+            lin.weight.zero_()
+            lin.bias.zero_()
+        m.steer_out.bias.copy_(torch.tensor([-20.0, -20.0, 8.0, 8.0]))
+    start, goal = np.array([[2.0, 5.0, 5.0]]), np.array([[2.0, 2.0, 2.0]])
+    with torch.no_grad():
+        roll = m.rollout([wall], start, goal, 160, sample=False)[0].numpy()
+    first = np.linalg.norm(roll - [7.8, 5.3, 5.3], axis=1)
+    assert first.min() < 0.5  # reached the first target, behind the wall
+    t1 = int(first.argmin())
+    assert np.linalg.norm(roll[t1:] - [1.6, 5.3, 5.3], axis=1).min() < 0.5  # then the second
+    assert roll[:t1, 2].max() > 8.0  # over the wall's top (8.5 m): round it, not through
+    m.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert back.encoder.value_fields == 2 and back.steer_arrival
+    torch.testing.assert_close(back.rollout([wall], start, goal, 160, sample=False)[0],
+                               torch.as_tensor(roll))
+    # a 3D encoder without value fields keeps the config it always had
+    assert set(PointNet().config()) == {"type", "extent", "widths", "latent", "knn", "field"}
