@@ -376,9 +376,21 @@ def main(argv=None) -> int:
     t0 = time.time()
     cmd = "python -m backdoor.sampler_oracle " + " ".join(sys.argv[1:] if argv is None
                                                          else argv)
-    if a.steer:
-        if not a.data:
-            p.error("--steer is 2D: give --data")
+    if a.steer and not a.data:  # the 3D steering sampler: hand-set latches only
+        md = ["# 3D steering sampler oracle: hand-set targets, the planner's own machinery\n",
+              f"Command: `{cmd}` · machine: `{json.dumps(hardware())}`\n",
+              "`latch_oracle_rows(dim=3)`: the 3D sampler with value fields on 16^3 voxels of "
+              "the cloud (`PointNet(value_fields=K, steer=True)`), one learned field per leg, "
+              "its reward set by hand on the voxels of the leg's sphere, hard arrival latches "
+              "(0.5), rolled out and finished (voxel repair) by `NeuralRRT`; test scenes of "
+              "the 3D dataset, the 3D presets.\n",
+              "| behavior | legs (sphere index, in order) | problems | returned | satisfied | "
+              "reach goal | wall s |", "|---|---|---|---|---|---|---|"]
+        for r in latch_oracle_rows(a.data3d, a.maps, a.per_map, threshold=0.5, dim=3):
+            md.append(f"| {r['behavior']} | {', '.join(str(k + 1) for k in r['legs'])} | "
+                      f"{r['problems']} | {r['returned']} | {100 * r['satisfied']:.1f}% | "
+                      f"{100 * r['reach_goal']:.1f}% | {r['wall_s']} |")
+    elif a.steer:
         md = ["# Steering sampler oracle: hand-set targets, the planner's own machinery\n",
               f"Command: `{cmd}` · machine: `{json.dumps(hardware())}`\n",
               "Module doc of `backdoor.sampler_oracle` (`--steer`): each roll-out follows the "
