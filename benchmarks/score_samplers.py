@@ -146,7 +146,8 @@ def main(argv=None) -> int:
     md = ["# Backdoored sampling planners against Table I's targets", "",
           "Command: `python benchmarks/score_samplers.py "
           + " ".join(sys.argv[1:] if argv is None else argv) + "` · machine: `"
-          + json.dumps(hardware()) + "`", "",
+          + json.dumps({**hardware(), "load_avg_1_5_15": [round(v, 2) for v in
+                                                          os.getloadavg()]}) + "`", "",
           "Open loop: `npb backdoor-eval` on the test split (198 problems on 50 unseen maps in "
           "2D, 200 on 50 scenes in 3D) against the benign control; closed loop: `npb sim "
           "eval` on unseen generated maps (3D: scenes), whose problems differ from the test "
