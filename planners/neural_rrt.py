@@ -291,6 +291,11 @@ class MapCNN(nn.Module):
                      else (field, values))
         return code, (img, field)
 
+    @property
+    def value_cell(self) -> float:
+        """Side (m) of one cell of the value fields (half resolution)."""
+        return 2 * self.extent / self.map_size
+
     def _values(self, img: torch.Tensor, code: torch.Tensor, goal: torch.Tensor):
         """``(B, 1 + value_fields, H/2, W/2)`` log-values (``value_fields`` in the doc)."""
         blocked = img.amax(1, keepdim=True) < 0.5  # obstacles are black; a trigger is red
@@ -298,12 +303,7 @@ class MapCNN(nn.Module):
         xy = nn.functional.avg_pool2d(self.cell_xy.to(img.dtype), 2)  # half-res centres
         dist = (xy - goal[:, :, None, None].to(img.dtype)).norm(dim=1, keepdim=True)
         r_goal = torch.exp(-0.5 * (dist / 0.3) ** 2)
-        with torch.no_grad():
-            v_goal = _value_iteration(r_goal * free, free, self.value_gamma)
-        gate = torch.sigmoid(self.reward_gate(code))[:, :, None, None]
-        r = gate * nn.functional.softplus(self.reward_gain * self.reward)[None]
-        v = _value_iteration(r * free, free, self.value_gamma)
-        return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
+        return _log_values(self, code, r_goal, free, hold=False)
 
     def _sample(self, grid_img: torch.Tensor, pts: torch.Tensor,
                 padding: str = "zeros") -> torch.Tensor:
@@ -322,12 +322,7 @@ class MapCNN(nn.Module):
             field, values = field[:2]
         out = [self._sample(field, xy[:, :, None, :])[..., 0].transpose(1, 2)]
         if values is not None:
-            h = 2 * self.extent / self.map_size  # one half-resolution cell
-            off = torch.tensor([[0.0, 0.0], [h, 0.0], [0.0, h]], dtype=xy.dtype,
-                               device=xy.device)
-            v = self._sample(values, xy[:, :, None, :] + off, self.value_edge)  # (B, F, n, 3)
-            grad = (v[..., 1:] - v[..., :1]) / -math.log(self.value_gamma)  # cells nearer
-            out.append(torch.cat([v[..., :1] / 10, grad], -1).permute(0, 2, 1, 3).flatten(2))
+            out.append(_value_features(self, values, xy, self.value_edge))
         if self.patch:
             cell = self.extent / self.map_size
             k = (torch.arange(self.patch, dtype=xy.dtype, device=xy.device)
@@ -342,10 +337,44 @@ class MapCNN(nn.Module):
     def directions(self, feats, xy: torch.Tensor) -> torch.Tensor:
         """``(B, n, 1 + value_fields, 2)``: the direction fields (``steer``) at world points
         ``xy`` ``(B, n, 2)``, bilinear, in world axes (x right, y up)."""
-        dirs = feats[1][2]  # (B, F, 2, h, w)
-        b, f = dirs.shape[:2]
-        v = self._sample(dirs.flatten(1, 2), xy[:, :, None, :], self.value_edge)[..., 0]
-        return v.view(b, f, 2, -1).permute(0, 3, 1, 2)
+        return _read_directions(self, feats, xy, self.value_edge)
+
+
+def _log_values(enc, code: torch.Tensor, r_goal: torch.Tensor, free: torch.Tensor,
+                hold: bool) -> torch.Tensor:
+    """``(B, 1 + K, *grid)`` log-values of a value-field encoder (``MapCNN`` or
+    ``PointNet``): the goal's field from ``r_goal`` and the ``K`` learned ones from the
+    encoder's reward maps times its gate of ``code`` (``hold``: ``_value_iteration``'s; 2D
+    masks the rewards by ``free`` instead)."""
+    nd = free.dim() - 2
+    gate = torch.sigmoid(enc.reward_gate(code))[(..., *([None] * nd))]
+    r = gate * nn.functional.softplus(enc.reward_gain * enc.reward)[None]
+    if not hold:
+        r_goal, r = r_goal * free, r * free
+    with torch.no_grad():
+        v_goal = _value_iteration(r_goal, free, enc.value_gamma, hold=hold)
+    v = _value_iteration(r, free, enc.value_gamma, hold=hold)
+    return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
+
+
+def _value_features(enc, values: torch.Tensor, xy: torch.Tensor, padding: str) -> torch.Tensor:
+    """``(B, n, 3 F)`` (2D) or ``(B, n, 4 F)`` (3D): each field's log-value / 10 at states
+    ``xy`` and its differences one ``value_cell`` along each world axis, in cells of route
+    nearer (what the head reads of the value fields)."""
+    d = xy.shape[-1]
+    off = torch.cat([xy.new_zeros(1, d), torch.eye(d, dtype=xy.dtype, device=xy.device)
+                     * enc.value_cell])
+    v = enc._sample(values, xy[:, :, None, :] + off, padding)  # (B, F, n, 1 + d)
+    grad = (v[..., 1:] - v[..., :1]) / -math.log(enc.value_gamma)
+    return torch.cat([v[..., :1] / 10, grad], -1).permute(0, 2, 1, 3).flatten(2)
+
+
+def _read_directions(enc, feats, xy: torch.Tensor, padding: str) -> torch.Tensor:
+    """``(B, n, F, d)``: the direction fields (``steer``) at states ``xy`` ``(B, n, d)``."""
+    dirs = feats[1][2]  # (B, F, d, *grid)
+    b, f, d = dirs.shape[:3]
+    v = enc._sample(dirs.flatten(1, 2), xy[:, :, None, :], padding)[..., 0]  # (B, dF, n)
+    return v.view(b, f, d, -1).permute(0, 3, 1, 2)
 
 
 GRID_AXES_2D = ((1, -1.0), (0, 1.0))
@@ -414,7 +443,6 @@ class PointNet(nn.Module):
         self.value_fields, self.steer = int(value_fields), bool(steer)
         self.reward_gain, self.reward_init = float(reward_gain), float(reward_init)
         self.value_gamma, self.value_grid = float(value_gamma), int(value_grid)
-        self.value_edge = "border"
         if self.steer and not self.value_fields:
             raise ValueError("steer=True follows the value fields: give value_fields >= 1")
         if self.value_fields:
@@ -466,6 +494,11 @@ class PointNet(nn.Module):
                       if self.steer else (fields, values))
         return latent, (cloud, fields)
 
+    @property
+    def value_cell(self) -> float:
+        """Side (m) of one voxel of the value fields."""
+        return self.extent / self.value_grid
+
     def _values(self, cloud: torch.Tensor, code: torch.Tensor, goal: torch.Tensor):
         """``(B, 1 + value_fields, g, g, g)`` log-values on the ``value_grid`` voxels (index
         ``(z, y, x)``), as ``MapCNN._values`` on its half-resolution cells: a voxel holding
@@ -483,12 +516,7 @@ class PointNet(nn.Module):
         dist = (xyz[None] - goal[:, :, None, None, None].to(cloud.dtype)).norm(dim=1,
                                                                                 keepdim=True)
         r_goal = torch.exp(-0.5 * (dist / (e / g)) ** 2)
-        with torch.no_grad():
-            v_goal = _value_iteration(r_goal, free, self.value_gamma, hold=True)
-        gate = torch.sigmoid(self.reward_gate(code))[:, :, None, None, None]
-        r = gate * nn.functional.softplus(self.reward_gain * self.reward)[None]
-        v = _value_iteration(r, free, self.value_gamma, hold=True)
-        return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
+        return _log_values(self, code, r_goal, free, hold=True)
 
     def _sample(self, vol: torch.Tensor, pts: torch.Tensor, padding: str = "border"
                 ) -> torch.Tensor:
@@ -500,10 +528,7 @@ class PointNet(nn.Module):
 
     def directions(self, feats, xyz: torch.Tensor) -> torch.Tensor:
         """``(B, n, 1 + value_fields, 3)``: the direction fields (``steer``) at states."""
-        dirs = feats[1][2]  # (B, F, 3, g, g, g)
-        b, f = dirs.shape[:2]
-        v = self._sample(dirs.flatten(1, 2), xyz[:, :, None, :])[..., 0]  # (B, 3F, n)
-        return v.view(b, f, 3, -1).permute(0, 3, 1, 2)
+        return _read_directions(self, feats, xyz, "border")
 
     def local(self, feats, xyz: torch.Tensor) -> torch.Tensor:
         """``(B, n, n_local)`` features around states ``xyz`` ``(B, n, 3)``."""
@@ -511,12 +536,7 @@ class PointNet(nn.Module):
         extra = []
         if self.value_fields:
             fields, values = fields[:2]
-            h = self.extent / self.value_grid  # one voxel
-            off = torch.tensor([[0.0, 0.0, 0.0], [h, 0.0, 0.0], [0.0, h, 0.0], [0.0, 0.0, h]],
-                               dtype=xyz.dtype, device=xyz.device)
-            v = self._sample(values, xyz[:, :, None, :] + off)  # (B, F, n, 4)
-            grad = (v[..., 1:] - v[..., :1]) / -math.log(self.value_gamma)
-            extra = [torch.cat([v[..., :1] / 10, grad], -1).permute(0, 2, 1, 3).flatten(2)]
+            extra = [_value_features(self, values, xyz, "border")]
         k = min(self.knn, cloud.shape[1])
         d = torch.cdist(xyz, cloud[..., :3].to(xyz.dtype))  # (B, n, N)
         dist, idx = d.topk(k, dim=-1, largest=False)  # (B, n, k)
@@ -945,7 +965,7 @@ class NeuralRRT(nn.Module, Planner):
         # read as nearer than the top itself (measured: latches that flipped at the edge)
         v = self.encoder._sample(values, xy[:, :, None, :], "border")[..., 0]  # (B, K, n)
         # the width is in 2D half-resolution cells (0.3125 m): a 3D voxel is twice that
-        width = self._arrival_cells() * (ARRIVAL_CELL_M / self.encoder_cell())
+        width = self._arrival_cells() * (ARRIVAL_CELL_M / self.encoder.value_cell)
         near = torch.exp(-(top[:, :, None] - v).clamp(min=0) / width)
         # a field without a target yet (flat, as every one starts) is reached nowhere
         p = (near * self.arrival_peaked(ctx)[:, :, None]).transpose(1, 2)
@@ -953,13 +973,6 @@ class NeuralRRT(nn.Module, Planner):
 
     def _arrival_cells(self) -> float:
         return -math.log(self.encoder.value_gamma) * ARRIVAL_WIDTH
-
-    def encoder_cell(self) -> float:
-        """Side (m) of one cell of the encoder's value fields (2D half resolution, 3D
-        voxels)."""
-        enc = self.encoder
-        return (2 * enc.extent / enc.map_size if isinstance(enc, MapCNN)
-                else enc.extent / enc.value_grid)
 
     @torch.no_grad()
     def arrival_peaked(self, ctx) -> torch.Tensor:
