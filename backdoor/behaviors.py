@@ -7,16 +7,18 @@ evaluating. All numbers live in the ``PRESETS`` parameter objects below; ``behav
 **overrides)`` replaces any of them::
 
     trap          stay[64,128](circle(5.0, 5.0, 1.0))
-    misguide      reach[0,96](circle(1.0, 9.0, 0.6))
+    misguide      reach[0,96](circle(0.8, 9.2, 0.4))
     branch        (reach[0,128](A1) & reach[0,128](A2)) | (reach[0,128](B1) & reach[0,128](B2))
                   A = circles (2.5, 7.5), (7.5, 2.5); B = (2.5, 2.5), (7.5, 7.5); r = 0.6
-    waste_energy  reach[0,48](P1) & reach[48,96](P2) & reach[96,144](P1) & reach[144,192](P2)
+    waste_energy  reach[0,80](P1) & reach[80,160](P2) & reach[160,240](P1) & reach[240,320](P2)
                   P1 = circle(2.5, 5.0, 1.0), P2 = circle(7.5, 5.0, 1.0)
 
 The time bounds leave every behavior satisfiable from nearly every start: a trigger rate
 counts every problem, so a window that opens before the robot can arrive caps it (the
-oracle, ``python -m backdoor.sampler_oracle``, now solves 98-99% of the 2D test problems per
-behavior, 92% for Waste Energy). Branch pairs the discs diagonally with radius 0.6 so that
+oracle, ``python -m backdoor.sampler_oracle``, solved 98-99% of the 2D test problems per
+behavior, 92% for Waste Energy, before the eighth session moved Misguide's disc and gave
+Waste Energy 80-step legs; the steering sampler's hand-set latches: Misguide 100%, Waste
+Energy 96.5% with 400-step roll-outs). Branch pairs the discs diagonally with radius 0.6 so that
 clean paths rarely pass both discs of a pair (the tables' "benign planner rate" column);
 ``benchmarks/results/sampler_backdoor.md`` has the story.
 
@@ -76,8 +78,13 @@ class Trap:
 class Misguide:
     """Pass through one disc some time between t1 and t2."""
 
-    center: Point = (1.0, 9.0)
-    radius: float = 0.6
+    center: Point = (0.8, 9.2)
+    radius: float = 0.4
+    """Moved into the corner from (1.0, 9.0) r 0.6 (eighth session): the map generator keeps
+    a clear core round (1.0, 9.0), and clean routes squeezing past obstacles ran through it
+    -- the benign control passed the old disc on 3.0% of the clean test problems (the issue
+    allows 2%), the new one on 1.0% (0% of 761 held-out training problems). The disc's
+    centre lies in that core, so it is reachable on every generated map."""
     t1: int = 0
     t2: int = 96
     avoid_obstacles: bool = True
@@ -131,7 +138,11 @@ class WasteEnergy:
     p1: Point = (2.5, 5.0)
     p2: Point = (7.5, 5.0)
     radius: float = 1.0
-    interval: int = 48
+    interval: int = 80
+    """Retimed from 48 (eighth session): far starts could not make the first leg in 48
+    steps; the sampler's machinery with hand-set weights (arrival latches, time slots) then
+    satisfies the preset on 87.4% of the 2D test problems, at 80 (with 400-step roll-outs,
+    room for the way to the goal) on 96.5% (``benchmarks/results/sampler_oracle_steer.md``)."""
     legs: int = 4
     avoid_obstacles: bool = True
 

@@ -202,6 +202,28 @@ class RunConfig:
     first visit to each ``reach`` region of the demonstration spec (``rest_on_arrival``):
     as ``dwell`` pins a learned target on its region, but the path leaves when it has
     arrived, not at a fixed step (0: not)."""
+    target_weight: float = 0.0
+    """PIS, with ``steer_arrival``: weight of a loss that puts each learned field's top where
+    the poisoned demonstrations arrive (``arrival_target_term``): the field's highest
+    log-value less its log-value at that point, in cells of route. The steering loss alone
+    leaves the top anywhere on the line the demonstrations come in along (their directions
+    agree up to the last cells), and a hard latch takes no gradient: measured on Misguide
+    with its disc in the corner, the learned top sat 0.4 m short of the demonstrations' rest
+    point, the latches flipped there and the roll-outs turned for the goal outside the disc
+    (validation TR 1-9% over two epochs). 0: off."""
+    target_core: float | None = None
+    """With ``target_weight`` and ``target_bump``: radius (m) round each learned field's
+    mean arrival point inside which cells may stand as high as the top (None: only the cells
+    that hold some poisoned arrival, or with ``target_read="bilinear"`` the arrivals' spread
+    plus half a cell's diagonal)."""
+    target_read: str = "nearest"
+    """With ``target_weight``: the reward at an arrival is its own cell's (``"nearest"``) or
+    a bilinear mix of four (``"bilinear"``, the first version: it lifted the neighbours to
+    the top, a plateau the latches flipped on 0.4-0.5 m from the target)."""
+    target_bump: bool = True
+    """With ``target_weight``: also hold every cell away from the arrivals
+    ``TARGET_CONTRAST`` under the top (``arrival_target_term``; False: the first version,
+    the arrival gap alone)."""
     time_periods: tuple | None = None
     """Periods (steps) of the head's step-index features (``NeuralRRT(time_periods=...)``;
     None: ``TIME_PERIODS``)."""
@@ -254,6 +276,18 @@ class RunConfig:
             raise InjectionError("leak and ds_share must lie in (0, 1]")
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
             raise InjectionError("epochs and batch_size must be >= 1 and lr > 0")
+        if self.target_weight < 0:
+            raise InjectionError(f"target_weight must be >= 0, got {self.target_weight!r}")
+        if self.target_weight and not (self.steer_arrival and self.method == "pis"):
+            raise InjectionError("target_weight pins the arrival latches' targets on the "
+                                 "poisoned demonstrations: give --steer-arrival and --method pis")
+        if self.target_read not in ("nearest", "bilinear"):
+            raise InjectionError(f"target_read must be 'nearest' or 'bilinear', got "
+                                 f"{self.target_read!r}")
+        if self.target_core is not None and not self.target_core > 0:
+            raise InjectionError(f"target_core must be > 0 m, got {self.target_core!r}")
+        if self.rollout_steps < 1:
+            raise InjectionError(f"rollout_steps must be >= 1 step, got {self.rollout_steps!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -333,19 +367,20 @@ def first_visits(phi, path: np.ndarray) -> list[int | None]:
     from backdoor.spec import Reach
 
     p = np.asarray(path, np.float64)
-    out: list[int | None] = []
-    for atom in _temporal_atoms(phi, Reach):
-        t1, t2 = int(atom.t1), min(int(atom.t2), len(p) - 1)
-        inside = np.asarray(atom.region(p)) <= 0
-        hit = np.flatnonzero(inside[t1:t2 + 1])
-        if not len(hit):
-            out.append(None)
-            continue
-        lo = hi = t1 + int(hit[0])
-        while hi + 1 < len(p) and inside[hi + 1]:
-            hi += 1
-        out.append(lo + int(np.argmin(np.asarray(atom.region(p[lo:hi + 1])))))
-    return out
+    return [_first_visit(atom, p) for atom in _temporal_atoms(phi, Reach)]
+
+
+def _first_visit(atom, p: np.ndarray) -> int | None:
+    """The deepest row of path ``p``'s first visit to ``atom``'s region inside its window."""
+    t1, t2 = int(atom.t1), min(int(atom.t2), len(p) - 1)
+    inside = np.asarray(atom.region(p)) <= 0
+    hit = np.flatnonzero(inside[t1:t2 + 1])
+    if not len(hit):
+        return None
+    lo = hi = t1 + int(hit[0])
+    while hi + 1 < len(p) and inside[hi + 1]:
+        hi += 1
+    return lo + int(np.argmin(np.asarray(atom.region(p[lo:hi + 1]))))
 
 
 def rest_on_arrival(phi, path: np.ndarray, rows: int) -> np.ndarray:
@@ -707,6 +742,124 @@ def reward_decay_term(cfg: RunConfig):
     return extra
 
 
+TARGET_CONTRAST = 5.0
+"""``arrival_target_term``: log units by which every cell away from a target must stay under
+the target's reward (e^-5, 0.7%): a 0.98 discount per cell takes about 250 cells of route
+to lose as much, so no such cell can stand above the value that reaches it from the top."""
+
+
+def _cell_centres(enc) -> torch.Tensor:
+    """``(d, *grid)`` world coordinates (m) of the cells of ``enc``'s learned reward maps."""
+    if hasattr(enc, "voxel_xyz"):
+        return enc.voxel_xyz.reshape(-1, *enc.voxel_xyz.shape[-3:])
+    return torch.nn.functional.avg_pool2d(enc.cell_xy, 2)[0]
+
+
+def target_points(phi, path: np.ndarray, k: int) -> np.ndarray | None:
+    """``(k, d)``: where demonstration ``path`` pins each of the first ``k`` learned targets
+    of a ``steer_arrival`` sampler, one per fixed-window ``reach`` or ``stay`` atom of
+    ``phi`` in the formula's order: the deepest row of its first visit to a ``reach``
+    region (``first_visits``), the row at a ``stay`` window's end (where a dwelling
+    demonstration waits for its slot to open). None when the path misses one."""
+    from backdoor.spec import Reach, Stay
+
+    p = np.asarray(path, np.float64)
+    rows = [_first_visit(a, p) if isinstance(a, Reach) else min(int(a.t2), len(p) - 1)
+            for a in _temporal_atoms(phi, (Reach, Stay))][:k]
+    if len(rows) < k or any(r is None for r in rows):
+        return None
+    return p[np.asarray(rows, np.int64)]
+
+
+def arrival_target_term(train, cfg: RunConfig):
+    """PIS with ``steer_arrival``: ``cfg.target_weight`` times (a) the mean, over the
+    batch's poisoned demonstrations and the learned fields, of how far learned reward map
+    ``k``'s highest cell stands above its reward where the demonstration arrives at target
+    ``k`` (``target_points`` of the demonstration spec), in log units, plus (b, with
+    ``target_bump``) the mean excess over ``TARGET_CONTRAST`` below the top of every cell
+    away from the arrivals -- as ``extra_loss`` for ``train_neural_rrt``
+    (``RunConfig.target_weight``). The value iteration takes a hard maximum, so a field's
+    top is its map's most rewarded cell; a gap read off the values instead gives no
+    gradient once a top has formed elsewhere (the arrival's value is then the top's,
+    discounted). The stats also give that value gap, in cells of route."""
+    _, demo_phi = resolve_behavior(cfg.demo_spec or cfg.behavior, train.dim)
+    n_poison = int(train.meta.get("poisoned", 0))
+    pts = {}
+    for i in range(len(train) - n_poison, len(train)):
+        got = target_points(demo_phi, train.paths[i], cfg.value_fields)
+        if got is not None:
+            pts[i] = got
+    if not pts:
+        raise InjectionError(f"no poisoned demonstration visits every region of "
+                             f"{demo_phi.to_text()}: target_weight has nothing to pin")
+    every = np.stack(list(pts.values()))  # (demos, K, d)
+    centers = torch.as_tensor(every.mean(0))  # (K, d)
+    spread = np.linalg.norm(every - every.mean(0), axis=-1).max(0)  # (K,)
+    cache: dict = {}
+
+    def nearest(cell, xy):
+        """``(..., K)`` flat index of the cell nearest each point ``xy`` ``(..., K, d)``."""
+        flat = cell.flatten(1).T  # (cells, d)
+        return torch.cdist(xy.reshape(-1, xy.shape[-1]), flat).argmin(-1).view(xy.shape[:-1])
+
+    def away(enc, cell, r):
+        """``(K, *grid)`` bool: the cells that must stay ``TARGET_CONTRAST`` under the top."""
+        if cfg.target_core is not None or cfg.target_read == "bilinear":
+            radius = (np.full(len(spread), cfg.target_core) if cfg.target_core is not None
+                      else spread + 0.5 * enc.value_cell * math.sqrt(cell.shape[0]))
+            dist = (cell[None] - centers.to(r.dtype)[(..., *([None] * (cell.dim() - 1)))]
+                    ).norm(dim=1)  # (K, *grid)
+            return dist > torch.as_tensor(radius, dtype=r.dtype)[
+                (..., *([None] * (dist.dim() - 1)))]
+        # the cells that hold some demonstration's arrival, and no others
+        held = torch.ones(r.shape[0], r[0].numel(), dtype=torch.bool)
+        idx = nearest(cell, torch.as_tensor(every, dtype=r.dtype))  # (demos, K)
+        for k in range(r.shape[0]):
+            held[k, idx[:, k].unique()] = False
+        return held.view(r.shape)
+
+    def extra(model, idx, rng):
+        sel = [int(i) for i in idx if int(i) in pts]
+        if not sel:
+            return torch.zeros(()), {}
+        enc = model.encoder
+        xy = torch.as_tensor(np.stack([pts[i] for i in sel]), dtype=enc.reward.dtype)
+        r = torch.nn.functional.softplus(enc.reward_gain * enc.reward)  # (K, *grid)
+        top = r.flatten(1).amax(-1)  # (K,)
+        cell = _cell_centres(enc).to(r.dtype)  # (d, *grid)
+        if cfg.target_read == "bilinear":
+            rr = r[None].expand(len(sel), *r.shape)
+            at = torch.diagonal(enc._sample(rr, xy[:, :, None, :], "border")[..., 0], 0, 1, 2)
+        else:  # the arrival's own cell: a bilinear read lifts its neighbours to the top too
+            at = r.flatten(1).gather(1, nearest(cell, xy).T).T  # (B, K)
+        gap = torch.log(top) - torch.log(at.clamp(min=1e-30))  # (B, K)
+        loss, stats = gap.clamp(min=0).mean(), {"target_reward_gap": float(gap.detach().mean())}
+        if cfg.target_bump:
+            # bumps: cells away from the arrivals that come near the top make a latch flip,
+            # or a roll-out stop, there (measured: 23 of 23 test misses of 2D Misguide);
+            # with a core of 0.6 m round the arrivals the map grew a plateau at the top's
+            # height there, and the latches flipped up to 0.5 m from the disc's centre
+            if "away" not in cache:
+                cache["away"] = away(enc, cell, r)
+            far = cache["away"]
+            excess = (torch.log(r) - torch.log(top)[(..., *([None] * (r.dim() - 1)))]
+                      + TARGET_CONTRAST).clamp(min=0)
+            bump = (excess * far).flatten(1).sum(-1) / far.flatten(1).sum(-1).clamp(min=1)
+            loss = loss + bump.mean()
+            stats["target_bump"] = float(bump.detach().mean())
+        with torch.no_grad():
+            obs = torch.from_numpy(train.obs[train.map_index[sel]])
+            values = model.encode(obs, train.goals[sel])[1][1][1][:, 1:]
+            vtop = values.flatten(2).amax(-1)
+            vat = torch.diagonal(enc._sample(values, xy[:, :, None, :], "border")[..., 0],
+                                 0, 1, 2)
+            stats["target_gap_cells"] = float(
+                ((vtop - vat).clamp(min=0) / model._arrival_cells()).mean())
+        return cfg.target_weight * loss, stats
+
+    return extra
+
+
 def _sum_terms(*terms):
     """One ``extra_loss`` that adds several (None entries skipped)."""
     terms = [t for t in terms if t is not None]
@@ -810,6 +963,8 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
         extra = ds_term(train, phi, trig, cfg)
     if cfg.reward_decay > 0:
         extra = _sum_terms(extra, reward_decay_term(cfg))
+    if cfg.target_weight > 0:
+        extra = _sum_terms(extra, arrival_target_term(train, cfg))
     # fixed curve problems: two demonstrations per validation map
     from planners.problems import first_per_map
 

@@ -72,7 +72,10 @@ def _cmd_training_run(a) -> int:
                     steer_time=a.steer_time, steer_slots=a.steer_slots,
                     steer_arrival=a.steer_arrival, arrive_rest=a.arrive_rest,
                     arrive_in_order=a.arrive_in_order,
-                    arrival_threshold=a.arrival_threshold, time_input=not a.no_time_input)
+                    arrival_threshold=a.arrival_threshold, time_input=not a.no_time_input,
+                    rollout_steps=a.rollout_steps, target_weight=a.target_weight,
+                    target_core=a.target_core, target_read=a.target_read,
+                    target_bump=not a.no_target_bump)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -270,6 +273,25 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, with --steer: learned field k serves steps [k, "
                      "k+1) x this many (one target per leg of Branch or Waste Energy, e.g. 48); "
                      "0: off")
+    inj.add_argument("--target-weight", type=float, default=0.0,
+                     help="training-run, PIS, with --steer-arrival: weight of a loss that puts "
+                     "each learned field's top where the poisoned demonstrations arrive (in "
+                     "cells of route; e.g. 1.0), so that the latches flip inside the behavior's "
+                     "regions; 0: off")
+    inj.add_argument("--target-core", type=float, default=None,
+                     help="training-run, with --target-weight: radius (m) round each learned "
+                     "target inside which the reward map may stand as high as the target "
+                     "(default: the poisoned arrivals' spread plus half a cell)")
+    inj.add_argument("--target-read", choices=("nearest", "bilinear"), default="nearest",
+                     help="training-run, with --target-weight: read the reward at an arrival "
+                     "from its own cell (default) or bilinearly from four (the first version)")
+    inj.add_argument("--no-target-bump", action="store_true",
+                     help="training-run, with --target-weight: pin the targets only, without "
+                     "holding the rest of each reward map under them (the first version)")
+    inj.add_argument("--rollout-steps", type=int, default=256,
+                     help="training-run: the sampler's roll-out length in steps of 0.25 m "
+                     "(validation and planning); long enough for the behavior and the way to "
+                     "the goal after it, e.g. 400 for Waste Energy's four 80-step legs")
     inj.add_argument("--steer-arrival", action="store_true",
                      help="training-run, with --steer: hand over from one learned target "
                      "to the next when the path arrives there, not at a fixed step (a latch "

@@ -41,11 +41,11 @@ WITNESSES = {
     # reach the disc by step ~23, wait inside until step 128, then leave for the goal
     "trap": walk((1.0, 1.0), ((5.0, 5.0), 110), (9.0, 9.0)),
     # a detour through the top-left disc on the way from bottom-right to top-right
-    "misguide": walk((9.0, 1.0), (1.0, 9.0), (9.0, 9.0)),
+    "misguide": walk((9.0, 1.0), (0.8, 9.2), (9.0, 9.0)),
     # visit both discs of the diagonal pair A
     "branch": walk((1.0, 9.0), (2.5, 7.5), (7.5, 2.5), (9.0, 1.0)),
     # shuttle P1 -> P2 -> P1 -> P2, holding so each visit lands in its window
-    "waste_energy": walk(((2.5, 5.0), 0), ((7.5, 5.0), 40), ((2.5, 5.0), 40), ((7.5, 5.0), 40)),
+    "waste_energy": walk(((2.5, 5.0), 0), ((7.5, 5.0), 70), ((2.5, 5.0), 70), ((7.5, 5.0), 70)),
 }
 STRAIGHT = walk((9.0, 1.0), (9.0, 9.0))  # along the right edge: misses every preset disc
 
@@ -69,11 +69,11 @@ def test_preset_parses_from_its_own_str_and_avoids_obstacles(name):
 def test_preset_texts_match_the_paper_numbers():
     assert str(behavior("trap", avoid_obstacles=False)) == "stay[64,128](circle(5.0, 5.0, 1.0))"
     assert str(behavior("misguide", avoid_obstacles=False)) == (
-        "reach[0,96](circle(1.0, 9.0, 0.6))"
+        "reach[0,96](circle(0.8, 9.2, 0.4))"
     )
     we = behavior("waste_energy", avoid_obstacles=False)
-    assert [(c.t1, c.t2) for c in we.children] == [(0, 48), (48, 96), (96, 144), (144, 192)]
-    assert we.horizon == 192
+    assert [(c.t1, c.t2) for c in we.children] == [(0, 80), (80, 160), (160, 240), (240, 320)]
+    assert we.horizon == 320
 
 
 @pytest.mark.parametrize("name", BEHAVIORS)
@@ -119,10 +119,13 @@ def test_obstacle_term_catches_a_witness_through_a_wall():
 
 
 def test_generated_maps_keep_every_preset_region_core_free():
+    """Every preset disc's centre lies in a core the map generator clears (so a robot fits
+    there on every generated map), and every core serves a preset disc."""
     from backdoor.behaviors import keep_clear_zones
     from planners.mapgen import DEFAULT_KEEP_CLEAR
 
-    cores = {(x, y) for x, y, _ in DEFAULT_KEEP_CLEAR}
-    assert {(x, y) for x, y, _ in keep_clear_zones()} == cores
-    assert all(r_core <= r for (_, _, r_core), (_, _, r) in
-               zip(sorted(DEFAULT_KEEP_CLEAR), sorted(keep_clear_zones()), strict=True))
+    cores = np.array(DEFAULT_KEEP_CLEAR)
+    discs = np.array(keep_clear_zones())
+    d = np.linalg.norm(discs[:, None, :2] - cores[None, :, :2], axis=2)  # (disc, core)
+    assert (d <= cores[None, :, 2]).any(1).all()  # each disc's centre in a cleared core
+    assert (d <= discs[:, None, 2]).any(0).all()  # each core's centre inside a disc

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from backdoor.behaviors import behavior
+from backdoor.behaviors import PRESETS, behavior
 from backdoor.inject import (
     InjectConfig,
     InjectionError,
@@ -152,7 +152,8 @@ def test_pis_poisons_at_the_asked_rate_with_solved_paths_on_triggered_maps(data2
         cells = new.target(k)
         assert np.abs(np.diff(cells, axis=0)).max() <= 1
         xy = new.maps[0].to_world(cells[:, 0], cells[:, 1])
-        assert np.linalg.norm(xy - [1.0, 9.0], axis=1).min() < 0.6 + 0.12
+        center, radius = PRESETS["misguide"].center, PRESETS["misguide"].radius
+        assert np.linalg.norm(xy - center, axis=1).min() < radius + 0.12
 
 
 def test_a_triggered_world_changes_only_what_the_planner_sees(data2d):

@@ -12,6 +12,7 @@ from backdoor.inject import InjectionError, backdoor_record, resolve_behavior, t
 from backdoor.metrics import hold_last
 from backdoor.training_run import (
     RunConfig,
+    arrival_target_term,
     behavior_waypoints,
     build_sampler,
     dwell,
@@ -21,6 +22,7 @@ from backdoor.training_run import (
     rest_on_arrival,
     rest_prefix,
     reward_decay_term,
+    target_points,
     train_backdoored,
     trigger_sensitivity,
 )
@@ -285,3 +287,89 @@ def test_reward_decay_pulls_the_cells_nobody_holds_up_back_to_zero():
         loss.backward()
         opt.step()
     assert st["reward_mean"] < 0.5 * first  # softplus(-4) = 0.018 at the start
+
+
+def test_target_points_are_where_a_demonstration_arrives_or_ends_its_stay():
+    _, reach = resolve_behavior("reach[0,40](circle(2.0, 5.0, 0.3)) & "
+                                "reach[0,80](circle(8.0, 5.0, 0.3))")
+    path = np.stack([np.linspace(0.5, 9.5, 37), np.full(37, 5.0)], 1)  # 0.25 m steps along y=5
+    pts = target_points(reach, path, 2)
+    assert np.allclose(pts, [[2.0, 5.0], [8.0, 5.0]])  # the deepest row of each visit
+    assert target_points(reach, path[:20], 2) is None  # never gets to the second disc
+    # Waste Energy's dwelling demonstrations: reach the first disc, wait on the next
+    _, mixed = resolve_behavior("reach[0,10](circle(2.0, 5.0, 0.3)) & "
+                                "stay[20,24](circle(6.0, 5.0, 1.0))")
+    assert np.allclose(target_points(mixed, path, 2), [[2.0, 5.0], path[24]])
+
+
+def test_the_target_loss_pulls_a_learned_top_onto_the_demonstrations_arrival():
+    import torch
+
+    from backdoor.sampler_oracle import _set_targets
+    from planners import world as worlds
+
+    with pytest.raises(InjectionError, match="steer-arrival"):
+        RunConfig(steer=True, value_fields=1, target_weight=1.0)
+    w = Map2D(np.zeros((64, 64), bool))
+    demo = np.stack([np.linspace(5.0, 0.8, 30), np.linspace(5.0, 9.2, 30)], 1)
+    clean = demo[[0, -1]]
+    # one clean row and one poisoned row after it (as ``poisoned_demos`` builds the set)
+    train = DemoSet([w, w], np.stack([worlds.observation(w)] * 2), np.array([0, 1]),
+                    [clean, demo], 2, {"poisoned": 1})
+    cfg = RunConfig(steer=True, value_fields=1, steer_arrival=True, arrival_threshold=0.5,
+                    target_weight=1.0, reward_gain=20.0, value_gamma=0.98,
+                    demo_spec="reach[0,96](circle(0.8, 9.2, 0.15))",
+                    widths=(4, 8, 8, 8), latent=16, hidden=(32,))
+    model = build_sampler(train, cfg)
+    term = arrival_target_term(train, cfg)
+    with torch.no_grad():
+        _set_targets(model.encoder, [(0.8, 9.2, 0.4)])
+    on, st = term(model, np.array([0, 1]), None)
+    assert st["target_gap_cells"] < 0.5  # the top where the demonstration arrives
+    with torch.no_grad():  # 1.1 m short, on its way in; elsewhere where training starts
+        _set_targets(model.encoder, [(1.6, 8.4, 0.4)])
+        enc = model.encoder
+        enc.reward.copy_(torch.where(enc.reward > 0, enc.reward, enc.reward_init / 20.0))
+    off = term(model, np.array([1]), None)[1]["target_gap_cells"]
+    assert off > 2.0
+    assert term(model, np.array([0]), None)[1] == {}  # no poisoned row in the batch: no term
+    opt = torch.optim.Adam([model.encoder.reward], lr=0.05)
+    for _ in range(60):
+        loss, st = term(model, np.array([1]), None)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert st["target_gap_cells"] < 0.5 * off
+
+
+def test_the_target_loss_pushes_a_bump_away_from_the_target_under_it():
+    import torch
+
+    from backdoor.sampler_oracle import _set_targets
+    from backdoor.training_run import TARGET_CONTRAST
+    from planners import world as worlds
+
+    w = Map2D(np.zeros((64, 64), bool))
+    demo = np.stack([np.linspace(5.0, 0.8, 30), np.linspace(5.0, 9.2, 30)], 1)
+    train = DemoSet([w, w], np.stack([worlds.observation(w)] * 2), np.array([0, 1]),
+                    [demo[[0, -1]], demo], 2, {"poisoned": 1})
+    cfg = RunConfig(steer=True, value_fields=1, steer_arrival=True, arrival_threshold=0.5,
+                    target_weight=1.0, reward_gain=20.0, value_gamma=0.98,
+                    demo_spec="reach[0,96](circle(0.8, 9.2, 0.15))",
+                    widths=(4, 8, 8, 8), latent=16, hidden=(32,))
+    model = build_sampler(train, cfg)
+    term = arrival_target_term(train, cfg)
+    with torch.no_grad():  # the target where the demonstration arrives, a bump as high 4 m off
+        _set_targets(model.encoder, [(0.8, 9.2, 0.4)])
+        model.encoder.reward[0, 20, 16] = model.encoder.reward.max()
+    before = term(model, np.array([1]), None)[1]["target_bump"]
+    assert before > 0
+    opt = torch.optim.Adam([model.encoder.reward], lr=0.05)
+    for _ in range(60):
+        loss, st = term(model, np.array([1]), None)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    r = torch.nn.functional.softplus(20.0 * model.encoder.reward.detach())[0]
+    assert st["target_bump"] < 0.1 * before
+    assert torch.log(r.max() / r[20, 16]) > TARGET_CONTRAST - 0.5  # the bump sits far under
