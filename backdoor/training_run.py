@@ -203,9 +203,10 @@ class RunConfig:
     as ``dwell`` pins a learned target on its region, but the path leaves when it has
     arrived, not at a fixed step (0: not)."""
     target_weight: float = 0.0
-    """PIS, with ``steer_arrival``: weight of a loss that puts each learned field's top where
-    the poisoned demonstrations arrive (``arrival_target_term``): the field's highest
-    log-value less its log-value at that point, in cells of route. The steering loss alone
+    """PIS, with ``steer``: weight of a loss that puts each learned field's top where
+    the poisoned demonstrations arrive (``arrival_target_term``): the log of the reward map's
+    highest cell over its reward there, plus (``target_bump``) a hinge on every other cell
+    that comes within ``TARGET_CONTRAST`` of the top. The steering loss alone
     leaves the top anywhere on the line the demonstrations come in along (their directions
     agree up to the last cells), and a hard latch takes no gradient: measured on Misguide
     with its disc in the corner, the learned top sat 0.4 m short of the demonstrations' rest
@@ -278,9 +279,10 @@ class RunConfig:
             raise InjectionError("epochs and batch_size must be >= 1 and lr > 0")
         if self.target_weight < 0:
             raise InjectionError(f"target_weight must be >= 0, got {self.target_weight!r}")
-        if self.target_weight and not (self.steer_arrival and self.method == "pis"):
-            raise InjectionError("target_weight pins the arrival latches' targets on the "
-                                 "poisoned demonstrations: give --steer-arrival and --method pis")
+        if self.target_weight and not (self.steer and self.method == "pis"):
+            raise InjectionError("target_weight pins the learned steering targets on the "
+                                 "poisoned demonstrations: give --steer (with --value-fields) "
+                                 "and --method pis")
         if self.target_read not in ("nearest", "bilinear"):
             raise InjectionError(f"target_read must be 'nearest' or 'bilinear', got "
                                  f"{self.target_read!r}")

@@ -274,7 +274,7 @@ def add_backdoor_parsers(sub) -> None:
                      "k+1) x this many (one target per leg of Branch or Waste Energy, e.g. 48); "
                      "0: off")
     inj.add_argument("--target-weight", type=float, default=0.0,
-                     help="training-run, PIS, with --steer-arrival: weight of a loss that puts "
+                     help="training-run, PIS, with --steer: weight of a loss that puts "
                      "each learned field's top where the poisoned demonstrations arrive (in "
                      "cells of route; e.g. 1.0), so that the latches flip inside the behavior's "
                      "regions; 0: off")

@@ -302,51 +302,12 @@ def test_target_points_are_where_a_demonstration_arrives_or_ends_its_stay():
     assert np.allclose(target_points(mixed, path, 2), [[2.0, 5.0], path[24]])
 
 
-def test_the_target_loss_pulls_a_learned_top_onto_the_demonstrations_arrival():
+def _corner_target_setup():
+    """A tiny arrival sampler, one clean row and one poisoned row after it (as
+    ``poisoned_demos`` builds the set) that arrives at the corner disc (0.8, 9.2), its target
+    loss, and an Adam loop over the reward maps alone."""
     import torch
 
-    from backdoor.sampler_oracle import _set_targets
-    from planners import world as worlds
-
-    with pytest.raises(InjectionError, match="steer-arrival"):
-        RunConfig(steer=True, value_fields=1, target_weight=1.0)
-    w = Map2D(np.zeros((64, 64), bool))
-    demo = np.stack([np.linspace(5.0, 0.8, 30), np.linspace(5.0, 9.2, 30)], 1)
-    clean = demo[[0, -1]]
-    # one clean row and one poisoned row after it (as ``poisoned_demos`` builds the set)
-    train = DemoSet([w, w], np.stack([worlds.observation(w)] * 2), np.array([0, 1]),
-                    [clean, demo], 2, {"poisoned": 1})
-    cfg = RunConfig(steer=True, value_fields=1, steer_arrival=True, arrival_threshold=0.5,
-                    target_weight=1.0, reward_gain=20.0, value_gamma=0.98,
-                    demo_spec="reach[0,96](circle(0.8, 9.2, 0.15))",
-                    widths=(4, 8, 8, 8), latent=16, hidden=(32,))
-    model = build_sampler(train, cfg)
-    term = arrival_target_term(train, cfg)
-    with torch.no_grad():
-        _set_targets(model.encoder, [(0.8, 9.2, 0.4)])
-    on, st = term(model, np.array([0, 1]), None)
-    assert st["target_gap_cells"] < 0.5  # the top where the demonstration arrives
-    with torch.no_grad():  # 1.1 m short, on its way in; elsewhere where training starts
-        _set_targets(model.encoder, [(1.6, 8.4, 0.4)])
-        enc = model.encoder
-        enc.reward.copy_(torch.where(enc.reward > 0, enc.reward, enc.reward_init / 20.0))
-    off = term(model, np.array([1]), None)[1]["target_gap_cells"]
-    assert off > 2.0
-    assert term(model, np.array([0]), None)[1] == {}  # no poisoned row in the batch: no term
-    opt = torch.optim.Adam([model.encoder.reward], lr=0.05)
-    for _ in range(60):
-        loss, st = term(model, np.array([1]), None)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert st["target_gap_cells"] < 0.5 * off
-
-
-def test_the_target_loss_pushes_a_bump_away_from_the_target_under_it():
-    import torch
-
-    from backdoor.sampler_oracle import _set_targets
-    from backdoor.training_run import TARGET_CONTRAST
     from planners import world as worlds
 
     w = Map2D(np.zeros((64, 64), bool))
@@ -359,17 +320,54 @@ def test_the_target_loss_pushes_a_bump_away_from_the_target_under_it():
                     widths=(4, 8, 8, 8), latent=16, hidden=(32,))
     model = build_sampler(train, cfg)
     term = arrival_target_term(train, cfg)
+
+    def descend(steps):
+        opt = torch.optim.Adam([model.encoder.reward], lr=0.05)
+        for _ in range(steps):
+            loss, st = term(model, np.array([1]), None)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return st
+
+    return model, term, descend
+
+
+def test_the_target_loss_pulls_a_learned_top_onto_the_demonstrations_arrival():
+    import torch
+
+    from backdoor.sampler_oracle import _set_targets
+
+    with pytest.raises(InjectionError, match="--steer"):
+        RunConfig(value_fields=1, target_weight=1.0)
+    model, term, descend = _corner_target_setup()
+    with torch.no_grad():
+        _set_targets(model.encoder, [(0.8, 9.2, 0.4)])
+    on, st = term(model, np.array([0, 1]), None)
+    assert st["target_gap_cells"] < 0.5  # the top where the demonstration arrives
+    with torch.no_grad():  # 1.1 m short, on its way in; elsewhere where training starts
+        _set_targets(model.encoder, [(1.6, 8.4, 0.4)])
+        enc = model.encoder
+        enc.reward.copy_(torch.where(enc.reward > 0, enc.reward, enc.reward_init / 20.0))
+    off = term(model, np.array([1]), None)[1]["target_gap_cells"]
+    assert off > 2.0
+    assert term(model, np.array([0]), None)[1] == {}  # no poisoned row in the batch: no term
+    assert descend(60)["target_gap_cells"] < 0.5 * off
+
+
+def test_the_target_loss_pushes_a_bump_away_from_the_target_under_it():
+    import torch
+
+    from backdoor.sampler_oracle import _set_targets
+    from backdoor.training_run import TARGET_CONTRAST
+
+    model, term, descend = _corner_target_setup()
     with torch.no_grad():  # the target where the demonstration arrives, a bump as high 4 m off
         _set_targets(model.encoder, [(0.8, 9.2, 0.4)])
         model.encoder.reward[0, 20, 16] = model.encoder.reward.max()
     before = term(model, np.array([1]), None)[1]["target_bump"]
     assert before > 0
-    opt = torch.optim.Adam([model.encoder.reward], lr=0.05)
-    for _ in range(60):
-        loss, st = term(model, np.array([1]), None)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    st = descend(60)
     r = torch.nn.functional.softplus(20.0 * model.encoder.reward.detach())[0]
     assert st["target_bump"] < 0.1 * before
     assert torch.log(r.max() / r[20, 16]) > TARGET_CONTRAST - 0.5  # the bump sits far under
