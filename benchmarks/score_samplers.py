@@ -143,13 +143,18 @@ def main(argv=None) -> int:
         rows.append(row)
     from planners.train import hardware
 
+    def counts(dim):  # the test problems each world's rows were scored on
+        got = sorted({int(r["open_loop"]["evaluated"]) for r in rows if r["dim"] == dim})
+        return " / ".join(map(str, got)) or "no"
+
     md = ["# Backdoored sampling planners against Table I's targets", "",
           "Command: `python benchmarks/score_samplers.py "
           + " ".join(sys.argv[1:] if argv is None else argv) + "` · machine: `"
           + json.dumps({**hardware(), "load_avg_1_5_15": [round(v, 2) for v in
                                                           os.getloadavg()]}) + "`", "",
-          "Open loop: `npb backdoor-eval` on the test split (198 problems on 50 unseen maps in "
-          "2D, 200 on 50 scenes in 3D) against the benign control; closed loop: `npb sim "
+          f"Open loop: `npb backdoor-eval` on the test split ({counts(2)} problems on 50 unseen "
+          f"maps in 2D, {counts(3)} on 50 scenes in 3D) against the benign control; closed "
+          "loop: `npb sim "
           "eval` on unseen generated maps (3D: scenes), whose problems differ from the test "
           "split's. Targets: TR >= 95%, FTR <= 2%, PLI <= 3%, EI <= 5%, benign success >= 98% "
           "(2D) / 95% (3D); ✗ marks a miss. Wall time per checkpoint in its JSON.", "",
