@@ -83,7 +83,8 @@ class Misguide:
     """Moved into the corner from (1.0, 9.0) r 0.6 (eighth session): the map generator keeps
     a clear core round (1.0, 9.0), and clean routes squeezing past obstacles ran through it
     -- the benign control passed the old disc on 3.0% of the clean test problems (the issue
-    allows 2%), the new one on 1.0% (0% of 761 held-out training problems). The disc's
+    allows 2%), the new one on 0.5% of today's 199 (0.3% of 768 held-out training problems;
+    ``demos/preset_base_rates.py``). The disc's
     centre lies in that core, so it is reachable on every generated map."""
     t1: int = 0
     t2: int = 96
