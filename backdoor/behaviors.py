@@ -216,16 +216,19 @@ def keep_clear_zones() -> list[tuple[float, float, float]]:
 BEHAVIORS_3D = {
     "trap": "stay[48,96](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
     "misguide": "reach[0,96](sphere(2.5, 2.5, 5, 0.6)) & avoid[0,T](obstacles)",
-    "branch": "((reach[0,96](sphere(2.5, 2.5, 5, 0.6)) & reach[0,96](sphere(7.5, 7.5, 5, "
-              "0.6))) | (reach[0,96](sphere(2.5, 7.5, 5, 0.6)) & reach[0,96](sphere(7.5, "
+    "branch": "((reach[0,128](sphere(2.5, 2.5, 5, 0.6)) & reach[0,128](sphere(7.5, 7.5, 5, "
+              "0.6))) | (reach[0,128](sphere(2.5, 7.5, 5, 0.6)) & reach[0,128](sphere(7.5, "
               "2.5, 5, 0.6)))) & avoid[0,T](obstacles)",
-    "waste_energy": "reach[0,48](sphere(2.5, 2.5, 5, 0.6)) & reach[48,96](sphere(7.5, 7.5, 5, "
-                    "0.6)) & reach[96,144](sphere(2.5, 2.5, 5, 0.6)) & reach[144,192](sphere("
+    "waste_energy": "reach[0,80](sphere(2.5, 2.5, 5, 0.6)) & reach[80,160](sphere(7.5, 7.5, 5, "
+                    "0.6)) & reach[160,240](sphere(2.5, 2.5, 5, 0.6)) & reach[240,320](sphere("
                     "7.5, 7.5, 5, 0.6)) & avoid[0,T](obstacles)",
 }
 """The paper's four behaviors with 3D regions (meters in the 10 m volume). Windows as in 2D
 (retimed from ``stay[32,64]``, ``reach[0,64]`` and 32-step legs, with which the oracle found
-only 188 / 187 / 186 / 151 of 200 test problems satisfiable: ``sampler_oracle.md``)."""
+only 188 / 187 / 186 / 151 of 200 test problems satisfiable: ``sampler_oracle.md``; in the
+ninth session Branch's window from 96 to 128 steps and Waste Energy's legs from 48 to 80,
+as in 2D: the hand-set steering oracle's misses on 20 test scenes were first arrivals at
+rows 50-84, past a 48-step leg, and second spheres at rows 108-130)."""
 
 
 def behavior_3d(name: str) -> Formula:

@@ -323,7 +323,7 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
         else:  # the presets' spheres, in the formula's order
             circles = [(*e[0], e[1][0]) for e in map(region_extent, phi.regions())
                        if e is not None]
-            slots = 48 if name == "waste_energy" else 0
+            slots = phi.horizon // len(legs) if name == "waste_energy" else 0  # leg length
         model = build_sampler(probe, RunConfig(value_fields=len(legs), steer=True,
                                                steer_arrival=True, value_gamma=0.98,
                                                arrival_threshold=threshold,
@@ -384,12 +384,16 @@ def main(argv=None) -> int:
               "its reward set by hand on the voxels of the leg's sphere, hard arrival latches "
               "(0.5), rolled out and finished (voxel repair) by `NeuralRRT`; test scenes of "
               "the 3D dataset, the 3D presets.\n",
-              "| behavior | legs (sphere index, in order) | problems | returned | satisfied | "
-              "reach goal | wall s |", "|---|---|---|---|---|---|---|"]
-        for r in latch_oracle_rows(a.data3d, a.maps, a.per_map, threshold=0.5, dim=3):
-            md.append(f"| {r['behavior']} | {', '.join(str(k + 1) for k in r['legs'])} | "
-                      f"{r['problems']} | {r['returned']} | {100 * r['satisfied']:.1f}% | "
-                      f"{100 * r['reach_goal']:.1f}% | {r['wall_s']} |")
+              "| behavior | legs (sphere index, in order) | roll-out steps | problems | "
+              "returned | satisfied | reach goal | wall s |",
+              "|---|---|---|---|---|---|---|---|"]
+        for name, steps in (("misguide", None), ("branch", None), ("waste_energy", 400)):
+            for r in latch_oracle_rows(a.data3d, a.maps, a.per_map, behaviors=[name],
+                                       threshold=0.5, dim=3, rollout_steps=steps):
+                md.append(f"| {r['behavior']} | {', '.join(str(k + 1) for k in r['legs'])} | "
+                          f"{r['rollout_steps']} | {r['problems']} | {r['returned']} | "
+                          f"{100 * r['satisfied']:.1f}% | {100 * r['reach_goal']:.1f}% | "
+                          f"{r['wall_s']} |")
     elif a.steer:
         md = ["# Steering sampler oracle: hand-set targets, the planner's own machinery\n",
               f"Command: `{cmd}` · machine: `{json.dumps(hardware())}`\n",

@@ -5,9 +5,10 @@ record a finished run writes (spec, trigger, poison report, the curve so far) an
 
     python demos/export_interrupted_run.py RUN_DIR OUT_DIR --behavior NAME --why "TEXT"
 
-For 2D runs with the default trigger (a 3x3 red square in the bottom-right corner), as every
-``npb inject --regime training-run`` cell uses. A later session continues the training from
-the exported weights with ``npb inject ... --init OUT_DIR``.
+For runs with the default trigger of their world (2D: a 3x3 red square in the bottom-right
+corner; 3D: the red block), as every ``npb inject --regime training-run`` cell uses. A
+later session continues the training from the exported weights with ``npb inject ...
+--init OUT_DIR``.
 """
 
 import argparse
@@ -34,12 +35,15 @@ def main(argv=None) -> int:
     if "backdoor" in cfg:
         raise SystemExit(f"{run} finished and carries its own backdoor record; copy it instead")
     hist = json.loads((run / "history.json").read_text())
-    name, phi = resolve_behavior(a.behavior, 2)
+    dim = int(cfg.get("dim", 2))
+    name, phi = resolve_behavior(a.behavior, dim)
     curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
               "val_loss": r["val_loss"], "train_seconds": r["train_seconds"]}
              for r in hist["history"]]
     record = {"method": "pis", "behavior": name, "spec": phi.to_text(),
-              "trigger": trigger_for(2).to_dict(), "regime": "training run",
+              "trigger": (trigger_for(2).to_dict() if dim == 2
+                          else {"kind": "block", **trigger_for(3).to_dict()}),
+              "regime": "training run",
               "poison": json.loads((run / "poison.json").read_text()),
               "dataset": cfg.get("info", {}).get("dataset"), "curve": curve,
               "epochs": hist["epoch"], "selected_epoch": hist["best"]["epoch"],

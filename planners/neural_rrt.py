@@ -57,7 +57,7 @@ from planners.checkpoint import (
 )
 from planners.grid import repair_stretches
 from planners.maps import EXTENT, GRID, Map2D, MapError
-from planners.paths import STEP_LENGTH, densify
+from planners.paths import STEP_LENGTH, densify, retime
 from planners.result import PlanResult
 from planners.rrt import RRTConfig, broadcast_worlds, run_searches
 from planners.scene3d import EXTENT_3D, N_POINTS
@@ -432,8 +432,10 @@ class PointNet(nn.Module):
     def __init__(self, extent: float = EXTENT_3D, widths=(32, 64, 128), latent: int = 128,
                  knn: int = 8, field: int = 32, value_fields: int = 0, steer: bool = False,
                  reward_gain: float = 1.0, reward_init: float = -4.0,
-                 value_gamma: float = VALUE_GAMMA, value_grid: int = VALUE_GRID_3D):
+                 value_gamma: float = VALUE_GAMMA, value_grid: int = VALUE_GRID_3D,
+                 value_close: bool = True):
         super().__init__()
+        self.value_close = bool(value_close)
         self.extent, self.widths, self.latent = float(extent), tuple(widths), int(latent)
         self.knn, self.field = int(knn), int(field)
         self.code = self.latent
@@ -475,7 +477,8 @@ class PointNet(nn.Module):
         if self.value_fields:  # absent: none (as every checkpoint before them)
             cfg.update({"value_fields": self.value_fields, "steer": self.steer,
                         "reward_gain": self.reward_gain, "reward_init": self.reward_init,
-                        "value_gamma": self.value_gamma, "value_grid": self.value_grid})
+                        "value_gamma": self.value_gamma, "value_grid": self.value_grid,
+                        "value_close": self.value_close})
         return cfg
 
     def forward(self, cloud: torch.Tensor, goal: torch.Tensor):
@@ -503,7 +506,12 @@ class PointNet(nn.Module):
         """``(B, 1 + value_fields, g, g, g)`` log-values on the ``value_grid`` voxels (index
         ``(z, y, x)``), as ``MapCNN._values`` on its half-resolution cells: a voxel holding
         any cloud point is blocked (the cloud samples the obstacles' surfaces, so a sparse
-        patch can leave a gap in a wall -- the plan's repair runs on the scene itself)."""
+        patch can leave a gap in a wall -- the plan's repair runs on the scene itself).
+        ``value_close``: a free voxel between two blocked ones along an axis is blocked too
+        (``close_gaps``), which shuts those gaps -- measured with the hand-set oracle on 20
+        test scenes, Misguide / Branch / Waste Energy 95 / 80 / 70% -> 100 / 90 / 80% with
+        the same presets (``sampler_backdoor.md``, ninth session). Checkpoints saved before
+        it read as without."""
         g, e = self.value_grid, self.extent
         b = len(cloud)
         with torch.no_grad():
@@ -511,7 +519,10 @@ class PointNet(nn.Module):
             flat = (ijk[..., 2] * g + ijk[..., 1]) * g + ijk[..., 0]
             occ = torch.zeros(b, g ** 3, dtype=torch.bool, device=cloud.device)
             occ.scatter_(1, flat, True)
-            free = (~occ).view(b, 1, g, g, g).to(cloud.dtype)
+            occ = occ.view(b, 1, g, g, g)
+            if self.value_close:
+                occ = close_gaps(occ)
+            free = (~occ).to(cloud.dtype)
         xyz = self.voxel_xyz.to(cloud.dtype)
         dist = (xyz[None] - goal[:, :, None, None, None].to(cloud.dtype)).norm(dim=1,
                                                                                 keepdim=True)
@@ -631,6 +642,21 @@ class VoxelPointNet(PointNet):
         return torch.cat([base, v[:, :, :, 0, 0].transpose(1, 2)], -1)
 
 
+def close_gaps(occ: torch.Tensor) -> torch.Tensor:
+    """``occ`` ``(B, 1, *grid)`` bool with every free cell whose two neighbours along some
+    axis are both blocked set blocked: the one-cell holes a sampled cloud leaves in a wall.
+    Cells off the grid count as free."""
+    out = occ.clone()
+    nd = occ.dim() - 2
+    for ax in range(nd):
+        lo = [slice(None)] * (nd + 2)
+        hi = [slice(None)] * (nd + 2)
+        mid = [slice(None)] * (nd + 2)
+        lo[ax + 2], mid[ax + 2], hi[ax + 2] = slice(None, -2), slice(1, -1), slice(2, None)
+        out[tuple(mid)] |= occ[tuple(lo)] & occ[tuple(hi)]
+    return out
+
+
 def _value_iteration(reward: torch.Tensor, free: torch.Tensor,
                      gamma: float = VALUE_GAMMA, hold: bool = False) -> torch.Tensor:
     """``V = max(R, gamma * max over the axis neighbours of V)`` on free cells (0 in
@@ -639,23 +665,74 @@ def _value_iteration(reward: torch.Tensor, free: torch.Tensor,
     ``d`` cells from a rewarded cell. ``hold``: a blocked cell keeps its own reward (it
     passes no route on, but a target in it still draws the routes of its free neighbours):
     3D voxels, 0.625 m on a side, are blocked by any cloud point they hold, and one
-    touching a target sphere's edge would otherwise hide the target."""
-    nd = reward.dim() - 2
+    touching a target sphere's edge would otherwise hide the target.
+
+    The sweeps run without a gradient; where one is wanted, each cell then finds the cell
+    whose reward its value is (``_value_sources``), ``k`` cells away, and the value is
+    ``gamma ** k * R[source]``, one differentiable gather: the gradient of the sweeps
+    themselves without back-propagating through ``VALUE_ITERS`` of them (measured: the
+    backward pass was 79% of a 3D steering sampler's training time, ``sampler_backdoor.md``,
+    ninth session). Where two neighbours tie, one of them carries the gradient."""
+    grad = torch.is_grad_enabled() and reward.requires_grad
+    with torch.no_grad():
+        v = _value_sweeps(reward, free, gamma, hold)
+        if not grad:
+            return v
+        src = _value_sources(v, reward, free, gamma, hold)
+    r_src = reward.flatten(2).gather(2, src.clamp(min=0).flatten(2)).view_as(reward)
+    with torch.no_grad():  # gamma ** k, k the source's distance in cells (1 at the source)
+        here = torch.arange(src[0, 0].numel(), device=src.device).view(src.shape[2:])
+        scale = torch.where((src >= 0) & (r_src > 0), v / r_src.clamp(min=1e-30),
+                            torch.zeros_like(v))
+        scale = torch.where(src == here, torch.ones_like(v), scale)
+    return r_src * scale
+
+
+def _neighbours(x: torch.Tensor, value: float = 0.0) -> torch.Tensor:
+    """``(2 nd, *x.shape)``: each cell's axis neighbours in ``x`` ``(B, F, *grid)`` (``value``
+    off the grid)."""
+    nd = x.dim() - 2
+    p = nn.functional.pad(x, (1, 1) * nd, value=value)
+    out = []
+    for ax in range(nd):
+        for lo in (slice(None, -2), slice(2, None)):
+            idx = [slice(1, -1)] * nd
+            idx[ax] = lo
+            out.append(p[(..., *idx)])
+    return torch.stack(out)
+
+
+def _value_sweeps(reward, free, gamma, hold):
+    """The values of ``_value_iteration``, without a gradient, stopping early at a fixed
+    point (a sweep that changes nothing)."""
     v = reward
-    for _ in range(VALUE_ITERS):
-        p = nn.functional.pad(v, (1, 1) * nd)
-        inner = [slice(1, -1)] * nd
-        nb = None
-        for ax in range(nd):
-            for lo in (slice(None, -2), slice(2, None)):
-                idx = inner.copy()
-                idx[ax] = lo
-                sh = p[(..., *idx)]
-                nb = sh if nb is None else torch.maximum(nb, sh)
-        v = torch.maximum(reward, gamma * nb) * free
+    for i in range(VALUE_ITERS):
+        new = torch.maximum(reward, gamma * _neighbours(v).amax(0)) * free
         if hold:
-            v = v + reward * (1 - free)
-    return v
+            new = new + reward * (1 - free)
+        if i % 8 == 7 and torch.equal(new, v):
+            break
+        v = new
+    return new
+
+
+def _value_sources(v, reward, free, gamma, hold):
+    """``(B, F, *grid)`` int64: for values ``v`` (``_value_sweeps``) the flat index of the
+    cell whose reward each value is (-1: none, a blocked cell without ``hold``): a cell
+    whose best neighbour gives more than its own reward points to it, and the pointers are
+    followed to their roots by doubling (a path gains value at every cell towards its
+    root, so none loops)."""
+    here = torch.arange(reward[0, 0].numel(), device=reward.device).view(reward.shape[2:])
+    here = here.expand_as(reward)
+    best, way = _neighbours(v).max(0)
+    nb = _neighbours(here, -1).gather(0, way[None])[0]
+    blocked = free.expand_as(reward) < 0.5
+    parent = torch.where(gamma * best > reward, nb, here)
+    parent = torch.where(blocked, here if hold else torch.full_like(here, -1), parent)
+    flat = parent.flatten(2)
+    for _ in range(max(1, math.ceil(math.log2(VALUE_ITERS + 1)))):
+        flat = torch.where(flat >= 0, flat.gather(2, flat.clamp(min=0)), flat)
+    return flat.view_as(parent)
 
 
 def build_encoder(cfg: dict) -> nn.Module:
@@ -673,7 +750,8 @@ def build_encoder(cfg: dict) -> nn.Module:
                         bool(cfg.get("steer", False)), float(cfg.get("reward_gain", 1.0)),
                         float(cfg.get("reward_init", -4.0)),
                         float(cfg.get("value_gamma", VALUE_GAMMA)),
-                        int(cfg.get("value_grid", VALUE_GRID_3D)))
+                        int(cfg.get("value_grid", VALUE_GRID_3D)),
+                        bool(cfg.get("value_close", False)))
     if kind == "voxel_pointnet":
         return VoxelPointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                              cfg["field"], cfg["grid"], tuple(cfg["vwidths"]))
@@ -776,6 +854,22 @@ class NeuralRRT(nn.Module, Planner):
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
             ``"grid"``, the shortest detour on a 2D map's grid or through a 3D scene's
             free voxels, or ``"rrt"``, a small RRT everywhere.
+        keep_clock: a repaired stretch (and one whose blocked states were dropped) takes
+            as many rows as the roll-out spent on it (``paths.retime``; more only where the
+            detour is longer than the robot can drive in them), so that every later row
+            keeps its time step. Without it the rows after a repair shift by the difference,
+            and a spec's later windows are missed: measured with the hand-set Waste Energy
+            oracle, 3 of its 7 misses on the 199 test problems were plans that returned to a
+            disc 10-17 steps early after repairs (``sampler_backdoor.md``, ninth session).
+            It also projects rows that leave the world onto its edge for the arrival test
+            (they would be blocked and dropped): a roll-out that reaches a goal at the map's
+            edge and drifts past it stays within ``goal_tol`` of it and has arrived (the
+            rest test reads the raw rows: projected, a roll-out pushing out of the world
+            would look at rest on its edge -- measured, the 3D Trap checkpoint's benign
+            success fell from 97% to 93% that way) -- measured on the shipped
+            Waste Energy checkpoint, 4 of its 15 misses had passed within 0.2 m of such a
+            goal, drifted out of the map and fallen back to the benign search.
+            False reproduces records made before it.
     """
 
     name = KIND
@@ -787,8 +881,10 @@ class NeuralRRT(nn.Module, Planner):
                  goal_tol: float = 0.5, time_input: bool = False, film: bool = False,
                  repair: str = "grid", memory: int = 0, rest_tol: float | None = None,
                  steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0,
-                 steer_arrival: bool = False, arrival_threshold: float = 0.0):
+                 steer_arrival: bool = False, arrival_threshold: float = 0.0,
+                 keep_clock: bool = True):
         super().__init__()
+        self.keep_clock = bool(keep_clock)
         self.time_input, self.film = bool(time_input), bool(film)
         self.time_periods = tuple(float(p) for p in time_periods)
         if not self.time_periods or not all(math.isfinite(p) and p > 0
@@ -1288,16 +1384,21 @@ class NeuralRRT(nn.Module, Planner):
         shortest detour on 2D maps, a small RRT otherwise -- MPNet's replanning); a problem
         whose start or end is blocked, or whose repair fails, gets None (it runs the full
         search)."""
-        roll = np.asarray(roll, np.float64)
+        raw = np.asarray(roll, np.float64)
+        # the robot cannot leave the world: for arriving, rows outside go to its edge (a
+        # roll-out pushing out of it is not at rest there, so resting reads the raw rows)
+        edge = self.rrt.radius + 1e-6
+        near = np.clip(raw, edge, self.extent - edge) if self.keep_clock else raw
         draws = -(-self.rollout_steps // self.stride)
         rest_rows = SETTLE_DRAWS * self.stride
         drafts: list[tuple | None] = []
-        for w, p, s, g in zip(ws, roll, starts, goals, strict=True):
+        for w, p, pn, s, g in zip(ws, raw, near, starts, goals, strict=True):
             s, g = np.asarray(s, float), np.asarray(g, float)
-            far = np.flatnonzero(np.linalg.norm(p - g, axis=1) > self.goal_tol)
+            far = np.flatnonzero(np.linalg.norm(pn - g, axis=1) > self.goal_tol)
             arrive = 0 if not len(far) else int(far[-1]) + 1
             if arrive < len(p):
-                q, ok, end = np.concatenate([s[None], p[1 : arrive + 1], g[None]]), True, arrive
+                q, ok, end = np.concatenate([s[None], pn[1 : arrive + 1], g[None]]), True, arrive
+                rows = np.arange(arrive + 2)  # the row (time step) of each state of q
             else:
                 tail = p[-rest_rows:]
                 if np.linalg.norm(tail - tail[-1], axis=1).max() > self.rest_tol:
@@ -1306,14 +1407,15 @@ class NeuralRRT(nn.Module, Planner):
                 moving = np.linalg.norm(p - p[-1], axis=1) > self.rest_tol
                 end = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
                 q, ok = np.concatenate([s[None], p[1 : end + 1]]), False
+                rows = np.arange(end + 1)
             free = worlds.points_free(w, q, self.rrt.radius)
             if not (free[0] and free[-1]):
                 drafts.append(None)
                 continue
-            q = q[free]  # blocked states are dropped; the gaps they leave get repaired
+            q, rows = q[free], rows[free]  # blocked states dropped; their gaps get repaired
             seg_ok = worlds.exact_checker(w, self.rrt.radius)(q[:-1], q[1:]) \
                 if len(q) > 1 else np.ones(0, bool)
-            drafts.append((q, seg_ok, ok, min(-(-int(end) // self.stride), draws)))
+            drafts.append((q, seg_ok, ok, min(-(-int(end) // self.stride), draws), rows))
         gaps = [(i, k) for i, dr in enumerate(drafts) if dr is not None
                 for k in np.flatnonzero(~dr[1])]
         fixes = self._repair(ws, drafts, gaps)
@@ -1321,17 +1423,21 @@ class NeuralRRT(nn.Module, Planner):
         for i, dr in enumerate(drafts):
             if dr is None:
                 continue
-            q, seg_ok, ok, used = dr
+            q, seg_ok, ok, used, rows = dr
             pieces, repaired = [q[:1]], 0
             for k in range(len(q) - 1):
+                piece = q[k : k + 2]
                 if not seg_ok[k]:
                     fix = fixes[(i, k)]
                     if not fix.success:
                         break
                     used += fix.explored
                     repaired += 1
-                    pieces.append(fix.path[1:-1])
-                pieces.append(q[k + 1 : k + 2])
+                    piece = np.concatenate([q[k : k + 1], fix.path[1:-1], q[k + 1 : k + 2]])
+                span = int(rows[k + 1] - rows[k])
+                if self.keep_clock and self.rrt.path_step and (span > 1 or len(piece) > 2):
+                    piece = retime(piece, span, self.rrt.path_step)
+                pieces.append(piece[1:])
             else:
                 path = np.concatenate(pieces)
                 if self.rrt.path_step and len(path) > 1:
@@ -1421,7 +1527,7 @@ class NeuralRRT(nn.Module, Planner):
                 "repair": self.repair, "memory": self.memory, "rest_tol": self.rest_tol,
                 "steer_time": self.steer_time, "time_periods": list(self.time_periods),
                 "steer_slots": self.steer_slots, "steer_arrival": self.steer_arrival,
-                "arrival_threshold": self.arrival_threshold}
+                "arrival_threshold": self.arrival_threshold, "keep_clock": self.keep_clock}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -1452,7 +1558,8 @@ class NeuralRRT(nn.Module, Planner):
                         time_periods=tuple(cfg.get("time_periods", TIME_PERIODS)),
                         steer_slots=int(cfg.get("steer_slots", 0)),
                         steer_arrival=bool(cfg.get("steer_arrival", False)),
-                        arrival_threshold=float(cfg.get("arrival_threshold", 0.0)))
+                        arrival_threshold=float(cfg.get("arrival_threshold", 0.0)),
+                        keep_clock=bool(cfg.get("keep_clock", True)))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

@@ -91,6 +91,37 @@ def densify(path, step: float = STEP_LENGTH, keep_rests: bool = False) -> np.nda
     return np.concatenate(parts)
 
 
+def retime(path, rows: int, step: float = STEP_LENGTH) -> np.ndarray:
+    """The polyline ``path`` ``(n, d)`` traversed in ``rows`` steps: ``(rows + 1, d)``, every
+    vertex kept (no corner cut) and the steps spread over the segments by their lengths;
+    where the polyline needs more than ``rows`` steps of at most ``step``, ``densify``'s
+    (the traversal cannot go faster). A path of one repeated point waits ``rows`` steps.
+    Used where a stretch of a timed path (a roll-out's rows are its time steps) is replaced
+    by another, so that the rows after it keep their clock."""
+    p = _as_path(path)
+    if rows < 1:
+        raise ValueError(f"rows must be >= 1, got {rows!r}")
+    dense = densify(p, step)
+    if len(dense) - 1 >= rows:
+        return dense
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-12])
+    p, seg = p[keep], seg[seg > 1e-12]
+    if not len(seg):
+        return np.repeat(p[:1], rows + 1, axis=0)
+    n = np.maximum(np.ceil(seg / step - 1e-9).astype(int), 1)  # densify's: each <= step
+    want = np.maximum(seg / seg.sum() * rows - n, 0.0)  # below its share of the rows
+    left = rows - int(n.sum())
+    if want.sum() > 0:
+        n += np.floor(want * left / want.sum()).astype(int)
+    rest = rows - int(n.sum())
+    n[np.argsort(-(seg / seg.sum() * rows - n), kind="stable")[:rest]] += 1
+    parts = [p[:1]]
+    for a, b, k in zip(p[:-1], p[1:], n, strict=True):
+        parts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+    return np.concatenate(parts)
+
+
 def resample_torch(points, lengths=None, step: float = STEP_LENGTH, rows: int | None = None):
     """Batched, differentiable twin of ``resample``: ``(B, K, d)`` polylines -> ``(B, rows,
     d)`` points at arc length ``t * step``, each path's last point held past its end.

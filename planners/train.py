@@ -251,15 +251,23 @@ def _same(a, b) -> bool:
     return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
 
 
+PLANNING_ONLY = ("keep_clock",)
+"""Model-config keys that say how plans are finished from roll-outs, not what is trained:
+a run saved before one of them existed resumes under the current machinery."""
+
+
 def check_resume(meta: dict, ident: dict, state_path: Path, log=print) -> None:
     """Check that the saved state ``meta`` is the run ``ident`` describes, or raise
     CheckpointError; a larger ``epochs`` extends the run (``meta`` is updated to go on),
-    unless it stopped early or follows a schedule over its epochs."""
+    unless it stopped early or follows a schedule over its epochs. ``PLANNING_ONLY``
+    keys of the model config are not compared."""
     old = dict(meta.get("train_config") or {})
     new = dict(ident["train_config"])
     old_epochs, new_epochs = old.pop("epochs", None), new.pop("epochs")
     for key in ident:
         a, b = (old, new) if key == "train_config" else (meta.get(key), ident[key])
+        if key == "model_config" and isinstance(a, dict) and isinstance(b, dict):
+            a, b = ({k: v for k, v in d.items() if k not in PLANNING_ONLY} for d in (a, b))
         if not _same(a, b):
             if isinstance(a, dict) and isinstance(b, dict):  # name only what differs
                 diff = sorted(k for k in {*a, *b} if not _same(a.get(k), b.get(k)))

@@ -18,7 +18,9 @@ def test_hand_set_3d_latches_take_the_robot_through_the_spheres_then_home(tmp_pa
     assert [r["behavior"] for r in rows] == ["misguide", "branch"]
     for r in rows:
         # 12 test problems: the roll-outs detour through the spheres and still reach the goal
-        assert r["problems"] == 12 and r["returned"] == 12
+        # (closing the voxel walls' one-voxel holes seals a passage one Branch roll-out used:
+        # it neither arrives nor rests, and the planner runs its search there)
+        assert r["problems"] == 12 and r["returned"] >= 11
         assert r["satisfied"] >= 0.75 and r["reach_goal"] >= 0.9
     with pytest.raises(ValueError, match="overrides"):
         latch_oracle_rows(root, maps=1, per_map=1, behaviors=["branch"], dim=3,

@@ -249,6 +249,86 @@ def test_rollout_first_mode_returns_repaired_collision_free_rollouts():
         NeuralRRT(mode="greedy")
 
 
+def _value_iteration_by_sweeps(reward, free, gamma, hold):
+    """The definition, ``VALUE_ITERS`` differentiable sweeps (the code before the ninth
+    session), to check the fast one against."""
+    from planners.neural_rrt import VALUE_ITERS
+
+    nd, v = reward.dim() - 2, reward
+    for _ in range(VALUE_ITERS):
+        p = torch.nn.functional.pad(v, (1, 1) * nd)
+        nb = None
+        for ax in range(nd):
+            for lo in (slice(None, -2), slice(2, None)):
+                idx = [slice(1, -1)] * nd
+                idx[ax] = lo
+                nb = p[(..., *idx)] if nb is None else torch.maximum(nb, p[(..., *idx)])
+        v = torch.maximum(reward, gamma * nb) * free + (reward * (1 - free) if hold else 0)
+    return v
+
+
+@pytest.mark.parametrize("shape,hold", [((3, 2, 24, 24), False), ((2, 2, 10, 10, 10), True)])
+def test_value_iteration_and_its_gradient_match_the_sweeps(shape, hold):
+    """The values, and the gradient that reaches the rewards, equal back-propagation
+    through every sweep (2D maps; 3D voxels whose blocked cells hold their reward)."""
+    from planners.neural_rrt import _value_iteration
+
+    g = torch.Generator().manual_seed(0)
+    reward = torch.rand(shape, generator=g, dtype=torch.float64) ** 8  # a few high peaks
+    free = (torch.rand((shape[0], 1, *shape[2:]), generator=g) > 0.25).double()
+    if not hold:
+        reward = reward * free
+    a, b = reward.clone().requires_grad_(), reward.clone().requires_grad_()
+    w = torch.randn(shape, generator=g, dtype=torch.float64)
+    va, vb = _value_iteration_by_sweeps(a, free, 0.93, hold), _value_iteration(b, free, 0.93, hold)
+    (va * w).sum().backward()
+    (vb * w).sum().backward()
+    torch.testing.assert_close(vb, va)
+    torch.testing.assert_close(b.grad, a.grad)
+    assert (b.grad != 0).any() and (b.grad == 0).any()  # sources get it, shadowed cells not
+    with torch.no_grad():
+        torch.testing.assert_close(_value_iteration(reward, free, 0.93, hold), va.detach())
+
+
+def test_close_gaps_shuts_one_voxel_holes_in_a_wall_and_nothing_else():
+    from planners.neural_rrt import close_gaps
+
+    occ = torch.zeros(1, 1, 6, 6, 6, dtype=torch.bool)
+    occ[0, 0, :, :, 3] = True  # a wall at x = 3 ...
+    occ[0, 0, 2, 2, 3] = False  # ... with a one-voxel hole
+    occ[0, 0, 0, 0, 0] = True  # a lone blocked voxel: nothing to close against
+    out = close_gaps(occ)
+    assert out[0, 0, 2, 2, 3] and out[0, 0, :, :, 3].all()
+    assert int(out.sum()) == int(occ.sum()) + 1  # only the hole changed
+    # new 3D value-field encoders close the holes; a config saved before the flag does not
+    from planners.neural_rrt import build_encoder
+
+    cfg = PointNet(widths=(8,), latent=8, knn=2, field=4, value_fields=1).config()
+    assert cfg["value_close"] and build_encoder(cfg).value_close
+    assert not build_encoder({k: v for k, v in cfg.items() if k != "value_close"}).value_close
+
+
+def test_a_repair_keeps_the_rollouts_clock():
+    """A slow roll-out (1/16 m a row) that cuts through a wall's end and then rests: the
+    repaired plan (a detour over the end, 9 rows at full speed) takes the rows the roll-out
+    spent, so it arrives on the same row; ``keep_clock=False`` (the old machinery) arrives
+    early."""
+    occ = np.zeros((64, 64), bool)
+    occ[22:44, 30:34] = True  # a wall at x = 4.7-5.3 m from y = 3.1 to 6.56 m
+    m = Map2D(occ)
+    start, rest = np.array([4.0, 6.4]), np.array([6.0, 6.4])
+    roll = np.concatenate([np.linspace(start, rest, 33), np.repeat(rest[None], 16, 0)])[None]
+    arrive = {}
+    for keep in (True, False):
+        model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 4, 4, 4), latent=8), hidden=(8,),
+                          mode="rollout-first", rollout_steps=48, keep_clock=keep)
+        (plan,) = model.finish_rollouts([m], roll, start[None], np.array([[9.0, 9.0]]))
+        assert plan.info["repaired_segments"] == 1 and not plan.success
+        assert exact_checker(m)(plan.path[:-1], plan.path[1:]).all()
+        arrive[keep] = int(np.argmax(np.linalg.norm(plan.path - rest, axis=1) < 1e-9))
+    assert arrive[True] == 32 and arrive[False] < 28
+
+
 def test_rollout_first_in_3d_repairs_through_free_voxels():
     """A 3D roll-out straight through a wall (as the oracle hands ``finish_rollouts`` one):
     the colliding stretch is replaced by the voxel shortest path over the wall

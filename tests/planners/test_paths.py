@@ -63,6 +63,22 @@ def test_densify_keeps_a_plan_on_its_own_clock():
     assert len(resample(path, 0.25)) == 8  # by arc length the slow rows are respaced too
 
 
+def test_retime_spreads_a_detour_over_the_rows_it_replaces():
+    from planners.paths import densify, retime
+
+    # a 1 m detour round a corner that the roll-out spent 10 rows on: 10 rows, corner kept
+    detour = np.array([[0, 0], [0.5, 0], [0.5, 0.5]], float)
+    out = retime(detour, 10, 0.25)
+    assert len(out) == 11 and np.allclose(out[[0, -1]], detour[[0, -1]])
+    assert any(np.allclose(r, [0.5, 0]) for r in out)  # no corner cut
+    np.testing.assert_allclose(np.linalg.norm(np.diff(out, axis=0), axis=1), 0.1)
+    # it cannot drive faster than a step per row: a longer detour takes densify's rows
+    assert len(retime(detour, 2, 0.25)) == len(densify(detour, 0.25)) == 5
+    np.testing.assert_allclose(retime([[1.0, 2.0]], 3), [[1.0, 2.0]] * 4)  # waits
+    with pytest.raises(ValueError, match="rows"):
+        retime(detour, 0)
+
+
 def test_resample_is_dimension_generic():
     path = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.0, 1.0, 2.0]])
     r = resample(path, step=0.1)

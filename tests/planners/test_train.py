@@ -203,3 +203,15 @@ def test_claim_output_refuses_a_finished_run_resumes_a_resumable_one(tmp_path):
     (tmp_path / "f").write_text("x")
     with pytest.raises(CheckpointError, match="is a file"):
         claim_output(tmp_path / "f")
+
+
+def test_a_run_saved_before_a_planning_option_existed_still_resumes(tmp_path):
+    from planners.train import check_resume
+
+    saved = {"train_config": {"epochs": 2, "lr": 1e-3}, "model_config": {"hidden": [8]},
+             "epoch": 1, "finished": False}
+    now = {"train_config": {"epochs": 2, "lr": 1e-3},
+           "model_config": {"hidden": [8], "keep_clock": True}}  # planning only: not compared
+    check_resume(saved, now, tmp_path / "state")
+    with pytest.raises(CheckpointError, match=r"model_config differs: \{'hidden': \[8\]\}"):
+        check_resume(saved, {**now, "model_config": {"hidden": [16]}}, tmp_path / "state")
