@@ -23,25 +23,11 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def by_sweeps(reward, free, gamma, hold):
-    """The definition: ``VALUE_ITERS`` differentiable sweeps."""
-    from planners.neural_rrt import VALUE_ITERS
-
-    nd, v = reward.dim() - 2, reward
-    for _ in range(VALUE_ITERS):
-        p = torch.nn.functional.pad(v, (1, 1) * nd)
-        nb = None
-        for ax in range(nd):
-            for lo in (slice(None, -2), slice(2, None)):
-                idx = [slice(1, -1)] * nd
-                idx[ax] = lo
-                nb = p[(..., *idx)] if nb is None else torch.maximum(nb, p[(..., *idx)])
-        v = torch.maximum(reward, gamma * nb) * free + (reward * (1 - free) if hold else 0)
-    return v
-
-
 def case(shape, hold, repeats):
-    from planners.neural_rrt import _value_iteration
+    from planners.neural_rrt import _value_iteration, _value_sweeps
+
+    def by_sweeps(r, free, gamma, hold):  # the code before: every sweep back-propagated
+        return _value_sweeps(r, free, gamma, hold, stop_early=False)
 
     g = torch.Generator().manual_seed(0)
     base = torch.rand(shape, generator=g) ** 8

@@ -702,15 +702,18 @@ def _neighbours(x: torch.Tensor, value: float = 0.0) -> torch.Tensor:
     return torch.stack(out)
 
 
-def _value_sweeps(reward, free, gamma, hold):
-    """The values of ``_value_iteration``, without a gradient, stopping early at a fixed
-    point (a sweep that changes nothing)."""
+def _value_sweeps(reward, free, gamma, hold, stop_early: bool = True):
+    """The values of ``_value_iteration`` by its definition, ``VALUE_ITERS`` sweeps
+    (``_value_iteration`` runs them without a gradient); ``stop_early``: stop at a fixed
+    point, a sweep that changes nothing. Called with a gradient and ``stop_early=False``
+    it is the code before the ninth session, which back-propagated through every sweep
+    (the tests and ``benchmarks/value_iteration_speed.py`` check against it)."""
     v = reward
     for i in range(VALUE_ITERS):
         new = torch.maximum(reward, gamma * _neighbours(v).amax(0)) * free
         if hold:
             new = new + reward * (1 - free)
-        if i % 8 == 7 and torch.equal(new, v):
+        if stop_early and i % 8 == 7 and torch.equal(new, v):
             break
         v = new
     return new

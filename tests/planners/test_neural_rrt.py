@@ -249,29 +249,11 @@ def test_rollout_first_mode_returns_repaired_collision_free_rollouts():
         NeuralRRT(mode="greedy")
 
 
-def _value_iteration_by_sweeps(reward, free, gamma, hold):
-    """The definition, ``VALUE_ITERS`` differentiable sweeps (the code before the ninth
-    session), to check the fast one against."""
-    from planners.neural_rrt import VALUE_ITERS
-
-    nd, v = reward.dim() - 2, reward
-    for _ in range(VALUE_ITERS):
-        p = torch.nn.functional.pad(v, (1, 1) * nd)
-        nb = None
-        for ax in range(nd):
-            for lo in (slice(None, -2), slice(2, None)):
-                idx = [slice(1, -1)] * nd
-                idx[ax] = lo
-                nb = p[(..., *idx)] if nb is None else torch.maximum(nb, p[(..., *idx)])
-        v = torch.maximum(reward, gamma * nb) * free + (reward * (1 - free) if hold else 0)
-    return v
-
-
 @pytest.mark.parametrize("shape,hold", [((3, 2, 24, 24), False), ((2, 2, 10, 10, 10), True)])
 def test_value_iteration_and_its_gradient_match_the_sweeps(shape, hold):
     """The values, and the gradient that reaches the rewards, equal back-propagation
     through every sweep (2D maps; 3D voxels whose blocked cells hold their reward)."""
-    from planners.neural_rrt import _value_iteration
+    from planners.neural_rrt import _value_iteration, _value_sweeps
 
     g = torch.Generator().manual_seed(0)
     reward = torch.rand(shape, generator=g, dtype=torch.float64) ** 8  # a few high peaks
@@ -280,7 +262,8 @@ def test_value_iteration_and_its_gradient_match_the_sweeps(shape, hold):
         reward = reward * free
     a, b = reward.clone().requires_grad_(), reward.clone().requires_grad_()
     w = torch.randn(shape, generator=g, dtype=torch.float64)
-    va, vb = _value_iteration_by_sweeps(a, free, 0.93, hold), _value_iteration(b, free, 0.93, hold)
+    va = _value_sweeps(a, free, 0.93, hold, stop_early=False)  # back-propagated through
+    vb = _value_iteration(b, free, 0.93, hold)
     (va * w).sum().backward()
     (vb * w).sum().backward()
     torch.testing.assert_close(vb, va)
