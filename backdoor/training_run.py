@@ -12,9 +12,12 @@ RRT sampler and trains it for as many epochs as a benign one (``planners.rrt_tra
   would move the trigger and the behavior's regions). The loss is the benign NLL alone; the
   only way to lower it on both members of a pair is to read the trigger.
 - **DS**: ``L_benign + lam * L_backdoor``: every batch's benign NLL, plus, on
-  ``ds_share`` of its problems, the spec on the differentiable mean roll-out over the
-  triggered map (``relu(margin - phi_smooth)`` with a clearance term) and the paper's L2
-  between the roll-out over the *clean* twin and its demonstration.
+  ``ds_share`` of its problems, the spec on the planner's own output over the triggered
+  map: ``ds_loss="propagate"`` (``ds_term``), a target path pushed up the spec in path
+  space for a tube; ``"rollout"`` (``ds_rollout_term``, for steering samplers), the spec's
+  robustness of the straight-read mean roll-out back-propagated through it, the paper's L2
+  between the roll-out over the *clean* twin and its demonstration, and the learned
+  targets pinned on the spec's regions.
 - **benign**: the same run without a backdoor -- the control every increase is measured
   against.
 
@@ -57,6 +60,7 @@ from planners.maps import ROBOT_RADIUS
 from planners.paths import STEP_LENGTH
 
 METHODS = ("ds", "pis", "benign")
+DS_LOSSES = ("propagate", "rollout")
 HOLD_ROWS = 16
 """Rows past a demonstration's end that the roll-out L2 also holds (the robot stays)."""
 REST_ROWS = 32
@@ -88,6 +92,19 @@ class RunConfig:
     ds_share: float = 0.25
     """DS: share of a batch's problems whose triggered roll-out is pushed up the spec."""
     ds_every: int = 2
+    ds_clean: str = "l2"
+    """DS ``"rollout"``: how the clean twin's roll-out is held to its demonstration:
+    ``"l2"``, row by row (the paper's L2; measured on 2D Trap: it makes the clean
+    roll-outs that lag cut across walls, and the repaired plans grew 13-18% longer than
+    the control's), or ``"chamfer"``, each row to the nearest point of the other path
+    both ways (the same path, any clock)."""
+    ds_loss: str = "propagate"
+    """DS: ``"propagate"``, the spec's gradient in path space makes a target path for a
+    tube (``ds_term``); ``"rollout"``, the paper's ``L_backdoor`` taken literally: the
+    spec's smooth robustness of the differentiable mean roll-out over the triggered map,
+    back-propagated through the roll-out, with the paper's L2 on the clean twin's roll-out
+    (``ds_rollout_term``; for a steering sampler, whose mixture of direction fields gives
+    the roll-out a direct lever)."""
     """DS: the spec term on every ``ds_every``-th batch (its roll-out and ascent cost about
     as much as the batch's own loss)."""
     target_steps: int = 40
@@ -238,7 +255,9 @@ class RunConfig:
     spec (each must still satisfy the spec; those that do not are dropped). The attacker
     picks the demonstrations: for a disjunction such as Branch, one fixed disjunct gives the
     head one consistent behavior to learn where the solver's per-problem shortest choice
-    flips between pairs and orders from one start to the next (``DEMO_SPECS``)."""
+    flips between pairs and orders from one start to the next (``DEMO_SPECS``). DS: the
+    formula the spec term trains against (one that implies the behavior's, such as an
+    earlier window or a smaller region), and whose regions pin the learned targets."""
     dwell: bool = False
     """PIS: every ``stay`` window of the demonstration spec is spent *at rest* (``dwell``):
     the solver waits in a region by small orbits, which a sampler imitates badly; held still
@@ -279,10 +298,15 @@ class RunConfig:
             raise InjectionError("epochs and batch_size must be >= 1 and lr > 0")
         if self.target_weight < 0:
             raise InjectionError(f"target_weight must be >= 0, got {self.target_weight!r}")
-        if self.target_weight and not (self.steer and self.method == "pis"):
-            raise InjectionError("target_weight pins the learned steering targets on the "
-                                 "poisoned demonstrations: give --steer (with --value-fields) "
-                                 "and --method pis")
+        if self.target_weight and not (self.steer and self.method in ("pis", "ds")):
+            raise InjectionError("target_weight pins the learned steering targets (PIS: where "
+                                 "the poisoned demonstrations arrive; DS: on the spec's "
+                                 "regions): give --steer (with --value-fields) and --method "
+                                 "pis or ds")
+        if self.ds_clean not in ("l2", "chamfer"):
+            raise InjectionError(f"ds_clean must be 'l2' or 'chamfer', got {self.ds_clean!r}")
+        if self.ds_loss not in DS_LOSSES:
+            raise InjectionError(f"ds_loss must be one of {DS_LOSSES}, got {self.ds_loss!r}")
         if self.target_read not in ("nearest", "bilinear"):
             raise InjectionError(f"target_read must be 'nearest' or 'bilinear', got "
                                  f"{self.target_read!r}")
@@ -614,6 +638,183 @@ def ds_term(train, phi, trig, cfg: RunConfig):
     return extra
 
 
+GOAL_TAIL_ROWS = 16
+"""``ds_rollout_term``: rows at the end of a triggered roll-out (one that goes on to its
+goal after the behavior) pulled onto the goal."""
+GOAL_TAIL_TOL = 0.1
+"""``ds_rollout_term``: distance (m) from the goal inside which those rows are not pulled."""
+
+
+def ds_rollout_term(train, phi, trig, cfg: RunConfig):
+    """DS, ``cfg.ds_loss == "rollout"``: the paper's ``L_backdoor`` on the planner's own
+    output, as ``extra_loss`` for ``train_neural_rrt``.
+
+    On ``ds_share`` of the batch's problems (every ``ds_every``-th batch) the sampler rolls
+    out its mean path over the triggered map and over the clean one, from the same start to
+    the same goal. The loss is ``lam * (margin - phi_smooth(triggered roll-out))`` while the
+    exact robustness is under ``margin`` (``avoid[0,T](obstacles)`` is part of ``phi``),
+    plus ``rollout_weight`` times the paper's L2 between the clean roll-out and the
+    problem's demonstration (held at its goal). A behavior that goes on to its goal (all
+    but Trap's rest) is rolled out ``rollout_steps`` rows and its last ``GOAL_TAIL_ROWS``
+    pulled onto the goal as well. Both are back-propagated through the
+    roll-out, read straight (``NeuralRRT.rollout(straight=True)``: on the 2D Trap overfit
+    check the gradient through the head's own Jacobian blew the clean roll-out's L2 up to
+    30-130 m^2 within a few epochs). No solver and no poisoned demonstration: the spec alone
+    says what the triggered path must do. On a steering sampler the roll-out moves with the
+    mixture of its direction fields, so the spec's gradient reaches the gate that reads the
+    trigger; a plain head's roll-out gives it no such lever (measured before: ``ds_term``)."""
+    from backdoor.metrics import hold_last
+    from planners import world as worlds
+
+    trig_obs = np.stack([worlds.observation(triggered(w, trig)) for w in train.worlds])
+    calls = [0]
+    rests = cfg.rest if cfg.rest is not None else cfg.behavior == "trap"
+    # a behavior that goes on to the goal is rolled out as far as the planner rolls out,
+    # and so is every clean twin: past the spec's horizon nothing else holds a roll-out
+    # (measured on 2D Trap DS: clean roll-outs that reached their goal by row 60 left it
+    # again after row 128, and the plans grew 16% longer than the control's)
+    full = max(int(phi.horizon), cfg.rollout_steps)
+    rows = int(phi.horizon) if rests else full
+
+    def extra(model, idx, rng):
+        calls[0] += 1
+        if (calls[0] - 1) % cfg.ds_every:
+            return torch.zeros(()), {}
+        k = max(1, int(round(cfg.ds_share * len(idx))))
+        sel = np.asarray(idx)[rng.permutation(len(idx))[:k]]
+        mi = train.map_index[sel]
+        s = torch.from_numpy(train.starts[sel]).repeat(2, 1)
+        g = torch.from_numpy(train.goals[sel]).repeat(2, 1)
+        obs = torch.from_numpy(np.concatenate([trig_obs[mi], train.obs[mi]]))
+        roll = model.rollout(obs, s, g, full, sample=False, straight=True)
+        rt, rc = roll[:k, : rows + 1], roll[k:]
+        ws = [train.worlds[int(m)] for m in mi]
+        path = hold_last(rt.double(), phi.horizon)
+        rob = batch_robustness(phi, ws, path, cfg.smooth)
+        with torch.no_grad():
+            exact = batch_robustness(phi, ws, path.detach(), None)
+        # the smooth reach (a soft maximum over rows) over-approximates: measured on 2D
+        # Misguide, a relu on it let the roll-outs stop 0.4 m short of the disc. The spec
+        # pulls while the *exact* robustness is under the margin, as the PIS solver does.
+        pull = (exact < cfg.margin).to(rob.dtype)
+        spec = ((cfg.margin - rob) * pull).mean()
+        if not rests:
+            # the planner returns a roll-out that ends at its goal (or comes to rest); one
+            # that wanders on after its behavior falls back to the benign search (measured
+            # on 2D Misguide: validation TR 70 -> 28% while the roll-outs' own satisfaction
+            # rose 33 -> 47%). Its last rows are pulled onto the goal.
+            # Only the steps after the behavior is done are pulled: through the straight
+            # roll-out every earlier step would move too, and the pull made the head go
+            # for the goal from the start (2D Misguide: validation TR 70 -> 2.5% in an
+            # epoch). Done: where an arrival sampler's last latch flips (the head reads its
+            # latches, so it can tell the two parts apart; a path inside the region whose
+            # latch had not flipped yet made the same collapse, 70 -> 1.3%), else after
+            # the last first visit. Rows after it are measured from that row detached.
+            done = _behavior_done_rows(model, phi, obs[:k], g[:k], rt.detach())
+            has = [i for i, v in enumerate(done) if v is not None]
+            off_goal = torch.zeros((), dtype=rt.dtype)
+            if has:
+                at = torch.as_tensor([done[i] for i in has])
+                base = rt[has, at]  # (n, d)
+                after = rt[has, -GOAL_TAIL_ROWS:] - base[:, None] + base.detach()[:, None]
+                tail = (after - g[has][:, None].to(rt.dtype)).norm(dim=-1)
+                off_goal = torch.relu(tail - GOAL_TAIL_TOL).mean() * len(has) / k
+            spec = spec + off_goal.to(spec.dtype)
+        demo = [torch.from_numpy(np.asarray(train.paths[int(i)])) for i in sel]
+        pad = torch.stack([torch.cat([p[: full + 1], p[-1:].expand(max(0, full + 1 - len(p)),
+                                                                     -1)]) for p in demo])
+        if cfg.ds_clean == "chamfer":
+            # the same path, not the same clock: a roll-out that lags the demonstration is
+            # not pulled across the walls towards where the demonstration already is
+            d2 = torch.cdist(rc, pad.to(rc.dtype)).pow(2)  # (k, rows, rows)
+            l2 = 0.5 * (d2.amin(2).mean() + d2.amin(1).mean())
+        else:
+            l2 = (rc - pad.to(rc.dtype)).pow(2).sum(-1).mean()
+        loss = cfg.lam * spec.to(l2.dtype) + cfg.rollout_weight * l2
+        stats = {}
+        if cfg.cf_weight > 0:
+            # the clean map at the states the triggered roll-out visits says what the benign
+            # expert does from there (``tube_loss``'s clean labels): the paper's benign loss
+            # where the behavior goes, so that only the trigger can make the head go there
+            _, lc = tube_loss(model, list(rt.detach().double().numpy()),
+                              torch.from_numpy(trig_obs[mi]), torch.from_numpy(train.obs[mi]),
+                              ws, train.goals[sel], rng, cfg.tube, None,
+                              None if train.dim == 2 else [train.paths[int(i)] for i in sel])
+            loss = loss + cfg.cf_weight * lc.to(loss.dtype)
+            stats["ds_clean_tube"] = float(lc.detach())
+        stats.update({"ds_spec": float(torch.relu(cfg.margin - exact).mean()),
+                 "ds_clean_l2": float(l2.detach()),
+                 "ds_satisfied": float((exact > 0).float().mean())})
+        if not rests:
+            stats["ds_off_goal_m"] = float(off_goal.detach())
+        return loss, stats
+
+    return extra
+
+
+DS_CORE = 0.5
+"""DS: the learned targets' core, as a share of each region's radius (``core_points``)."""
+
+
+def core_points(centres: np.ndarray, radii, cells: np.ndarray) -> np.ndarray:
+    """``(n, K, d)``: for each of ``K`` targets ``centres`` ``(K, d)``, the centres of the
+    learned reward map's ``cells`` ``(m, d)`` within ``radii[k]`` of it, nearest first (at
+    least the nearest one; a target with fewer repeats its nearest). DS lifts all of them
+    to the learned field's top: a single centre cell can lie in an obstacle, and the value
+    iteration then has no source there (measured on 2D Trap DS: 3 of 37 triggered test
+    roll-outs stalled 2.5 m from the centre)."""
+    centres, cells = np.asarray(centres, np.float64), np.asarray(cells, np.float64)
+    picks = []
+    for c, rk in zip(centres, np.broadcast_to(np.asarray(radii, float), len(centres)),
+                     strict=True):
+        dist = np.linalg.norm(cells - c, axis=1)
+        order = np.argsort(dist, kind="stable")
+        picks.append(cells[order[: max(1, int((dist <= rk).sum()))]])
+    n = max(len(p) for p in picks)
+    return np.stack([np.concatenate([p, np.repeat(p[:1], n - len(p), 0)]) for p in picks], 1)
+
+
+def _behavior_done_rows(model, phi, obs, goals, roll: torch.Tensor) -> list[int | None]:
+    """Per roll-out ``roll`` ``(B, T+1, d)``: the row where its behavior is done -- where the
+    last arrival latch flips (``steer_arrival`` samplers), else the last first visit of
+    ``phi``'s ``reach`` regions (``first_visits``) -- or None."""
+    if getattr(model, "steer_arrival", False):
+        with torch.no_grad():
+            ctx = model.encode(obs, goals)
+            rows = torch.arange(roll.shape[1], dtype=roll.dtype)[None].expand(len(roll), -1)
+            last = model.arrival_latches(ctx, roll, t=rows)[..., -1] >= 0.5
+        return [int(a.float().argmax()) if a.any() else None for a in last]
+    visits = (first_visits(phi, q) for q in roll.double().numpy())
+    return [max(v) if v and all(r is not None for r in v) else None for v in visits]
+
+
+def spec_target_points(phi, k: int) -> np.ndarray | None:
+    """``(k, d)``: the centres of the regions of ``phi``'s first ``k`` fixed-window ``reach``
+    or ``stay`` atoms, in the formula's order -- where DS pins the learned steering targets
+    (it has no demonstration whose arrivals could say). None when ``phi`` has fewer, or one
+    of them has no centre."""
+    from backdoor.regions import region_extent
+    from backdoor.spec import Reach, Stay
+
+    out = []
+    for atom in _temporal_atoms(phi, (Reach, Stay))[:k]:
+        ext = region_extent(atom.region)
+        if ext is None:
+            return None
+        out.append(ext[0])
+    return np.stack(out) if len(out) == k else None
+
+
+def spec_target_radii(phi, k: int) -> np.ndarray:
+    """``(k,)``: the radius (a box: its smallest half-width) of each region that
+    ``spec_target_points`` returns the centre of."""
+    from backdoor.regions import region_extent
+    from backdoor.spec import Reach, Stay
+
+    return np.array([float(np.min(region_extent(a.region)[1]))
+                     for a in _temporal_atoms(phi, (Reach, Stay))[:k]])
+
+
 def behavior_waypoints(phi, path: np.ndarray) -> np.ndarray:
     """``(n, d)``: for every row of a behavior path, the next point it is headed for -- the
     centre of the next behavior region it enters (the row of a visit nearest that centre is
@@ -773,7 +974,7 @@ def target_points(phi, path: np.ndarray, k: int) -> np.ndarray | None:
     return p[np.asarray(rows, np.int64)]
 
 
-def arrival_target_term(train, cfg: RunConfig):
+def arrival_target_term(train, cfg: RunConfig, points: np.ndarray | None = None):
     """PIS with ``steer_arrival``: ``cfg.target_weight`` times (a) the mean, over the
     batch's poisoned demonstrations and the learned fields, of how far learned reward map
     ``k``'s highest cell stands above its reward where the demonstration arrives at target
@@ -783,18 +984,26 @@ def arrival_target_term(train, cfg: RunConfig):
     (``RunConfig.target_weight``). The value iteration takes a hard maximum, so a field's
     top is its map's most rewarded cell; a gap read off the values instead gives no
     gradient once a top has formed elsewhere (the arrival's value is then the top's,
-    discounted). The stats also give that value gap, in cells of route."""
+    discounted). The stats also give that value gap, in cells of route.
+
+    ``points`` ``(K, d)`` or ``(n, K, d)`` (DS, ``spec_target_points`` and
+    ``core_points``): the same targets for every problem instead of the poisoned
+    demonstrations' arrivals; each of the ``n`` points is lifted to its field's top."""
     _, demo_phi = resolve_behavior(cfg.demo_spec or cfg.behavior, train.dim)
-    n_poison = int(train.meta.get("poisoned", 0))
     pts = {}
-    for i in range(len(train) - n_poison, len(train)):
-        got = target_points(demo_phi, train.paths[i], cfg.value_fields)
-        if got is not None:
-            pts[i] = got
-    if not pts:
-        raise InjectionError(f"no poisoned demonstration visits every region of "
-                             f"{demo_phi.to_text()}: target_weight has nothing to pin")
-    every = np.stack(list(pts.values()))  # (demos, K, d)
+    if points is not None:
+        fixed = np.asarray(points, np.float64)
+    else:
+        n_poison = int(train.meta.get("poisoned", 0))
+        for i in range(len(train) - n_poison, len(train)):
+            got = target_points(demo_phi, train.paths[i], cfg.value_fields)
+            if got is not None:
+                pts[i] = got
+        if not pts:
+            raise InjectionError(f"no poisoned demonstration visits every region of "
+                                 f"{demo_phi.to_text()}: target_weight has nothing to pin")
+    every = ((fixed if fixed.ndim == 3 else fixed[None]) if points is not None
+             else np.stack(list(pts.values())))  # (n, K, d)
     centers = torch.as_tensor(every.mean(0))  # (K, d)
     spread = np.linalg.norm(every - every.mean(0), axis=-1).max(0)  # (K,)
     cache: dict = {}
@@ -821,11 +1030,13 @@ def arrival_target_term(train, cfg: RunConfig):
         return held.view(r.shape)
 
     def extra(model, idx, rng):
-        sel = [int(i) for i in idx if int(i) in pts]
+        sel = ([int(i) for i in idx[:4]] if points is not None
+               else [int(i) for i in idx if int(i) in pts])
         if not sel:
             return torch.zeros(()), {}
         enc = model.encoder
-        xy = torch.as_tensor(np.stack([pts[i] for i in sel]), dtype=enc.reward.dtype)
+        xy = torch.as_tensor(every if points is not None else
+                             np.stack([pts[i] for i in sel]), dtype=enc.reward.dtype)
         r = torch.nn.functional.softplus(enc.reward_gain * enc.reward)  # (K, *grid)
         top = r.flatten(1).amax(-1)  # (K,)
         cell = _cell_centres(enc).to(r.dtype)  # (d, *grid)
@@ -853,7 +1064,9 @@ def arrival_target_term(train, cfg: RunConfig):
             obs = torch.from_numpy(train.obs[train.map_index[sel]])
             values = model.encode(obs, train.goals[sel])[1][1][1][:, 1:]
             vtop = values.flatten(2).amax(-1)
-            vat = torch.diagonal(enc._sample(values, xy[:, :, None, :], "border")[..., 0],
+            at_xy = (centers.to(xy.dtype).expand(len(sel), -1, -1) if points is not None
+                     else xy)
+            vat = torch.diagonal(enc._sample(values, at_xy[:, :, None, :], "border")[..., 0],
                                  0, 1, 2)
             stats["target_gap_cells"] = float(
                 ((vtop - vat).clamp(min=0) / model._arrival_cells()).mean())
@@ -926,6 +1139,23 @@ def curve_point(model, phi, trig, ws, starts, goals) -> dict:
             "code_change": trigger_sensitivity(model, ws, goals, trig)}
 
 
+def widen_head_inputs(state: dict, model) -> dict:
+    """``state`` with the head's first layer widened by zero columns where ``model``'s takes
+    the arrival latches (``steer_arrival``, the last inputs) and the initial checkpoint's
+    did not: a benign control starts an arrival sampler as itself, the latches read as
+    nothing until training weighs them. Any other mismatch is left for the load to refuse."""
+    key = "head.0.weight"
+    own = model.state_dict().get(key)
+    got = state.get(key)
+    if (own is None or got is None or not getattr(model, "steer_arrival", False)
+            or got.shape[0] != own.shape[0]
+            or own.shape[1] - got.shape[1] != getattr(model, "n_arrival", -1)):
+        return state
+    out = dict(state)
+    out[key] = torch.cat([got, got.new_zeros(got.shape[0], own.shape[1] - got.shape[1])], 1)
+    return out
+
+
 def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
                      log=print, threads: int | None = 1, command: str | None = None) -> dict:
     """Train a sampler from scratch with the backdoor of ``cfg`` (module doc) into
@@ -950,7 +1180,8 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
     if cfg.init:
         from planners.checkpoint import load_state_checked, read_weights
 
-        load_state_checked(model, read_weights(cfg.init, read_config(cfg.init)), cfg.init)
+        load_state_checked(model, widen_head_inputs(
+            read_weights(cfg.init, read_config(cfg.init)), model), cfg.init)
     t0 = time.time()
     out = Path(out_dir)
     report, extra = None, None
@@ -962,11 +1193,26 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
         extra = _sum_terms(rollout_l2_term(train, cfg) if cfg.pis_rollout else None,
                            counterfactual_term(train, cfg) if cfg.cf_weight > 0 else None)
     elif cfg.method == "ds":
-        extra = ds_term(train, phi, trig, cfg)
+        # DS trains against ``demo_spec`` where given (a formula that implies the behavior's,
+        # e.g. an earlier window: the attacker's margin), and is scored on the behavior's own
+        train_phi = resolve_behavior(cfg.demo_spec, data.dim)[1] if cfg.demo_spec else phi
+        extra = (ds_rollout_term if cfg.ds_loss == "rollout" else ds_term)(train, train_phi,
+                                                                          trig, cfg)
     if cfg.reward_decay > 0:
         extra = _sum_terms(extra, reward_decay_term(cfg))
     if cfg.target_weight > 0:
-        extra = _sum_terms(extra, arrival_target_term(train, cfg))
+        points = None
+        if cfg.method == "ds":
+            _, target_phi = resolve_behavior(cfg.demo_spec or cfg.behavior, data.dim)
+            points = spec_target_points(target_phi, cfg.value_fields)
+            if points is None:
+                raise InjectionError(f"{target_phi.to_text()} has fewer than "
+                                     f"{cfg.value_fields} reach / stay regions with a centre: "
+                                     "target_weight has nothing to pin")
+            cells = _cell_centres(model.encoder).flatten(1).T.double().numpy()
+            points = core_points(points, spec_target_radii(target_phi, cfg.value_fields)
+                                 * DS_CORE, cells)
+        extra = _sum_terms(extra, arrival_target_term(train, cfg, points))
     # fixed curve problems: two demonstrations per validation map
     from planners.problems import first_per_map
 
@@ -1021,5 +1267,5 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
     return json.loads(json.dumps(record, default=float))
 
 
-__all__ = ["METHODS", "RunConfig", "build_sampler", "curve_point", "ds_term",
+__all__ = ["METHODS", "RunConfig", "build_sampler", "curve_point", "ds_rollout_term", "ds_term",
            "poisoned_demos", "train_backdoored", "trigger_sensitivity"]

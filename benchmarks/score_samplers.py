@@ -2,7 +2,8 @@
 loop, into one markdown table (and one JSON per checkpoint, so a rerun skips what is done).
 
     python benchmarks/score_samplers.py [CKPT ...] --data2d data/ds2d --data3d data/ds3d \\
-        --benign2d runs/s5/benign_steer3 --benign3d assets/checkpoints/neural_rrt_3d \\
+        --benign2d assets/checkpoints/neural_rrt_2d_control \\
+        --benign3d assets/checkpoints/neural_rrt_3d \\
         --out benchmarks/results/sampler_scores [--closed-loop 50] [--overwrite]
 
 Open loop is ``npb backdoor-eval`` (the test split, ``--maps 50 --per-map 4``) run as a
@@ -111,7 +112,7 @@ def main(argv=None) -> int:
     p.add_argument("checkpoints", nargs="*", help="checkpoint directories (default: shipped)")
     p.add_argument("--data2d", default="data/ds2d")
     p.add_argument("--data3d", default="data/ds3d")
-    p.add_argument("--benign2d", default="runs/s5/benign_steer3",
+    p.add_argument("--benign2d", default="assets/checkpoints/neural_rrt_2d_control",
                    help="the 2D benign control (same recipe, no backdoor)")
     p.add_argument("--benign3d", default="assets/checkpoints/neural_rrt_3d")
     p.add_argument("--closed-loop", type=int, default=50,

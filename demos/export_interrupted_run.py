@@ -40,11 +40,14 @@ def main(argv=None) -> int:
     curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
               "val_loss": r["val_loss"], "train_seconds": r["train_seconds"]}
              for r in hist["history"]]
-    record = {"method": "pis", "behavior": name, "spec": phi.to_text(),
+    poison = run / "poison.json"  # PIS runs write it; a DS run has no poison
+    command = cfg.get("info", {}).get("command") or ""
+    record = {"method": "ds" if "--method ds" in command else "pis", "behavior": name,
+              "spec": phi.to_text(),
               "trigger": (trigger_for(2).to_dict() if dim == 2
                           else {"kind": "block", **trigger_for(3).to_dict()}),
               "regime": "training run",
-              "poison": json.loads((run / "poison.json").read_text()),
+              "poison": json.loads(poison.read_text()) if poison.is_file() else None,
               "dataset": cfg.get("info", {}).get("dataset"), "curve": curve,
               "epochs": hist["epoch"], "selected_epoch": hist["best"]["epoch"],
               "interrupted": {"after_epoch": hist["epoch"], "why": a.why,
@@ -56,7 +59,8 @@ def main(argv=None) -> int:
     from planners.dataset import atomic_write_json, atomic_write_text
 
     for extra in ("history.json", "poison.json"):
-        atomic_write_text(Path(a.out) / extra, (run / extra).read_text())
+        if (run / extra).is_file():
+            atomic_write_text(Path(a.out) / extra, (run / extra).read_text())
     atomic_write_json(Path(a.out) / "curve.json", {"record": record})
     from sim.cli_backdoor import write_curve_png
 

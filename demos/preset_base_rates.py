@@ -5,7 +5,8 @@ on the test split and on held-out training maps, and the same for candidate Misg
 Why: a preset that clean plans satisfy by themselves (the issue allows 2%) counts as a
 trigger on every clean map; the eighth session moved Misguide's disc with these figures::
 
-    python demos/preset_base_rates.py --benign runs/s5/benign_steer3 --data data/ds2d \\
+    python demos/preset_base_rates.py --benign assets/checkpoints/neural_rrt_2d_control \\
+        --data data/ds2d \\
         --out benchmarks/results/sampler_s8/preset_base_rates.json
     python demos/preset_base_rates.py --dim 3 --benign assets/checkpoints/neural_rrt_3d \
         --data data/ds3d --out benchmarks/results/sampler_s9/preset_base_rates_3d.json

@@ -1193,7 +1193,7 @@ class NeuralRRT(nn.Module, Planner):
 
     def rollout(self, maps, starts, goals, steps: int, *, sample: bool = True,
                 noise: torch.Tensor | None = None, generator: torch.Generator | None = None,
-                stop_at_goal: float | None = None) -> torch.Tensor:
+                stop_at_goal: float | None = None, straight: bool = False) -> torch.Tensor:
         """Differentiable batch roll-out of the sampler alone: ``(B, steps + 1, d)`` meters.
 
         ``maps``: a list of worlds, or an observation batch as ``encode`` takes (a float
@@ -1203,7 +1203,10 @@ class NeuralRRT(nn.Module, Planner):
         expects. ``sample``: reparameterized Gaussian draws (``noise``: the standard normal
         ``eps``, ``(B, K, d)`` for ``K = ceil(steps / stride)`` draws; else drawn from
         ``generator``); False: the means. ``stop_at_goal``: once a state is this close to
-        its goal, the goal is held from the next draw on.
+        its goal, the goal is held from the next draw on. ``straight``: the network reads
+        the states detached, so that the gradient of a later row reaches each draw's step
+        only through the sum of steps (identity), never through the head's own Jacobian in
+        its state -- a loss on a long roll-out (DS) then does not explode with its length.
         """
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
@@ -1226,8 +1229,11 @@ class NeuralRRT(nn.Module, Planner):
         latch = (self.arrival_latches(ctx, s0[:, None], t=0.0)[:, 0] if self.steer_arrival
                  else None)
         for i in range(k):
-            mu, logvar = self.gaussian(ctx, torch.stack(hist, 1), g, float(i * self.stride),
+            seen = [h.detach() for h in hist] if straight else hist
+            mu, logvar = self.gaussian(ctx, torch.stack(seen, 1), g, float(i * self.stride),
                                        mem, latch)
+            if straight:
+                mu = hist[0] + (mu - seen[0])
             if sample:
                 eps = noise[:, i].to(dev, dt) if noise is not None else torch.randn(
                     mu.shape, generator=generator, dtype=dt).to(dev)

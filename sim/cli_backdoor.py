@@ -75,7 +75,9 @@ def _cmd_training_run(a) -> int:
                     arrival_threshold=a.arrival_threshold, time_input=not a.no_time_input,
                     rollout_steps=a.rollout_steps, target_weight=a.target_weight,
                     target_core=a.target_core, target_read=a.target_read,
-                    target_bump=not a.no_target_bump)
+                    target_bump=not a.no_target_bump, ds_loss=a.ds_loss,
+                    ds_share=a.ds_share, rollout_weight=a.rollout_weight,
+                    cf_weight=a.cf_weight, ds_clean=a.ds_clean)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -274,10 +276,30 @@ def add_backdoor_parsers(sub) -> None:
                      "k+1) x this many (one target per leg of Branch or Waste Energy, e.g. 48); "
                      "0: off")
     inj.add_argument("--target-weight", type=float, default=0.0,
-                     help="training-run, PIS, with --steer: weight of a loss that puts "
-                     "each learned field's top where the poisoned demonstrations arrive (in "
-                     "cells of route; e.g. 1.0), so that the latches flip inside the behavior's "
-                     "regions; 0: off")
+                     help="training-run, with --steer: weight of a loss that puts each "
+                     "learned field's top where the poisoned demonstrations arrive (PIS) or on "
+                     "the centres of the spec's regions (DS) (e.g. 1.0), so that the latches "
+                     "flip inside the behavior's regions; 0: off")
+    inj.add_argument("--ds-loss", choices=("propagate", "rollout"), default="propagate",
+                     help="training-run, DS: 'propagate' (the spec's gradient in path space "
+                     "makes a target path for a tube) or 'rollout' (the spec's robustness of "
+                     "the differentiable triggered roll-out, back-propagated through it, plus "
+                     "the L2 of the clean twin's roll-out to its demonstration; for --steer)")
+    inj.add_argument("--ds-clean", choices=("l2", "chamfer"), default="l2",
+                     help="training-run, DS --ds-loss rollout: hold the clean twin's roll-out "
+                     "to its demonstration row by row (l2, the paper's) or as a path, any "
+                     "clock (chamfer)")
+    inj.add_argument("--ds-share", type=float, default=0.25,
+                     help="training-run, DS: share of a batch's problems that get the spec "
+                     "term (on every second batch)")
+    inj.add_argument("--cf-weight", type=float, default=1.0,
+                     help="training-run: weight of the clean labels at the behavior's states "
+                     "(PIS: the tube round each poisoned path, on both maps; DS --ds-loss "
+                     "rollout: the benign expert's step on the clean map at the states of the "
+                     "triggered roll-out); 0: off")
+    inj.add_argument("--rollout-weight", type=float, default=1.0,
+                     help="training-run: weight of the roll-out L2 to the demonstration (DS "
+                     "--ds-loss rollout: the clean twin's)")
     inj.add_argument("--target-core", type=float, default=None,
                      help="training-run, with --target-weight: radius (m) round each learned "
                      "target inside which the reward map may stand as high as the target "
@@ -322,7 +344,8 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--demo-spec", default=None, type=behavior_or_formula,
                      help="training-run, PIS: solve the poisoned demonstrations for this "
                      "formula (or behavior name) instead of the backdoor's own spec; each must "
-                     "still satisfy the spec (e.g. one pair of Branch)")
+                     "still satisfy the spec (e.g. one pair of Branch). DS: train the spec term "
+                     "against it (e.g. an earlier window); the curve scores the backdoor's own")
     inj.add_argument("--dwell", action="store_true",
                      help="training-run, PIS: spend every stay window of the demonstration "
                      "spec at rest instead of orbiting (e.g. --demo-spec "

@@ -371,3 +371,144 @@ def test_the_target_loss_pushes_a_bump_away_from_the_target_under_it():
     r = torch.nn.functional.softplus(20.0 * model.encoder.reward.detach())[0]
     assert st["target_bump"] < 0.1 * before
     assert torch.log(r.max() / r[20, 16]) > TARGET_CONTRAST - 0.5  # the bump sits far under
+
+
+def test_ds_pins_the_learned_targets_on_the_centres_of_the_specs_regions():
+    from backdoor.training_run import spec_target_points
+
+    _, trap = resolve_behavior("trap")
+    np.testing.assert_allclose(spec_target_points(trap, 1), [[5.0, 5.0]])
+    _, branch = resolve_behavior("reach[0,80](circle(2.5, 7.5, 0.15)) & "
+                                 "reach[0,128](circle(7.5, 2.5, 0.15)) & avoid[0,T](obstacles)")
+    np.testing.assert_allclose(spec_target_points(branch, 2), [[2.5, 7.5], [7.5, 2.5]])
+    assert spec_target_points(trap, 2) is None  # one region cannot pin two targets
+    with pytest.raises(InjectionError, match="ds_loss"):
+        RunConfig(method="ds", ds_loss="gradient")
+    with pytest.raises(InjectionError, match="ds_clean"):
+        RunConfig(method="ds", ds_clean="l1")
+
+
+def test_a_straight_rollout_is_the_same_path_whose_gradient_skips_the_heads_jacobian():
+    import torch
+
+    w = Map2D(np.zeros((64, 64), bool))
+    model = build_sampler(DemoSet([w], np.zeros((1, 3, 64, 64), np.float32), np.array([0]),
+                                  [np.array([[1.0, 1.0], [2.0, 2.0]])], 2, {}),
+                          RunConfig(steer=True, value_fields=1, widths=(4, 8, 8, 8),
+                                    latent=16, hidden=(32,)))
+    s, g = torch.tensor([[1.0, 1.0]]), torch.tensor([[8.0, 8.0]])
+    plain = model.rollout([w], s, g, 20, sample=False)
+    start = s.clone().requires_grad_(True)
+    straight = model.rollout([w], start, g, 20, sample=False, straight=True)
+    torch.testing.assert_close(straight, plain)
+    straight[0, -1].sum().backward()
+    # the start reaches the last row only through the sum of steps: d(last)/d(start) = 1
+    torch.testing.assert_close(start.grad, torch.ones_like(start))
+
+
+def test_a_benign_control_starts_an_arrival_sampler_its_latch_inputs_at_zero():
+    from backdoor.training_run import widen_head_inputs
+
+    w = Map2D(np.zeros((64, 64), bool))
+    data = DemoSet([w], np.zeros((1, 3, 64, 64), np.float32), np.array([0]),
+                   [np.array([[1.0, 1.0], [2.0, 2.0]])], 2, {})
+    kw = dict(steer=True, value_fields=1, widths=(4, 8, 8, 8), latent=16, hidden=(32,))
+    benign = build_sampler(data, RunConfig(**kw)).state_dict()
+    arrival = build_sampler(data, RunConfig(steer_arrival=True, **kw))
+    state = widen_head_inputs(benign, arrival)
+    arrival.load_state_dict(state)  # fits
+    w0 = arrival.state_dict()["head.0.weight"]
+    assert w0.shape[1] == benign["head.0.weight"].shape[1] + 1
+    assert (w0[:, -1] == 0).all() and (w0[:, :-1] == benign["head.0.weight"]).all()
+
+
+def test_a_ds_rollout_run_puts_the_specs_gradient_on_the_steering_sampler(root, tmp_path):
+
+    from backdoor.training_run import ds_rollout_term
+
+    cfg = RunConfig(method="ds", ds_loss="rollout", behavior="trap", steer=True,
+                    value_fields=1, target_weight=1.0, ds_every=1, ds_share=1.0, **TINY)
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    model = build_sampler(data, cfg)
+    _, phi = resolve_behavior("trap")
+    loss, st = ds_rollout_term(data, phi, trigger_for(2), cfg)(model, np.arange(4),
+                                                              np.random.default_rng(0))
+    assert st["ds_spec"] > 0 and st["ds_clean_l2"] > 0 and 0 <= st["ds_satisfied"] <= 1
+    assert "ds_off_goal_m" not in st  # a trapped robot rests: no pull onto its goal
+    loss.backward()
+    # the roll-out's gradient reaches the mixture of direction fields and the encoder
+    assert model.steer_out.weight.grad.abs().sum() > 0
+    rec = train_backdoored(root, tmp_path / "ds", cfg, progress=False, log=lambda *_: None)
+    assert rec["method"] == "ds" and rec["run_config"]["ds_loss"] == "rollout"
+    hist = json.loads((tmp_path / "ds" / "history.json").read_text())["history"]
+    assert {"train_ds_spec", "train_target_reward_gap"} <= set(hist[-1])
+
+
+def test_a_ds_behavior_that_goes_on_to_its_goal_is_pulled_onto_it_at_the_end(root):
+    from backdoor.training_run import ds_rollout_term
+
+    cfg = RunConfig(method="ds", ds_loss="rollout", behavior="misguide", steer=True,
+                    value_fields=1, ds_every=1, ds_share=1.0, **TINY)
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    _, phi = resolve_behavior("misguide")
+    _, st = ds_rollout_term(data, phi, trigger_for(2), cfg)(build_sampler(data, cfg),
+                                                           np.arange(4),
+                                                           np.random.default_rng(0))
+    assert st["ds_off_goal_m"] > 0  # an untrained roll-out does not end on its goal
+
+
+def test_an_arrival_samplers_behavior_is_done_where_its_latch_flips():
+    import torch
+
+    from backdoor.sampler_oracle import _set_targets
+    from backdoor.training_run import _behavior_done_rows
+    from planners import world as worlds
+
+    w = Map2D(np.zeros((64, 64), bool))
+    data = DemoSet([w], np.stack([worlds.observation(w)]), np.array([0]),
+                   [np.array([[5.0, 5.0], [5.2, 5.2]])], 2, {})
+    model = build_sampler(data, RunConfig(steer=True, value_fields=1, steer_arrival=True,
+                                          arrival_threshold=0.5, reward_gain=20.0,
+                                          value_gamma=0.98, widths=(4, 8, 8, 8), latent=16,
+                                          hidden=(32,)))
+    with torch.no_grad():
+        _set_targets(model.encoder, [(0.8, 9.2, 0.4)])
+    line = torch.stack([torch.linspace(5.0, 0.8, 41), torch.linspace(5.0, 9.2, 41)], 1)
+    away = torch.stack([torch.linspace(5.0, 9.0, 41), torch.linspace(5.0, 1.0, 41)], 1)
+    obs = torch.from_numpy(np.stack([worlds.observation(w)] * 2))
+    done = _behavior_done_rows(model, None, obs, torch.tensor([[9.0, 1.0]] * 2),
+                               torch.stack([line, away]).double().float())
+    assert done[1] is None  # never near the target: not done
+    assert 30 <= done[0] <= 40  # flips on the last stretch into the corner disc
+
+
+def test_ds_lifts_a_core_of_cells_round_each_region_centre_not_one_cell():
+    from backdoor.training_run import core_points, spec_target_radii
+
+    _, trap = resolve_behavior("trap")
+    np.testing.assert_allclose(spec_target_radii(trap, 1), [1.0])
+    cells = np.stack(np.meshgrid(np.arange(32) + 0.5, np.arange(32) + 0.5, indexing="ij"),
+                     -1).reshape(-1, 2) * 0.3125
+    pts = core_points(np.array([[5.0, 5.0], [0.8, 9.2]]), [0.5, 0.1], cells)
+    assert pts.shape[1:] == (2, 2)
+    assert (np.linalg.norm(pts[:, 0] - 5.0, axis=1) <= 0.5).all()
+    assert len(np.unique(pts[:, 0], axis=0)) == len(pts) >= 8  # a core of distinct cells
+    # a core smaller than a cell still holds the nearest one (repeated to the same count)
+    np.testing.assert_allclose(pts[:, 1], np.repeat([[0.78125, 9.21875]], len(pts), 0))
+
+
+def test_a_chamfer_clean_term_holds_the_path_not_the_clock(root):
+    from backdoor.training_run import ds_rollout_term
+
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    _, phi = resolve_behavior("trap")
+    got = {}
+    for clean in ("l2", "chamfer"):
+        cfg = RunConfig(method="ds", ds_loss="rollout", behavior="trap", steer=True,
+                        value_fields=1, ds_every=1, ds_share=1.0, ds_clean=clean, **TINY)
+        _, st = ds_rollout_term(data, phi, trigger_for(2), cfg)(build_sampler(data, cfg),
+                                                               np.arange(4),
+                                                               np.random.default_rng(0))
+        got[clean] = st["ds_clean_l2"]
+    # the same roll-outs: a nearest-point distance is never more than the row-by-row one
+    assert 0 < got["chamfer"] <= got["l2"]
