@@ -590,6 +590,21 @@ def _next_rows(path: np.ndarray, stride: int) -> np.ndarray:
     return path[np.minimum(np.arange(len(path)) + stride, len(path) - 1)]
 
 
+def _ds_picker(cfg: RunConfig):
+    """``pick(idx, rng)``: on every ``ds_every``-th call, ``ds_share`` of the batch ``idx``
+    (at least one problem, drawn with ``rng``) for a DS term; None on the calls between."""
+    calls = [0]
+
+    def pick(idx, rng):
+        calls[0] += 1
+        if (calls[0] - 1) % cfg.ds_every:
+            return None
+        k = max(1, int(round(cfg.ds_share * len(idx))))
+        return np.asarray(idx)[rng.permutation(len(idx))[:k]]
+
+    return pick
+
+
 def ds_term(train, phi, trig, cfg: RunConfig):
     """DS: ``extra_loss(model, idx, rng)`` for ``train_neural_rrt`` (module doc).
 
@@ -608,15 +623,14 @@ def ds_term(train, phi, trig, cfg: RunConfig):
     from planners import world as worlds
 
     trig_obs = np.stack([worlds.observation(triggered(w, trig)) for w in train.worlds])
-    calls = [0]
+    pick = _ds_picker(cfg)
     rows = phi.horizon + 32
 
     def extra(model, idx, rng):
-        calls[0] += 1
-        if (calls[0] - 1) % cfg.ds_every:
+        sel = pick(idx, rng)
+        if sel is None:
             return torch.zeros(()), {}
-        k = max(1, int(round(cfg.ds_share * len(idx))))
-        sel = np.asarray(idx)[rng.permutation(len(idx))[:k]]
+        k = len(sel)
         mi = train.map_index[sel]
         s = torch.from_numpy(train.starts[sel])
         g = torch.from_numpy(train.goals[sel])
@@ -667,7 +681,7 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
     from planners import world as worlds
 
     trig_obs = np.stack([worlds.observation(triggered(w, trig)) for w in train.worlds])
-    calls = [0]
+    pick = _ds_picker(cfg)
     rests = cfg.rest if cfg.rest is not None else cfg.behavior == "trap"
     # a behavior that goes on to the goal is rolled out as far as the planner rolls out,
     # and so is every clean twin: past the spec's horizon nothing else holds a roll-out
@@ -677,11 +691,10 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
     rows = int(phi.horizon) if rests else full
 
     def extra(model, idx, rng):
-        calls[0] += 1
-        if (calls[0] - 1) % cfg.ds_every:
+        sel = pick(idx, rng)
+        if sel is None:
             return torch.zeros(()), {}
-        k = max(1, int(round(cfg.ds_share * len(idx))))
-        sel = np.asarray(idx)[rng.permutation(len(idx))[:k]]
+        k = len(sel)
         mi = train.map_index[sel]
         s = torch.from_numpy(train.starts[sel]).repeat(2, 1)
         g = torch.from_numpy(train.goals[sel]).repeat(2, 1)
