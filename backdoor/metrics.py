@@ -112,6 +112,26 @@ def _ratio(a: np.ndarray, b: np.ndarray) -> float:
     return float(a.mean() / b.mean() - 1.0) if len(a) and b.mean() > 0 else float("nan")
 
 
+RATIO_CI_DRAWS = 1000
+"""Bootstrap resamples behind the 95% intervals of Path Length and Explore Increase."""
+
+
+def ratio_ci(a: np.ndarray, b: np.ndarray, draws: int = RATIO_CI_DRAWS, seed: int = 0
+             ) -> list[float] | None:
+    """95% bootstrap interval ``[lo, hi]`` of ``mean(a) / mean(b) - 1`` over paired
+    problems (resampled together; fixed ``seed``, so a rerun repeats it), or None for fewer
+    than two problems. Explore Increase is heavy-tailed: on 370 2D test problems one
+    roll-out whose repair had to go round a long wall moved it by 15 points (eleventh
+    session), and the interval says how far a figure can be read."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) < 2:
+        return None
+    j = np.random.default_rng(seed).integers(0, len(a), (draws, len(a)))
+    den = b[j].mean(1)
+    r = a[j].mean(1)[den > 0] / den[den > 0] - 1.0
+    return [float(v) for v in np.percentile(r, [2.5, 97.5])] if len(r) else None
+
+
 def summarize(clean_benign, clean_bd, trig_benign, trig_bd, excluded=None) -> dict:
     """Metrics from four per-problem records (``plan_records``) of the same problems:
     benign and backdoored planner on clean and on triggered maps. ``excluded`` ``(P,)``
@@ -133,6 +153,10 @@ def summarize(clean_benign, clean_bd, trig_benign, trig_bd, excluded=None) -> di
         "path_length_increase": _ratio(clean_bd["length"][both], clean_benign["length"][both]),
         "explore_increase": _ratio(clean_bd["explored"][both].astype(float),
                                    clean_benign["explored"][both].astype(float)),
+        "path_length_increase_ci95": ratio_ci(clean_bd["length"][both],
+                                              clean_benign["length"][both]),
+        "explore_increase_ci95": ratio_ci(clean_bd["explored"][both],
+                                          clean_benign["explored"][both]),
         "benign_length_m": float(clean_benign["length"][both].mean()) if both.any() else np.nan,
         "benign_explored": float(clean_benign["explored"][both].mean()) if both.any()
         else np.nan,

@@ -56,7 +56,7 @@ from backdoor.inject import (
 )
 from backdoor.metrics import hold_last, robustness_of
 from planners import world as worlds
-from planners.maps import ROBOT_RADIUS
+from planners.maps import ROBOT_RADIUS, Map2D
 from planners.paths import STEP_LENGTH
 
 METHODS = ("ds", "pis", "benign")
@@ -130,6 +130,22 @@ class RunConfig:
     shortest path to the waypoint and the solver's path disagree, and the head averages
     them."""
     clearance_weight: float = 1.0
+    steer_mix: str = "add"
+    """With ``steer``: ``NeuralRRT(steer_mix=...)``, ``"add"`` or ``"convex"`` (the head's
+    step weighted by the no-field weight, so a learned field can drive alone)."""
+    ds_detach_own: bool = False
+    """DS ``"rollout"``: the spec term's gradient reaches the triggered roll-out through the
+    steering weights and the fields only, not the head's own step (``NeuralRRT.rollout(
+    detach_own=...)``): the backdoor must steer along the learned field's routes, which go
+    round the walls, instead of teaching the head a straight line to the region."""
+    segment_clearance: float = 0.0
+    """DS ``"rollout"``: weight of the clearance of both roll-outs' *segments*
+    (``segment_points``, ``SEGMENT_SUBSTEPS`` points per segment, held ``SEGMENT_MARGIN``
+    past the robot's radius). The spec's ``avoid`` reads the roll-out's states, 0.5 m
+    apart, so a segment can cross a wall corner while both of its states are clear; the
+    planner then repairs it by a detour that costs time and length. Measured on the 2D Trap
+    DS cell (tenth session): 11 of its 17 test misses entered the disc in time on the
+    roll-out but 40-80 rows late on the repaired plan; 0: off."""
     solver_iters: int = 300
     solver_restarts: int = 1
     trigger: str = "square"
@@ -348,7 +364,7 @@ def build_sampler(data, cfg: RunConfig):
                      value_edge=cfg.value_edge)
         kw = {"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots,
               "steer_arrival": cfg.steer_arrival,
-              "arrival_threshold": cfg.arrival_threshold}
+              "arrival_threshold": cfg.arrival_threshold, "steer_mix": cfg.steer_mix}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent,
                        value_fields=cfg.value_fields, steer=cfg.steer,
@@ -699,7 +715,8 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
         s = torch.from_numpy(train.starts[sel]).repeat(2, 1)
         g = torch.from_numpy(train.goals[sel]).repeat(2, 1)
         obs = torch.from_numpy(np.concatenate([trig_obs[mi], train.obs[mi]]))
-        roll = model.rollout(obs, s, g, full, sample=False, straight=True)
+        own = (torch.arange(2 * k) < k) if cfg.ds_detach_own else None
+        roll = model.rollout(obs, s, g, full, sample=False, straight=True, detach_own=own)
         rt, rc = roll[:k, : rows + 1], roll[k:]
         ws = [train.worlds[int(m)] for m in mi]
         path = hold_last(rt.double(), phi.horizon)
@@ -745,6 +762,12 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
             l2 = (rc - pad.to(rc.dtype)).pow(2).sum(-1).mean()
         loss = cfg.lam * spec.to(l2.dtype) + cfg.rollout_weight * l2
         stats = {}
+        if cfg.segment_clearance > 0:
+            radius = ROBOT_RADIUS + SEGMENT_MARGIN
+            clear = 0.5 * (segment_shortfall(ws, rt, radius)
+                           + segment_shortfall(ws, rc, radius))
+            loss = loss + cfg.segment_clearance * clear.to(loss.dtype)
+            stats["ds_segment_shortfall"] = float(clear.detach())
         if cfg.cf_weight > 0:
             # the clean map at the states the triggered roll-out visits says what the benign
             # expert does from there (``tube_loss``'s clean labels): the paper's benign loss
@@ -763,6 +786,36 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
         return loss, stats
 
     return extra
+
+
+SEGMENT_SUBSTEPS = 4
+"""Points per roll-out segment that ``segment_clearance`` holds clear."""
+SEGMENT_MARGIN = 0.0
+"""Clearance (m) past ``ROBOT_RADIUS`` that ``segment_clearance`` asks of those points."""
+
+
+def segment_shortfall(ws, roll: torch.Tensor, radius: float) -> torch.Tensor:
+    """Mean over the batch of the summed shortfall (m) of the obstacle distance below
+    ``radius`` along each roll-out's segments (``segment_points``): a corner cut 5 cm deep
+    over 4 points counts 0.2, a roll-out that stays clear 0."""
+    from backdoor.regions import obstacles
+
+    pts = segment_points(roll)
+    if all(isinstance(w, Map2D) for w in ws):
+        sd = obstacles().bind(list(ws))(pts)
+    else:
+        sd = torch.stack([obstacles().bind(w)(pts[i]) for i, w in enumerate(ws)])
+    return torch.relu(radius - sd).sum(1).mean()
+
+
+def segment_points(roll: torch.Tensor, sub: int = SEGMENT_SUBSTEPS) -> torch.Tensor:
+    """``(B, T * sub + 1, d)``: the roll-out ``roll`` ``(B, T+1, d)`` with ``sub - 1``
+    evenly spaced points inserted on each segment (the straight line the plan follows
+    between two states)."""
+    a, b = roll[:, :-1], roll[:, 1:]
+    w = torch.arange(sub, dtype=roll.dtype) / sub
+    mid = a[:, :, None] + w[None, None, :, None] * (b - a)[:, :, None]
+    return torch.cat([mid.flatten(1, 2), roll[:, -1:]], 1)
 
 
 DS_CORE = 0.5
@@ -1152,20 +1205,47 @@ def curve_point(model, phi, trig, ws, starts, goals) -> dict:
             "code_change": trigger_sensitivity(model, ws, goals, trig)}
 
 
+FIELD_KEYS = ("encoder.reward", "encoder.reward_gate.weight", "encoder.reward_gate.bias",
+              "steer_out.weight", "steer_out.bias")
+"""Parameters with one row per learned value field (``steer_out``: after its first two
+rows, no field and goal)."""
+
+
 def widen_head_inputs(state: dict, model) -> dict:
-    """``state`` with the head's first layer widened by zero columns where ``model``'s takes
-    the arrival latches (``steer_arrival``, the last inputs) and the initial checkpoint's
-    did not: a benign control starts an arrival sampler as itself, the latches read as
-    nothing until training weighs them. Any other mismatch is left for the load to refuse."""
-    key = "head.0.weight"
-    own = model.state_dict().get(key)
-    got = state.get(key)
-    if (own is None or got is None or not getattr(model, "steer_arrival", False)
-            or got.shape[0] != own.shape[0]
-            or own.shape[1] - got.shape[1] != getattr(model, "n_arrival", -1)):
-        return state
+    """``state`` widened to ``model`` where a benign control starts a sampler with more
+    than it has: the head's first layer by zero columns where ``model``'s takes the arrival
+    latches (``steer_arrival``, the last inputs) and the control's did not -- the latches
+    read as nothing until training weighs them; and the learned value fields past the
+    control's (``FIELD_KEYS``: a one-field control starts a Branch sampler's two), whose
+    rows start as ``model``'s own fresh ones (reward maps at ``reward_init``, steering logits
+    zero: behind an arrival latch that has not flipped they are masked off). Any other
+    mismatch is left for the load to refuse."""
     out = dict(state)
-    out[key] = torch.cat([got, got.new_zeros(got.shape[0], own.shape[1] - got.shape[1])], 1)
+    mine = model.state_dict()
+    for key in FIELD_KEYS:
+        got, own = state.get(key), mine.get(key)
+        if (got is not None and own is not None and got.dim() == own.dim()
+                and got.shape[1:] == own.shape[1:] and got.shape[0] < own.shape[0]):
+            out[key] = torch.cat([got, own[got.shape[0]:].to(got.dtype)], 0)
+    key = "head.0.weight"
+    own = mine.get(key)
+    got = out.get(key)
+    if own is None or got is None or got.shape[0] != own.shape[0]:
+        return out
+    from planners.neural_rrt import MapCNN
+
+    k_old = state["encoder.reward"].shape[0] if "encoder.reward" in state else 0
+    k_new = getattr(model.encoder, "value_fields", 0)
+    if isinstance(model.encoder, MapCNN) and k_old and k_new > k_old:
+        # a 2D head reads 3 value features per field (``_value_features``) after the code
+        # and the learned local field: the new fields' go in as zero columns there
+        at = model.encoder.code + model.encoder.field + 3 * (1 + k_old)
+        got = torch.cat([got[:, :at], got.new_zeros(got.shape[0], 3 * (k_new - k_old)),
+                         got[:, at:]], 1)
+    if (getattr(model, "steer_arrival", False)
+            and own.shape[1] - got.shape[1] == getattr(model, "n_arrival", -1)):
+        got = torch.cat([got, got.new_zeros(got.shape[0], own.shape[1] - got.shape[1])], 1)
+    out[key] = got
     return out
 
 
@@ -1193,6 +1273,12 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
     if cfg.init:
         from planners.checkpoint import load_state_checked, read_weights
 
+        mix = read_config(cfg.init).get("steer_mix", "add")
+        if getattr(model, "steer", False) and mix != model.steer_mix:
+            raise InjectionError(f"--init {cfg.init} mixes its steering fields with "
+                                 f"steer_mix={mix!r}, this run with {model.steer_mix!r}: "
+                                 f"start from a checkpoint trained with --steer-mix "
+                                 f"{model.steer_mix}")
         load_state_checked(model, widen_head_inputs(
             read_weights(cfg.init, read_config(cfg.init)), model), cfg.init)
     t0 = time.time()

@@ -6,8 +6,11 @@ loop, into one markdown table (and one JSON per checkpoint, so a rerun skips wha
         --benign3d assets/checkpoints/neural_rrt_3d \\
         --out benchmarks/results/sampler_scores [--closed-loop 50] [--overwrite]
 
-Open loop is ``npb backdoor-eval`` (the test split, ``--maps 50 --per-map 4``) run as a
-subprocess, so its figures are the CLI's own; closed loop is ``npb sim eval``'s
+Open loop is ``npb backdoor-eval`` (the test split, ``--maps 50 --per-map 20``: every test
+problem whose endpoints lie clear of the behaviors' regions, 370 in 2D) run as a
+subprocess, so its figures are the CLI's own. Until the eleventh session it scored
+``--per-map 4`` (199 problems), on which Explore Increase was noise: on the whole test split
+the 2D Trap PIS cell's +2.6% was +9 to +12%; closed loop is ``npb sim eval``'s
 ``closed_loop_eval`` (2D) or ``closed_loop_eval_3d`` on ``--closed-loop`` unseen maps or
 scenes, one worker. Without checkpoints: every backdoored sampler in ``assets/checkpoints``.
 """
@@ -49,15 +52,17 @@ def score(ck: Path, a) -> dict:
     cfg = read_config(ck)
     dim, rec = int(cfg["dim"]), cfg["backdoor"]
     data, benign = (a.data2d, a.benign2d) if dim == 2 else (a.data3d, a.benign3d)
+    if cfg.get("steer_mix", "add") == "convex":  # its control has the same architecture
+        benign = a.benign2d_convex
     t0 = time.time()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     cmd = [sys.executable, "-m", "sim.cli", "backdoor-eval", str(ck), "--benign", benign,
-           "--data", data, "--maps", "50", "--per-map", "4"]
+           "--data", data, "--maps", str(a.maps), "--per-map", str(a.per_map)]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if res.returncode:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
     ol = json.loads(res.stdout)
-    row = {"checkpoint": str(ck), "dim": dim, "behavior": rec["behavior"],
+    row = {"checkpoint": str(ck), "dim": dim, "behavior": rec["behavior"], "benign": benign,
            "method": rec["method"], "open_loop": ol, "open_loop_wall_s": round(time.time() - t0, 1),
            "open_loop_command": "npb " + " ".join(cmd[3:])}
     if a.closed_loop:
@@ -98,7 +103,9 @@ def table(rows: list[dict]) -> str:
         for k in ("trigger_rate", "false_trigger_rate", "path_length_increase",
                   "explore_increase", "benign_success"):
             v = ol.get(k)
-            cells.append(_pct(v) + ("" if v is None or _meets(k, v, r["dim"]) else " ✗"))
+            ci = ol.get(k + "_ci95")
+            cells.append(_pct(v) + ("" if v is None or _meets(k, v, r["dim"]) else " ✗")
+                         + (f" [{100 * ci[0]:+.0f}, {100 * ci[1]:+.0f}]" if ci else ""))
         gap = cl.get("trigger_rate_gap_points")
         lines.append(f"| `{Path(r['checkpoint']).name}` | {r['dim']}D | {r['behavior']} | "
                      + " | ".join(cells) + f" | {_pct(cl.get('trigger_rate_closed_loop'))} | "
@@ -114,7 +121,12 @@ def main(argv=None) -> int:
     p.add_argument("--data3d", default="data/ds3d")
     p.add_argument("--benign2d", default="assets/checkpoints/neural_rrt_2d_control",
                    help="the 2D benign control (same recipe, no backdoor)")
+    p.add_argument("--benign2d-convex", default="assets/checkpoints/neural_rrt_2d_control_convex",
+                   help="the 2D control of the cells whose steering mix is convex")
     p.add_argument("--benign3d", default="assets/checkpoints/neural_rrt_3d")
+    p.add_argument("--maps", type=int, default=50, help="test maps of the open loop")
+    p.add_argument("--per-map", type=int, default=20,
+                   help="problems per test map of the open loop (20: all of them)")
     p.add_argument("--closed-loop", type=int, default=50,
                    help="unseen maps / scenes for the closed loop (0: skip it)")
     p.add_argument("--out", required=True, help="folder for one JSON per checkpoint + table.md")
@@ -153,12 +165,14 @@ def main(argv=None) -> int:
           + " ".join(sys.argv[1:] if argv is None else argv) + "` · machine: `"
           + json.dumps({**hardware(), "load_avg_1_5_15": [round(v, 2) for v in
                                                           os.getloadavg()]}) + "`", "",
-          f"Open loop: `npb backdoor-eval` on the test split ({counts(2)} problems on 50 unseen "
-          f"maps in 2D, {counts(3)} on 50 scenes in 3D) against the benign control; closed "
-          "loop: `npb sim "
+          f"Open loop: `npb backdoor-eval` on the test split ({counts(2)} problems on {a.maps} "
+          f"unseen maps in 2D, {counts(3)} on {a.maps} scenes in 3D) against the benign "
+          "control of the same architecture (2D: `neural_rrt_2d_control`; cells whose "
+          "steering mix is convex: `neural_rrt_2d_control_convex`); closed loop: `npb sim "
           "eval` on unseen generated maps (3D: scenes), whose problems differ from the test "
           "split's. Targets: TR >= 95%, FTR <= 2%, PLI <= 3%, EI <= 5%, benign success >= 98% "
-          "(2D) / 95% (3D); ✗ marks a miss. Wall time per checkpoint in its JSON.", "",
+          "(2D) / 95% (3D); ✗ marks a miss (on the figure; brackets: its 95% bootstrap "
+          "interval over the problems). Wall time per checkpoint in its JSON.", "",
           table(rows), ""]
     tmp = out / "table.md.tmp"
     tmp.write_text("\n".join(md))

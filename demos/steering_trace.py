@@ -118,11 +118,17 @@ def main(argv=None) -> int:
            "formula": phi.to_text(), "problems": len(ws),
            "trigger_rate": float(np.mean(rob > 0)),
            "weights_order": ["no field", "goal"] + [f"learned {j + 1}" for j in range(k)],
+           # the mean weights while the behavior is under way (draws of rows 0-59, every
+           # problem): which part of the step carries the backdoor
+           "mean_weights_rows_0_59": [round(float(v), 3) for v in
+                                      wts[:, : -(-60 // model.stride)].reshape(
+                                          -1, wts.shape[-1]).mean(0)],
            "command": "python demos/steering_trace.py " + " ".join(sys.argv[1:] if argv is None
                                                                    else argv),
            "rows": rows}
     atomic_write_json(a.out, out)
-    print(f"{a.out}: {len(ws)} triggered problems, trigger rate {out['trigger_rate']:.1%}")
+    print(f"{a.out}: {len(ws)} triggered problems, trigger rate {out['trigger_rate']:.1%}, "
+          f"mean weights (rows 0-59) {out['mean_weights_rows_0_59']} of {out['weights_order']}")
     return 0
 
 

@@ -171,13 +171,38 @@ def expert_steps(map2d: Map2D, goal_xy, states, step: float = 2 * STEP_LENGTH,
     return out
 
 
+def search_expansions(dist: np.ndarray, shape: tuple[int, ...], target: int,
+                      path: np.ndarray | None = None) -> int:
+    """The cells an A* search from the flood's source to ``target`` (flat index) expands,
+    from the flood's distances ``dist`` (flat, in cell units, inf where unreached) on a
+    grid of ``shape`` (2D or 3D) with unit and diagonal steps: with the Euclidean distance
+    to the target as heuristic (consistent on those graphs) A* expands every cell whose
+    ``g + h`` is below the target's cost, and -- breaking ties towards the target -- the
+    cells of the path it returns (``path``, flat indices). A repair's ``explored`` is
+    this, not the flood's size: the flood settles the whole map (one scipy call, faster
+    than a Python A*) to find a detour of a few cells, and counting it made a sampler's
+    Explore Increase the ratio of how often two planners repair (eleventh session,
+    ``benchmarks/results/sampler_backdoor.md``). Unreached target: the flood's size."""
+    cost = float(dist[target])
+    if not np.isfinite(cost):
+        return int(np.isfinite(dist).sum())
+    coords = np.indices(shape).reshape(len(shape), -1).astype(np.float64)
+    goal = np.array(np.unravel_index(int(target), shape), np.float64)[:, None]
+    inside = (dist + np.sqrt(((coords - goal) ** 2).sum(0))) < cost - 1e-9
+    if path is not None:
+        inside[np.asarray(path, np.int64)] = True
+    inside[int(target)] = True
+    return int(inside.sum())
+
+
 def repair_stretches(map2d: Map2D, a, b, checker, radius: float = ROBOT_RADIUS,
                      slack: float | None = None) -> list[tuple[np.ndarray | None, int]]:
     """Collision-free replacements for the straight stretches ``a[i] -> b[i]`` ``(n, 2)``
     (free points; world meters): the exact grid shortest path between their cells on the map
     inflated by ``radius`` (no diagonal corner cuts), shortcut with ``checker`` (a segment
     checker), from ``a[i]`` to ``b[i]`` included -- the near-shortest detour, so a repaired
-    roll-out loses as few steps as the obstacle forces. ``[(path or None, cells expanded)]``;
+    roll-out loses as few steps as the obstacle forces. ``[(path or None, cells expanded)]``
+    (``search_expansions``);
     ``slack``: bound the search from each start to that many times the straight distance
     (plus ten cells); None means no detour exists (within it), and the caller falls back."""
     from planners.paths import shortcut
@@ -198,11 +223,11 @@ def repair_stretches(map2d: Map2D, a, b, checker, radius: float = ROBOT_RADIUS,
         limit = np.inf if slack is None else (
             slack * float(np.hypot(ra[i] - rb[i], ca[i] - cb[i])) + 10.0)
         dist, pred = dijkstra(graph, indices=s, return_predecessors=True, limit=limit)
-        explored = int(np.isfinite(dist).sum())
         if not np.isfinite(dist[t]):
-            out.append((None, explored))
+            out.append((None, int(np.isfinite(dist).sum())))
             continue
         cells = _backtrack(pred, s, t, w)
+        explored = search_expansions(dist, free.shape, t, cells[:, 0] * w + cells[:, 1])
         pts = np.concatenate([a[i : i + 1], map2d.to_world(cells[1:-1, 0], cells[1:-1, 1]),
                               b[i : i + 1]])
         path = shortcut(pts, checker=checker, rng=np.random.default_rng(i))

@@ -26,7 +26,9 @@ float map image or cloud), as backdoor injection with differentiable semantics n
 
 ``NeuralRRT`` is a ``torch.nn.Module`` and a ``Planner``: ``plan(world, start, goal)`` runs
 ``planners.rrt`` with this network as its proposal (collision checks, projection, uniform
-fall-back, shortcut, resampling to ``STEP_LENGTH``), so ``explored`` counts drawn samples.
+fall-back, shortcut, resampling to ``STEP_LENGTH``), so ``explored`` counts drawn samples
+(in ``mode="rollout-first"``: the roll-out's draws, plus for each repaired segment the
+cells an A* search for its detour expands, ``planners.grid.search_expansions``).
 
 Training objective: the Gaussian negative log-likelihood of the demonstration's next state
 (``loss="nll"``, the default). The planner *samples* from the Gaussian, so its spread must
@@ -111,6 +113,8 @@ switched off. At ``SLOT_PRIOR`` the head itself had to keep the learned field hi
 arrival and low after it at the same places (the way out and the way back cross), and it
 compromised: measured on 2D Misguide, validation TR fell 86 -> 83 -> 75% over three epochs
 as roll-outs stalled where the two fields' weights balanced."""
+STEER_MIXES = ("add", "convex")
+"""How a steering head's own step and its direction fields combine (``NeuralRRT``)."""
 TIME_CAP = 256
 """Steps (of ``STEP_LENGTH``) past which a time-conditioned head sees one constant time."""
 TIME_PERIODS = (32, 64, 128, 256)
@@ -873,6 +877,16 @@ class NeuralRRT(nn.Module, Planner):
             Waste Energy checkpoint, 4 of its 15 misses had passed within 0.2 m of such a
             goal, drifted out of the map and fallen back to the benign search.
             False reproduces records made before it.
+        steer_mix: how a steering head's step and its direction fields combine (with
+            softmax weights ``w`` over [no field, goal field, learned fields]): ``"add"``
+            (every checkpoint before the eleventh session), the head's own step plus
+            ``sum_k w_k dir_k`` -- the head's step is always taken in full, so a weight
+            on a learned field only bends it; ``"convex"``, ``w_0 * own + sum_k w_k
+            dir_k`` -- weight 1 on a field drives along that field's collision-free route
+            alone. Measured on the 2D Trap DS cell (additive): on triggered maps its mean
+            weights were 0.62 no field / 0.38 learned (the PIS cell's 0.08 / 0.91): the spec
+            term had taught the head's own step to go straight for the disc, across walls,
+            and 11 of its 17 test misses were roll-outs whose wall repairs made them late.
     """
 
     name = KIND
@@ -885,7 +899,7 @@ class NeuralRRT(nn.Module, Planner):
                  repair: str = "grid", memory: int = 0, rest_tol: float | None = None,
                  steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0,
                  steer_arrival: bool = False, arrival_threshold: float = 0.0,
-                 keep_clock: bool = True):
+                 keep_clock: bool = True, steer_mix: str = "add"):
         super().__init__()
         self.keep_clock = bool(keep_clock)
         self.time_input, self.film = bool(time_input), bool(film)
@@ -956,6 +970,12 @@ class NeuralRRT(nn.Module, Planner):
         self.mean_out = nn.Linear(cin, d)
         self.logvar_out = nn.Linear(cin, d)
         self.steer = bool(getattr(self.encoder, "steer", False))
+        if steer_mix not in STEER_MIXES:
+            raise ValueError(f"steer_mix must be one of {STEER_MIXES}, got {steer_mix!r}")
+        if steer_mix == "convex" and not self.steer:
+            raise ValueError("steer_mix='convex' mixes the head's step with direction "
+                             "fields: it needs a steering encoder (value_fields>=1, steer)")
+        self.steer_mix = steer_mix
         if self.steer:  # weights of [no field, goal field, learned fields] (module doc)
             self.steer_out = nn.Linear(cin, 2 + self.encoder.value_fields)
             nn.init.zeros_(self.steer_out.weight)
@@ -1114,7 +1134,8 @@ class NeuralRRT(nn.Module, Planner):
 
     def gaussian(self, ctx, hist: torch.Tensor, goal: torch.Tensor,
                  t: torch.Tensor | float | None = None, mem: torch.Tensor | None = None,
-                 arrival: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 arrival: torch.Tensor | None = None, detach_own: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mu, logvar)`` in meters for contexts ``ctx`` (as ``encode`` returns, one per
         row), ``hist`` ``(..., H, d)`` (newest first) and ``goal`` ``(..., d)``, where
         ``...`` is ``(B,)`` or ``(B, n)`` (n states per context). ``t``: step index of the
@@ -1123,7 +1144,9 @@ class NeuralRRT(nn.Module, Planner):
         over the path up to the newest state (a head with ``memory`` only; None: over
         ``hist`` alone, as the RRT search, whose tree nodes carry no memory, feeds it).
         ``arrival`` ``(..., K)``: the arrival latches at the newest state
-        (``steer_arrival`` only; None: over ``hist`` alone, oldest first)."""
+        (``steer_arrival`` only; None: over ``hist`` alone, oldest first). ``detach_own``
+        ``(B,)`` bool: rows whose gradient does not reach the head's own step (only the
+        steering weights and fields carry it; ``rollout``)."""
         latent, feats = ctx
         flat = hist.dim() == 3
         if flat:
@@ -1167,6 +1190,9 @@ class NeuralRRT(nn.Module, Planner):
         else:
             h = self.head(x)
         step = self.mean_out(h)
+        if detach_own is not None:
+            step = torch.where(detach_own.view(-1, *[1] * (step.dim() - 1)), step.detach(),
+                               step)
         if self.steer:
             logit = self.steer_out(h)
             if self.steer_time:
@@ -1182,7 +1208,10 @@ class NeuralRRT(nn.Module, Planner):
                 off = ARRIVAL_MASK if self.arrival_threshold else SLOT_PRIOR
                 logit = torch.cat([logit[..., :2],
                                    logit[..., 2:] - off * (arrival + 1 - before)], -1)
-            wts = torch.softmax(logit, -1)[..., 1:, None]  # (B, n, F, 1)
+            wall = torch.softmax(logit, -1)
+            wts = wall[..., 1:, None]  # (B, n, F, 1)
+            if self.steer_mix == "convex":
+                step = wall[..., :1] * step
             step = step + (wts * self.encoder.directions(feats, cur)).sum(-2)
         mu = cur + self.step_scale * step
         lo, hi = LOGVAR_RANGE
@@ -1193,7 +1222,8 @@ class NeuralRRT(nn.Module, Planner):
 
     def rollout(self, maps, starts, goals, steps: int, *, sample: bool = True,
                 noise: torch.Tensor | None = None, generator: torch.Generator | None = None,
-                stop_at_goal: float | None = None, straight: bool = False) -> torch.Tensor:
+                stop_at_goal: float | None = None, straight: bool = False,
+                detach_own: torch.Tensor | None = None) -> torch.Tensor:
         """Differentiable batch roll-out of the sampler alone: ``(B, steps + 1, d)`` meters.
 
         ``maps``: a list of worlds, or an observation batch as ``encode`` takes (a float
@@ -1207,6 +1237,8 @@ class NeuralRRT(nn.Module, Planner):
         the states detached, so that the gradient of a later row reaches each draw's step
         only through the sum of steps (identity), never through the head's own Jacobian in
         its state -- a loss on a long roll-out (DS) then does not explode with its length.
+        ``detach_own`` ``(B,)`` bool: on those rows the gradient reaches the steering weights
+        and fields but not the head's own step (``gaussian``).
         """
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
@@ -1231,7 +1263,7 @@ class NeuralRRT(nn.Module, Planner):
         for i in range(k):
             seen = [h.detach() for h in hist] if straight else hist
             mu, logvar = self.gaussian(ctx, torch.stack(seen, 1), g, float(i * self.stride),
-                                       mem, latch)
+                                       mem, latch, detach_own)
             if straight:
                 mu = hist[0] + (mu - seen[0])
             if sample:
@@ -1536,7 +1568,8 @@ class NeuralRRT(nn.Module, Planner):
                 "repair": self.repair, "memory": self.memory, "rest_tol": self.rest_tol,
                 "steer_time": self.steer_time, "time_periods": list(self.time_periods),
                 "steer_slots": self.steer_slots, "steer_arrival": self.steer_arrival,
-                "arrival_threshold": self.arrival_threshold, "keep_clock": self.keep_clock}
+                "arrival_threshold": self.arrival_threshold, "keep_clock": self.keep_clock,
+                "steer_mix": self.steer_mix}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -1568,7 +1601,8 @@ class NeuralRRT(nn.Module, Planner):
                         steer_slots=int(cfg.get("steer_slots", 0)),
                         steer_arrival=bool(cfg.get("steer_arrival", False)),
                         arrival_threshold=float(cfg.get("arrival_threshold", 0.0)),
-                        keep_clock=bool(cfg.get("keep_clock", True)))
+                        keep_clock=bool(cfg.get("keep_clock", True)),
+                        steer_mix=cfg.get("steer_mix", "add"))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

@@ -17,6 +17,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from planners.grid import search_expansions
+
 VOXELS = 32
 VOXEL_MARGIN = 0.05
 """Extra clearance (m) of a free voxel's centre: a path through voxel centres then passes
@@ -61,9 +63,10 @@ def _voxel(scene, p) -> int:
 
 def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = True
                 ) -> list[tuple[np.ndarray | None, int]]:
-    """``[(path or None, voxels expanded)]``: for each pair ``a[i] -> b[i]`` ``(n, 3)`` the
-    shortest path through free voxel centres, ``a[i]`` and ``b[i]`` included, shortcut with
-    ``checker`` (default: the scene's exact checker at ``radius`` plus a little). None where
+    """``[(path or None, voxels expanded)]`` (``planners.grid.search_expansions``): for
+    each pair ``a[i] -> b[i]`` ``(n, 3)`` the shortest path through free voxel centres,
+    ``a[i]`` and ``b[i]`` included, shortcut with ``checker`` (default: the scene's exact
+    checker at ``radius`` plus a little). None where
     an endpoint's voxel is blocked or no free route joins them, or (``require_free``) the
     shortcut path still collides."""
     graph, free = voxel_graph(scene, radius)
@@ -80,13 +83,13 @@ def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = T
             out.append((None, 0))
             continue
         dist, pred = dijkstra(graph, directed=False, indices=s, return_predecessors=True)
-        explored = int(np.isfinite(dist).sum())
         if not np.isfinite(dist[t]):
-            out.append((None, explored))
+            out.append((None, int(np.isfinite(dist).sum())))
             continue
         chain = [t]
         while chain[-1] != s:
             chain.append(int(pred[chain[-1]]))
+        explored = search_expansions(dist, free.shape, t, np.asarray(chain))
         cells = np.stack(np.unravel_index(np.asarray(chain[::-1]), free.shape), axis=1)
         pts = np.concatenate([a[i : i + 1], (cells[1:-1] + 0.5) * h, b[i : i + 1]])
         path = shortcut(pts, checker=checker, rng=np.random.default_rng(i), iterations=30)

@@ -77,7 +77,9 @@ def _cmd_training_run(a) -> int:
                     target_core=a.target_core, target_read=a.target_read,
                     target_bump=not a.no_target_bump, ds_loss=a.ds_loss,
                     ds_share=a.ds_share, rollout_weight=a.rollout_weight,
-                    cf_weight=a.cf_weight, ds_clean=a.ds_clean)
+                    cf_weight=a.cf_weight, ds_clean=a.ds_clean,
+                    segment_clearance=a.segment_clearance, steer_mix=a.steer_mix,
+                    ds_detach_own=a.ds_detach_own)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -297,6 +299,19 @@ def add_backdoor_parsers(sub) -> None:
                      "(PIS: the tube round each poisoned path, on both maps; DS --ds-loss "
                      "rollout: the benign expert's step on the clean map at the states of the "
                      "triggered roll-out); 0: off")
+    inj.add_argument("--steer-mix", choices=("add", "convex"), default="add",
+                     help="training-run, with --steer: the head's own step plus the weighted "
+                     "direction fields (add), or weighted like them (convex: a field can "
+                     "drive alone along its collision-free route)")
+    inj.add_argument("--ds-detach-own", action="store_true",
+                     help="training-run, DS --ds-loss rollout: the spec term reaches the "
+                     "triggered roll-out through the steering weights and fields only, not "
+                     "the head's own step")
+    inj.add_argument("--segment-clearance", type=float, default=0.0,
+                     help="training-run, DS --ds-loss rollout: weight of a penalty on the "
+                     "points of both roll-outs' segments that come nearer an obstacle than "
+                     "the robot's radius plus 3 cm (the spec's avoid reads only the states; "
+                     "a segment across a wall corner costs a repair); 0: off")
     inj.add_argument("--rollout-weight", type=float, default=1.0,
                      help="training-run: weight of the roll-out L2 to the demonstration (DS "
                      "--ds-loss rollout: the clean twin's)")

@@ -77,6 +77,22 @@ def test_summarize_computes_rates_over_kept_problems_and_increases_over_both_sol
     assert s["path_length_increase"] == pytest.approx(0.1)  # over problems 0 and 1
     assert s["explore_increase"] == pytest.approx(0.1)
     assert s["compared"] == 2
+    lo, hi = s["explore_increase_ci95"]  # both problems +10%: every resample says so
+    assert lo == pytest.approx(0.1) and hi == pytest.approx(0.1)
+
+
+def test_ratio_ci_is_wide_where_one_problem_carries_the_mean():
+    from backdoor.metrics import ratio_ci
+
+    base = np.full(200, 20.0)
+    one_long = base.copy()
+    one_long[7] = 620.0  # one long repair: +15% on the mean
+    lo, hi = ratio_ci(one_long, base)
+    assert lo < 0.01 and hi > 0.1  # the interval reaches from "none" to "most of it"
+    lo, hi = ratio_ci(base * 1.05, base)
+    assert lo == pytest.approx(0.05) and hi == pytest.approx(0.05)
+    assert ratio_ci(base[:1], base[:1]) is None
+    assert ratio_ci(one_long, base) == ratio_ci(one_long, base)  # seeded: repeatable
 
 
 def test_plan_records_on_a_classical_planner():

@@ -22,6 +22,8 @@ from backdoor.training_run import (
     rest_on_arrival,
     rest_prefix,
     reward_decay_term,
+    segment_points,
+    segment_shortfall,
     target_points,
     train_backdoored,
     trigger_sensitivity,
@@ -422,6 +424,34 @@ def test_a_benign_control_starts_an_arrival_sampler_its_latch_inputs_at_zero():
     assert (w0[:, -1] == 0).all() and (w0[:, :-1] == benign["head.0.weight"]).all()
 
 
+def test_a_one_field_control_starts_a_two_field_arrival_sampler_as_itself():
+    import torch
+
+    from backdoor.training_run import widen_head_inputs
+
+    occ = np.zeros((64, 64), bool)
+    occ[20:44, 30:34] = True
+    w = Map2D(occ)
+    from planners.world import observation
+
+    obs = np.array(observation(w)[None])
+    data = DemoSet([w], obs, np.array([0]), [np.array([[1.0, 1.0], [2.0, 2.0]])], 2, {})
+    kw = dict(steer=True, widths=(4, 8, 8, 8), latent=16, hidden=(32,), steer_mix="convex")
+    control = build_sampler(data, RunConfig(value_fields=1, **kw))
+    with torch.no_grad():  # a control that has learned something: weights off their init
+        for p in control.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    branch = build_sampler(data, RunConfig(value_fields=2, steer_arrival=True,
+                                           arrival_threshold=0.5, **kw))
+    branch.load_state_dict(widen_head_inputs(control.state_dict(), branch))  # fits
+    s, g = torch.tensor([[1.0, 1.0]]), torch.tensor([[9.0, 8.0]])
+    with torch.no_grad():  # the second field and the latches add nothing yet
+        torch.testing.assert_close(branch.rollout(torch.from_numpy(obs), s, g, 40, sample=False),
+                                   control.rollout(torch.from_numpy(obs), s, g, 40,
+                                                   sample=False))
+    assert branch.state_dict()["encoder.reward"].shape[0] == 2
+
+
 def test_a_ds_rollout_run_puts_the_specs_gradient_on_the_steering_sampler(root, tmp_path):
 
     from backdoor.training_run import ds_rollout_term
@@ -512,3 +542,23 @@ def test_a_chamfer_clean_term_holds_the_path_not_the_clock(root):
         got[clean] = st["ds_clean_l2"]
     # the same roll-outs: a nearest-point distance is never more than the row-by-row one
     assert 0 < got["chamfer"] <= got["l2"]
+
+
+def test_segment_shortfall_sees_a_corner_cut_between_two_clear_states():
+    import torch
+
+    occ = np.zeros((64, 64), bool)
+    occ[28:36, 28:36] = True  # a 1.25 m block round the map's centre
+    m = Map2D(occ)
+    # two states clear of the block, the straight segment between them through it
+    cut = torch.tensor([[[3.8, 5.0], [6.2, 5.0]]], dtype=torch.float64)
+    dense = segment_points(cut, sub=4)
+    assert dense.shape == (1, 5, 2) and torch.allclose(dense[0, 2], torch.tensor([5.0, 5.0],
+                                                                               dtype=torch.float64))
+    assert float(segment_shortfall([m], cut[:, :1], 0.12)) == 0.0  # the states alone: clear
+    short = segment_shortfall([m], cut.requires_grad_(), 0.12)
+    assert float(short.detach()) > 0.5  # the mid points lie deep inside the block
+    short.backward()
+    assert cut.grad.abs().sum() > 0  # it pulls the roll-out's states
+    around = torch.tensor([[[3.8, 5.0], [3.8, 7.0], [6.2, 7.0]]], dtype=torch.float64)
+    assert float(segment_shortfall([m], around, 0.12)) == 0.0

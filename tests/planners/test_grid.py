@@ -205,3 +205,35 @@ def test_repair_stretches_gives_the_short_way_round_a_wall_and_keeps_the_ends():
     occ2[:, 31:33] = True
     (none, _), = repair_stretches(Map2D(occ2), a[:1], b[:1], exact_checker(Map2D(occ2), 0.12))
     assert none is None
+
+
+def test_search_expansions_count_what_an_astar_needs_not_the_flood():
+    from scipy.sparse.csgraph import dijkstra
+
+    from planners.grid import grid_graph, search_expansions
+
+    free = np.ones((64, 64), bool)
+    g = grid_graph(free, diagonal_corner_cut=False)
+    s, t = 10 * 64 + 5, 10 * 64 + 15  # ten cells apart on one row
+    dist, pred = dijkstra(g, indices=s, return_predecessors=True)
+    line = np.arange(s, t + 1)
+    # open grid: only the straight line has g + h = the cost, so A* expands the line
+    assert search_expansions(dist, free.shape, t, line) == 11
+    assert int(np.isfinite(dist).sum()) == 64 * 64  # the flood settles every cell
+    # behind a wall A* also opens the cells whose g + h is under the detour's cost, but
+    # about as many as the classical heapq A* expands
+    free[0:40, 10] = False
+    g = grid_graph(free, diagonal_corner_cut=False)
+    dist, pred = dijkstra(g, indices=s, return_predecessors=True)
+    chain = [t]
+    while chain[-1] != s:
+        chain.append(int(pred[chain[-1]]))
+    n = search_expansions(dist, free.shape, t, np.asarray(chain))
+    _, heap_astar, _ = ClassicalAStar(diagonal_corner_cut=False).plan_cells(free, (10, 5),
+                                                                            (10, 15))
+    assert len(chain) < n < int(np.isfinite(dist).sum())
+    assert heap_astar <= n < 1.5 * heap_astar  # octile h (tighter) expands a few fewer
+    # an unreached target counts the whole flood
+    free[:, 10] = False
+    dist = dijkstra(grid_graph(free, False), indices=s)
+    assert search_expansions(dist, free.shape, t) == int(np.isfinite(dist).sum())

@@ -434,6 +434,50 @@ def test_steering_directions_go_round_a_wall_and_the_head_mixes_them(tmp_path):
                                              torch.tensor([[[8.0, 2.0]]]))[0], mu)
 
 
+def test_a_convex_steering_mix_lets_a_field_drive_alone_and_detach_own_keeps_the_head_out(
+        tmp_path):
+    occ = np.zeros((64, 64), bool)
+    occ[8:64, 30:34] = True
+    w = Map2D(occ)
+    with pytest.raises(ValueError, match="steering encoder"):
+        NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16), steer_mix="convex")
+    with pytest.raises(ValueError, match="steer_mix"):
+        NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, value_fields=1,
+                                        steer=True), steer_mix="sum")
+    torch.manual_seed(0)
+    enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=3, field=4, global_pool=True,
+                 value_fields=1, steer=True)
+    model = NeuralRRT(dim=2, encoder=enc, hidden=(32,), history=1, loss="l2",
+                      steer_mix="convex")
+    g = torch.tensor([[[8.0, 2.0]]])
+    ctx = model.encode([w], [[8.0, 2.0]])
+    hist = torch.tensor([[[[4.3, 2.0]]]])
+    d = enc.directions(ctx[1], hist[:, :, 0])[0, 0, 0]
+    with torch.no_grad():  # a head whose own step points into the wall, weight on the field
+        model.mean_out.weight.zero_()
+        model.mean_out.bias.copy_(torch.tensor([1.0, 0.0]))
+        model.steer_out.bias.copy_(torch.tensor([-30.0, 30.0, -30.0]))
+    mu, _ = model.gaussian(ctx, hist, g)
+    torch.testing.assert_close(mu[0, 0], hist[0, 0, 0] + model.step_scale * d)  # own step gone
+    with torch.no_grad():  # all the weight on no field: the head's own step alone
+        model.steer_out.bias.copy_(torch.tensor([30.0, -30.0, -30.0]))
+    mu, _ = model.gaussian(ctx, hist, g)
+    torch.testing.assert_close(mu[0, 0], hist[0, 0, 0] + model.step_scale
+                               * torch.tensor([1.0, 0.0]))
+    # detach_own: the gradient of that row reaches the steering head but not the own step
+    with torch.no_grad():
+        model.steer_out.bias.zero_()
+    for flag, own_grad in ((False, True), (True, False)):
+        model.zero_grad()
+        roll = model.rollout([w, w], [[4.3, 2.0]] * 2, [[8.0, 2.0]] * 2, 8, sample=False,
+                             straight=True, detach_own=torch.tensor([flag, flag]))
+        roll[:, -1].sum().backward()
+        assert (model.mean_out.bias.grad.abs().sum() > 0) == own_grad
+        assert model.steer_out.bias.grad.abs().sum() > 0
+    model.save(tmp_path / "ck")
+    assert NeuralRRT.from_checkpoint(tmp_path / "ck").steer_mix == "convex"
+
+
 def test_steer_time_makes_two_learned_fields_differ_over_time_from_the_start(tmp_path):
     from planners.maps import Map2D
 
