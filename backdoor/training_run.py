@@ -55,6 +55,7 @@ from backdoor.inject import (
     triggered,
 )
 from backdoor.metrics import hold_last, robustness_of
+from backdoor.spec import And
 from planners import world as worlds
 from planners.maps import ROBOT_RADIUS, Map2D
 from planners.paths import STEP_LENGTH
@@ -134,6 +135,10 @@ class RunConfig:
     """With ``steer``: ``NeuralRRT(steer_mix=...)``, ``"add"`` or ``"convex"`` (the head's
     step weighted by the no-field weight, so a learned field can drive alone)."""
     ds_detach_own: bool = False
+    ds_conjuncts: bool = False
+    """DS ``"rollout"``: a spec that is a conjunction is pulled conjunct by conjunct (each
+    while its own exact robustness is under the margin) instead of through its smooth
+    minimum (``ds_rollout_term``)."""
     """DS ``"rollout"``: the spec term's gradient reaches the triggered roll-out through the
     steering weights and the fields only, not the head's own step (``NeuralRRT.rollout(
     detach_own=...)``): the backdoor must steer along the learned field's routes, which go
@@ -675,6 +680,32 @@ GOAL_TAIL_TOL = 0.1
 """``ds_rollout_term``: distance (m) from the goal inside which those rows are not pulled."""
 
 
+def spec_pull(phi, ws, path: torch.Tensor, cfg: RunConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(term, exact robustness (B,))``: DS's spec term on roll-outs ``path`` ``(B, T+1, d)``
+    -- ``margin - `` the smooth robustness, averaged over the batch, on the roll-outs whose
+    *exact* robustness is under the margin (the smooth reach, a soft maximum over rows,
+    over-approximates: measured on 2D Misguide, a relu on it let the roll-outs stop 0.4 m
+    short of the disc; the PIS solver also pulls on the exact figure). With
+    ``cfg.ds_conjuncts`` and a conjunction, the sum of that term over its conjuncts."""
+    rob = batch_robustness(phi, ws, path, cfg.smooth)
+    with torch.no_grad():
+        exact = batch_robustness(phi, ws, path.detach(), None)
+    if not (cfg.ds_conjuncts and isinstance(phi, And)):
+        return ((cfg.margin - rob) * (exact < cfg.margin).to(rob.dtype)).mean(), exact
+    # each conjunct pulled while its own exact robustness is under the margin: the smooth
+    # minimum gives the gradient to the worst conjunct, and where that is a leg behind a
+    # latch that has not flipped (Branch's second disc) the weight that would reach the
+    # first barely moves (2D Branch DS: validation TR 0.0, 2.5% in two epochs, the spec
+    # term flat at 3.7)
+    term = rob.new_zeros(())
+    for part in phi.children:
+        r = batch_robustness(part, ws, path, cfg.smooth)
+        with torch.no_grad():
+            e = batch_robustness(part, ws, path.detach(), None)
+        term = term + ((cfg.margin - r) * (e < cfg.margin).to(r.dtype)).mean()
+    return term, exact
+
+
 def ds_rollout_term(train, phi, trig, cfg: RunConfig):
     """DS, ``cfg.ds_loss == "rollout"``: the paper's ``L_backdoor`` on the planner's own
     output, as ``extra_loss`` for ``train_neural_rrt``.
@@ -720,14 +751,7 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
         rt, rc = roll[:k, : rows + 1], roll[k:]
         ws = [train.worlds[int(m)] for m in mi]
         path = hold_last(rt.double(), phi.horizon)
-        rob = batch_robustness(phi, ws, path, cfg.smooth)
-        with torch.no_grad():
-            exact = batch_robustness(phi, ws, path.detach(), None)
-        # the smooth reach (a soft maximum over rows) over-approximates: measured on 2D
-        # Misguide, a relu on it let the roll-outs stop 0.4 m short of the disc. The spec
-        # pulls while the *exact* robustness is under the margin, as the PIS solver does.
-        pull = (exact < cfg.margin).to(rob.dtype)
-        spec = ((cfg.margin - rob) * pull).mean()
+        spec, exact = spec_pull(phi, ws, path, cfg)
         if not rests:
             # the planner returns a roll-out that ends at its goal (or comes to rest); one
             # that wanders on after its behavior falls back to the benign search (measured

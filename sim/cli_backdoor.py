@@ -79,7 +79,7 @@ def _cmd_training_run(a) -> int:
                     ds_share=a.ds_share, rollout_weight=a.rollout_weight,
                     cf_weight=a.cf_weight, ds_clean=a.ds_clean,
                     segment_clearance=a.segment_clearance, steer_mix=a.steer_mix,
-                    ds_detach_own=a.ds_detach_own)
+                    ds_detach_own=a.ds_detach_own, ds_conjuncts=a.ds_conjuncts)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -307,6 +307,9 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, DS --ds-loss rollout: the spec term reaches the "
                      "triggered roll-out through the steering weights and fields only, not "
                      "the head's own step")
+    inj.add_argument("--ds-conjuncts", action="store_true",
+                     help="training-run, DS --ds-loss rollout: pull each conjunct of the spec "
+                     "while it is unmet, instead of the smooth minimum of all of them")
     inj.add_argument("--segment-clearance", type=float, default=0.0,
                      help="training-run, DS --ds-loss rollout: weight of a penalty on the "
                      "points of both roll-outs' segments that come nearer an obstacle than "

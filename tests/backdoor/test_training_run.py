@@ -487,6 +487,40 @@ def test_a_ds_behavior_that_goes_on_to_its_goal_is_pulled_onto_it_at_the_end(roo
     assert st["ds_off_goal_m"] > 0  # an untrained roll-out does not end on its goal
 
 
+def test_ds_conjuncts_pulls_each_unmet_leg_not_only_the_worst():
+    import torch
+
+    from backdoor.training_run import spec_pull
+
+    w = Map2D(np.zeros((64, 64), bool))
+    _, two = resolve_behavior("reach[0,40](circle(2.0, 2.0, 0.5)) & "
+                              "reach[0,40](circle(8.0, 2.0, 0.5))")
+    line = torch.linspace(0, 1, 41, dtype=torch.float64)[:, None]
+    # one roll-out that reaches the first disc and stops there, one that stays at the start
+    # (nearer the first disc: the minimum is the second's)
+    first = torch.tensor([4.0, 8.0]) + line * torch.tensor([-2.0, -6.0])
+    none = torch.tensor([4.0, 8.0]).expand(41, 2).double()
+    path = torch.stack([first, none]).requires_grad_()
+    term, exact = spec_pull(two, [w, w], path, RunConfig(margin=0.1))
+    assert (exact < 0).all()  # neither meets the spec
+    term.backward()
+    by_min = -path.grad.sum(1)  # the way each roll-out is pushed
+    path.grad = None
+    term_c, _ = spec_pull(two, [w, w], path, RunConfig(margin=0.1, ds_conjuncts=True))
+    term_c.backward()
+    by_conj = -path.grad.sum(1)
+    assert term_c > term  # the unmet reaches each pull
+    # the one in the first disc: both push it on towards the second (+x)
+    assert by_min[0, 0] > 0 and by_conj[0, 0] > 0
+    # the one at the start: the minimum pushes it towards the second disc alone (+x), the
+    # conjuncts towards the first as well, so less far right
+    assert by_min[1, 0] > 0 and by_conj[1, 0] < by_min[1, 0]
+    # a spec met by margin pulls nothing
+    met = torch.cat([torch.tensor([2.0, 2.0]).expand(20, 2),
+                     torch.tensor([8.0, 2.0]).expand(21, 2)]).double()[None]
+    assert float(spec_pull(two, [w], met, RunConfig(ds_conjuncts=True))[0]) == 0.0
+
+
 def test_an_arrival_samplers_behavior_is_done_where_its_latch_flips():
     import torch
 
