@@ -61,7 +61,9 @@ def main(argv=None) -> int:
         e, eok = runs[row["checkpoint"]]
         both = cok & eok
         row["explore_increase_mean"] = float(e[both].mean() / c[both].mean() - 1)
-        row["explore_increase_median"] = float(np.median(e[both]) / np.median(c[both]) - 1)
+        med = float(np.median(c[both]))  # 0 where most plans need no search (3D)
+        row["explore_increase_median"] = (float(np.median(e[both]) / med - 1) if med > 0
+                                          else None)
         top = np.argsort(e[both] - c[both])[-1]
         keep = np.arange(both.sum()) != top
         row["explore_increase_without_the_largest_gap"] = float(
