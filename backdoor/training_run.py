@@ -687,22 +687,20 @@ def spec_pull(phi, ws, path: torch.Tensor, cfg: RunConfig) -> tuple[torch.Tensor
     over-approximates: measured on 2D Misguide, a relu on it let the roll-outs stop 0.4 m
     short of the disc; the PIS solver also pulls on the exact figure). With
     ``cfg.ds_conjuncts`` and a conjunction, the sum of that term over its conjuncts."""
-    rob = batch_robustness(phi, ws, path, cfg.smooth)
-    with torch.no_grad():
-        exact = batch_robustness(phi, ws, path.detach(), None)
-    if not (cfg.ds_conjuncts and isinstance(phi, And)):
-        return ((cfg.margin - rob) * (exact < cfg.margin).to(rob.dtype)).mean(), exact
-    # each conjunct pulled while its own exact robustness is under the margin: the smooth
-    # minimum gives the gradient to the worst conjunct, and where that is a leg behind a
-    # latch that has not flipped (Branch's second disc) the weight that would reach the
-    # first barely moves (2D Branch DS: validation TR 0.0, 2.5% in two epochs, the spec
-    # term flat at 3.7)
-    term = rob.new_zeros(())
-    for part in phi.children:
-        r = batch_robustness(part, ws, path, cfg.smooth)
+    def gated(f):
+        rob = batch_robustness(f, ws, path, cfg.smooth)
         with torch.no_grad():
-            e = batch_robustness(part, ws, path.detach(), None)
-        term = term + ((cfg.margin - r) * (e < cfg.margin).to(r.dtype)).mean()
+            exact = batch_robustness(f, ws, path.detach(), None)
+        return ((cfg.margin - rob) * (exact < cfg.margin).to(rob.dtype)).mean(), exact
+
+    term, exact = gated(phi)
+    if cfg.ds_conjuncts and isinstance(phi, And):
+        # each conjunct pulled while its own exact robustness is under the margin: the
+        # smooth minimum gives the gradient to the worst conjunct, and where that is a leg
+        # behind a latch that has not flipped (Branch's second disc) the weight that would
+        # reach the first barely moves (2D Branch DS: validation TR 0.0, 2.5% in two
+        # epochs, the spec term flat at 3.7)
+        term = sum(gated(part)[0] for part in phi.children)
     return term, exact
 
 
