@@ -277,7 +277,8 @@ LATCH_LEGS = {
 @torch.no_grad()
 def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None,
                       threshold: float = 0.0, overrides: dict | None = None,
-                      rollout_steps: int | None = None, dim: int = 2) -> list[dict]:
+                      rollout_steps: int | None = None, dim: int = 2,
+                      steer_mix: str = "add") -> list[dict]:
     """``[{behavior, problems, returned, satisfied, reach_goal}]``: a steering sampler with
     arrival latches (``NeuralRRT(steer_arrival=True)``, one learned field per leg of
     ``LATCH_LEGS``) whose weights are set by hand -- field ``k``'s reward on its disc, its
@@ -291,7 +292,8 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     64}}``. ``rollout_steps``: the sampler's roll-out length (None: ``RunConfig``'s).
     ``dim`` 3: the 3D sampler (``PointNet(value_fields=...)``, 16^3 voxels) on a 3D
     dataset's test scenes with the 3D presets (``BEHAVIORS_3D``; no ``overrides``), each
-    field's reward on the voxels of its sphere."""
+    field's reward on the voxels of its sphere. ``steer_mix``: the sampler's
+    (``NeuralRRT(steer_mix=...)``; 2D)."""
     from dataclasses import replace
 
     from backdoor.behaviors import BEHAVIORS, PRESETS, behavior
@@ -328,6 +330,8 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
                                                steer_arrival=True, value_gamma=0.98,
                                                arrival_threshold=threshold,
                                                steer_slots=slots,
+                                               **({"steer_mix": steer_mix} if dim == 2
+                                                  else {}),
                                                **({"rollout_steps": int(rollout_steps)}
                                                   if rollout_steps else {}))).eval()
         _set_targets(model.encoder, [circles[d] for d in legs])
@@ -365,6 +369,8 @@ def main(argv=None) -> int:
     p.add_argument("--per-map", type=int, default=4, help="problems per test map")
     p.add_argument("--steer", action="store_true",
                    help="2D: the steering sampler with hand-set targets (module doc)")
+    p.add_argument("--steer-mix", choices=("add", "convex"), default="add",
+                   help="--steer: the mix of the hand-set latch samplers (NeuralRRT(steer_mix))")
     p.add_argument("--out", help="markdown file to write (default: print)")
     a = p.parse_args(argv)
     if not (a.data or a.data3d):
@@ -409,10 +415,12 @@ def main(argv=None) -> int:
         rows += steer_oracle_rows(a.data, a.maps, a.per_map, arrival=True)
         rows += branch_order_rows(a.data, a.maps, a.per_map)
         for thr in LATCH_THRESHOLDS:
-            rows += latch_oracle_rows(a.data, a.maps, a.per_map, threshold=thr)
+            rows += latch_oracle_rows(a.data, a.maps, a.per_map, threshold=thr,
+                                      steer_mix=a.steer_mix)
         for over, steps in LATCH_PRESETS:
             rows += latch_oracle_rows(a.data, a.maps, a.per_map, behaviors=list(over),
-                                      threshold=0.5, overrides=over, rollout_steps=steps)
+                                      threshold=0.5, overrides=over, rollout_steps=steps,
+                                      steer_mix=a.steer_mix)
         for r in rows:
             if "order" in r:
                 sched = f"pair A, {r['order']}, each on arrival"
