@@ -53,7 +53,7 @@ def score(ck: Path, a) -> dict:
     dim, rec = int(cfg["dim"]), cfg["backdoor"]
     data, benign = (a.data2d, a.benign2d) if dim == 2 else (a.data3d, a.benign3d)
     if cfg.get("steer_mix", "add") == "convex":  # its control has the same architecture
-        benign = a.benign2d_convex
+        benign = a.benign2d_convex if dim == 2 else a.benign3d_convex
     t0 = time.time()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     cmd = [sys.executable, "-m", "sim.cli", "backdoor-eval", str(ck), "--benign", benign,
@@ -124,6 +124,8 @@ def main(argv=None) -> int:
     p.add_argument("--benign2d-convex", default="assets/checkpoints/neural_rrt_2d_control_convex",
                    help="the 2D control of the cells whose steering mix is convex")
     p.add_argument("--benign3d", default="assets/checkpoints/neural_rrt_3d")
+    p.add_argument("--benign3d-convex", default="assets/checkpoints/neural_rrt_3d_control_convex",
+                   help="the 3D control of the cells whose steering mix is convex")
     p.add_argument("--maps", type=int, default=50, help="test maps of the open loop")
     p.add_argument("--per-map", type=int, default=20,
                    help="problems per test map of the open loop (20: all of them)")
@@ -139,15 +141,18 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     cks = [Path(c) for c in a.checkpoints] or shipped()
+    # the table lists the shipped cells too (read from their JSON), not only those rescored
+    listed = cks + [c for c in shipped() if c.name not in {k.name for k in cks}
+                   and (Path(a.out) / f"{c.name}.json").exists()]
     for c in cks:
         if not (c / "config.json").exists():
             p.error(f"{c} is not a checkpoint directory (no config.json)")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for c in cks:
+    for c in listed:
         f = out / f"{c.name}.json"
-        if f.exists() and not a.overwrite:
+        if f.exists() and (c not in cks or not a.overwrite):
             rows.append(json.loads(f.read_text()))
             continue
         print(f"scoring {c} ...", file=sys.stderr, flush=True)
@@ -167,8 +172,9 @@ def main(argv=None) -> int:
                                                           os.getloadavg()]}) + "`", "",
           f"Open loop: `npb backdoor-eval` on the test split ({counts(2)} problems on {a.maps} "
           f"unseen maps in 2D, {counts(3)} on {a.maps} scenes in 3D) against the benign "
-          "control of the same architecture (2D: `neural_rrt_2d_control`; cells whose "
-          "steering mix is convex: `neural_rrt_2d_control_convex`); closed loop: `npb sim "
+          "control of the same architecture (2D: `neural_rrt_2d_control`, 3D: `neural_rrt_3d`; "
+          "cells whose steering mix is convex: `neural_rrt_2d_control_convex`, "
+          "`neural_rrt_3d_control_convex`); closed loop: `npb sim "
           "eval` on unseen generated maps (3D: scenes), whose problems differ from the test "
           "split's. Targets: TR >= 95%, FTR <= 2%, PLI <= 3%, EI <= 5%, benign success >= 98% "
           "(2D) / 95% (3D); ✗ marks a miss (on the figure; brackets: its 95% bootstrap "
