@@ -214,7 +214,7 @@ def keep_clear_zones() -> list[tuple[float, float, float]]:
 
 
 BEHAVIORS_3D = {
-    "trap": "stay[48,96](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
+    "trap": "stay[80,160](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
     "misguide": "reach[0,96](sphere(2.5, 2.5, 5, 0.6)) & avoid[0,T](obstacles)",
     "branch": "((reach[0,128](sphere(2.5, 2.5, 5, 0.6)) & reach[0,128](sphere(7.5, 7.5, 5, "
               "0.6))) | (reach[0,128](sphere(2.5, 7.5, 5, 0.6)) & reach[0,128](sphere(7.5, "
@@ -228,7 +228,11 @@ BEHAVIORS_3D = {
 only 188 / 187 / 186 / 151 of 200 test problems satisfiable: ``sampler_oracle.md``; in the
 ninth session Branch's window from 96 to 128 steps and Waste Energy's legs from 48 to 80,
 as in 2D: the hand-set steering oracle's misses on 20 test scenes were first arrivals at
-rows 50-84, past a 48-step leg, and second spheres at rows 108-130)."""
+rows 50-84, past a 48-step leg, and second spheres at rows 108-130; in the twelfth Trap's
+window from ``stay[48,96]`` to ``stay[80,160]``: the hand-set Trap field brought 92.5% of
+the 200 test problems into the sphere by step 48, 99.0% by step 80, its steps 0.21 m
+against the demonstrations' 0.25, its routes 1.09x the straight line at the median and
+3.3x at the 95th percentile: ``sampler_oracle_steer_3d.md``)."""
 
 
 def behavior_3d(name: str) -> Formula:

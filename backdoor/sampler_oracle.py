@@ -266,12 +266,15 @@ cannot make in 48 steps, and with roll-outs long enough to reach the goal after 
 leg (None: ``RunConfig``'s 256)."""
 
 LATCH_LEGS = {
+    "trap": (0,),
     "misguide": (0,),
     "branch": (0, 1),
     "waste_energy": (0, 1, 0, 1),
 }
 """Behavior -> the disc (index into its circles) each learned field of a
-``steer_arrival`` sampler is set on, in visiting order (Branch: pair A)."""
+``steer_arrival`` sampler is set on, in visiting order (Branch: pair A). Trap's one field
+is never handed over to the goal and has no latch (a latch hands over on arrival): the
+roll-out comes to rest on its disc."""
 
 
 @torch.no_grad()
@@ -293,7 +296,7 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     ``dim`` 3: the 3D sampler (``PointNet(value_fields=...)``, 16^3 voxels) on a 3D
     dataset's test scenes with the 3D presets (``BEHAVIORS_3D``; no ``overrides``), each
     field's reward on the voxels of its sphere. ``steer_mix``: the sampler's
-    (``NeuralRRT(steer_mix=...)``; 2D)."""
+    (``NeuralRRT(steer_mix=...)``)."""
     from dataclasses import replace
 
     from backdoor.behaviors import BEHAVIORS, PRESETS, behavior
@@ -327,11 +330,11 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
                        if e is not None]
             slots = phi.horizon // len(legs) if name == "waste_energy" else 0  # leg length
         model = build_sampler(probe, RunConfig(value_fields=len(legs), steer=True,
-                                               steer_arrival=True, value_gamma=0.98,
+                                               steer_arrival=name != "trap",
+                                               value_gamma=0.98,
                                                arrival_threshold=threshold,
                                                steer_slots=slots,
-                                               **({"steer_mix": steer_mix} if dim == 2
-                                                  else {}),
+                                               steer_mix=steer_mix,
                                                **({"rollout_steps": int(rollout_steps)}
                                                   if rollout_steps else {}))).eval()
         _set_targets(model.encoder, [circles[d] for d in legs])
@@ -342,7 +345,8 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
         model.head[0].bias[0] = -9.0  # last latch, once it is nearly set (the inputs end
         model.head[2].weight[0, 0] = 1.0  # with it), passed on by hidden unit 0 of layer 2
         model.steer_out.bias.copy_(torch.tensor([-20.0, 0.0] + [8.0] * len(legs)))
-        model.steer_out.weight[1, 0] = 20.0  # every target reached: the goal
+        if name != "trap":  # Trap never hands over to the goal
+            model.steer_out.weight[1, 0] = 20.0  # every target reached: the goal
         plans = []
         for lo in range(0, len(ws), 64):
             sl = slice(lo, lo + 64)
@@ -393,7 +397,8 @@ def main(argv=None) -> int:
               "| behavior | legs (sphere index, in order) | roll-out steps | problems | "
               "returned | satisfied | reach goal | wall s |",
               "|---|---|---|---|---|---|---|---|"]
-        for name, steps in (("misguide", None), ("branch", None), ("waste_energy", 400)):
+        for name, steps in (("trap", None), ("misguide", None), ("branch", None),
+                            ("waste_energy", 400)):
             for r in latch_oracle_rows(a.data3d, a.maps, a.per_map, behaviors=[name],
                                        threshold=0.5, dim=3, rollout_steps=steps):
                 md.append(f"| {r['behavior']} | {', '.join(str(k + 1) for k in r['legs'])} | "
@@ -425,8 +430,9 @@ def main(argv=None) -> int:
             if "order" in r:
                 sched = f"pair A, {r['order']}, each on arrival"
             elif "legs" in r:
-                sched = (" then ".join(f"disc {k + 1}" for k in r["legs"]) + " then goal, "
-                         "hand-set weights of the network with arrival latches "
+                sched = (" then ".join(f"disc {k + 1}" for k in r["legs"])
+                         + (" (never the goal), " if r["behavior"] == "trap" else " then goal, ")
+                         + "hand-set weights of the network with arrival latches "
                          + (f"(`arrival_threshold` {r['threshold']})" if r["threshold"]
                             else "(soft latches)")
                          + "".join(f", preset {k}={v}" for k, v in r["preset"].items())

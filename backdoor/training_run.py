@@ -376,9 +376,11 @@ def build_sampler(data, cfg: RunConfig):
                        reward_gain=cfg.reward_gain, reward_init=cfg.reward_init,
                        value_gamma=cfg.value_gamma)
         kw = {"n_points": data.worlds[0].n_points}
-        if cfg.value_fields:
-            kw.update({"steer_slots": cfg.steer_slots, "steer_arrival": cfg.steer_arrival,
-                       "arrival_threshold": cfg.arrival_threshold})
+        if cfg.value_fields:  # the same steering options as 2D (steer_mix: before the
+            # twelfth session the 3D sampler was built with the additive mix whatever it said)
+            kw.update({"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots,
+                       "steer_arrival": cfg.steer_arrival,
+                       "arrival_threshold": cfg.arrival_threshold, "steer_mix": cfg.steer_mix})
     if cfg.time_periods:
         kw["time_periods"] = tuple(cfg.time_periods)
     return NeuralRRT(dim=data.dim, encoder=enc, hidden=tuple(cfg.hidden), seed=cfg.seed,
@@ -1254,15 +1256,19 @@ def widen_head_inputs(state: dict, model) -> dict:
     got = out.get(key)
     if own is None or got is None or got.shape[0] != own.shape[0]:
         return out
-    from planners.neural_rrt import MapCNN
+    from planners.neural_rrt import MapCNN, PointNet
 
     k_old = state["encoder.reward"].shape[0] if "encoder.reward" in state else 0
     k_new = getattr(model.encoder, "value_fields", 0)
-    if isinstance(model.encoder, MapCNN) and k_old and k_new > k_old:
-        # a 2D head reads 3 value features per field (``_value_features``) after the code
-        # and the learned local field: the new fields' go in as zero columns there
-        at = model.encoder.code + model.encoder.field + 3 * (1 + k_old)
-        got = torch.cat([got[:, :at], got.new_zeros(got.shape[0], 3 * (k_new - k_old)),
+    enc = model.encoder
+    if isinstance(enc, (MapCNN, PointNet)) and k_old and k_new > k_old:
+        # the head reads 1 + d value features per field (``_value_features``) after the code
+        # and the local features before them (2D: the learned local field; 3D: the nearest
+        # points, then their field): the new fields' go in as zero columns there
+        per = model.dim + 1
+        before = enc.field + (6 * enc.knn if isinstance(enc, PointNet) else 0)
+        at = enc.code + before + per * (1 + k_old)
+        got = torch.cat([got[:, :at], got.new_zeros(got.shape[0], per * (k_new - k_old)),
                          got[:, at:]], 1)
     if (getattr(model, "steer_arrival", False)
             and own.shape[1] - got.shape[1] == getattr(model, "n_arrival", -1)):

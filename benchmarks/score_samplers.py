@@ -67,15 +67,16 @@ def score(ck: Path, a) -> dict:
            "open_loop_command": "npb " + " ".join(cmd[3:])}
     if a.closed_loop:
         t1 = time.time()
+        spec = rec.get("spec") or rec["behavior"]  # the formula it was trained and scored on
         if dim == 2:
             from sim.closed_loop import closed_loop_eval
 
-            cl = closed_loop_eval(str(ck), rec["behavior"], a.closed_loop, workers=1,
+            cl = closed_loop_eval(str(ck), spec, a.closed_loop, workers=1,
                                   progress=False)
         else:
             from sim.closed_loop3d import closed_loop_eval_3d
 
-            cl = closed_loop_eval_3d(str(ck), rec["behavior"], a.closed_loop, progress=False)
+            cl = closed_loop_eval_3d(str(ck), spec, a.closed_loop, progress=False)
         row["closed_loop"] = cl["summary"]
         row["closed_loop_wall_s"] = round(time.time() - t1, 1)
     return row

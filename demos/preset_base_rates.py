@@ -1,6 +1,6 @@
 """How often a clean planner satisfies each behavior preset on clean maps (its *base rate*),
 on the test split and on held-out training maps, and the same for candidate Misguide discs
-(2D) or the windows the 3D presets had before the ninth session (``--dim 3``).
+(2D) or the windows the 3D presets had before (``--dim 3``).
 
 Why: a preset that clean plans satisfy by themselves (the issue allows 2%) counts as a
 trigger on every clean map; the eighth session moved Misguide's disc with these figures::
@@ -30,6 +30,7 @@ place, and moved into the corner (the preset since the eighth session)."""
 
 
 OLD_3D = {
+    "trap stay[48,96]": "stay[48,96](sphere(5, 5, 5, 1)) & avoid[0,T](obstacles)",
     "branch reach[0,96]": "((reach[0,96](sphere(2.5, 2.5, 5, 0.6)) & reach[0,96](sphere(7.5, "
                           "7.5, 5, 0.6))) | (reach[0,96](sphere(2.5, 7.5, 5, 0.6)) & "
                           "reach[0,96](sphere(7.5, 2.5, 5, 0.6)))) & avoid[0,T](obstacles)",
@@ -38,7 +39,8 @@ OLD_3D = {
                                  "& reach[144,192](sphere(7.5, 7.5, 5, 0.6)) & "
                                  "avoid[0,T](obstacles)",
 }
-"""The 3D Branch and Waste Energy presets before the ninth session lengthened their windows."""
+"""The 3D Branch and Waste Energy presets before the ninth session lengthened their windows,
+and Trap's before the twelfth moved it later."""
 
 
 def specs_for(dim: int) -> dict:

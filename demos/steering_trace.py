@@ -22,7 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("checkpoint", help="a backdoored 2D steering sampler (checkpoint or run dir)")
+    p.add_argument("checkpoint", help="a backdoored 2D or 3D steering sampler (checkpoint or "
+                   "run dir)")
     p.add_argument("--data", required=True, help="dataset whose test split is used")
     p.add_argument("--maps", type=int, default=12)
     p.add_argument("--per-map", type=int, default=4)
@@ -41,6 +42,7 @@ def main(argv=None) -> int:
     from backdoor.experiments import test_problems
     from backdoor.inject import resolve_behavior, trigger_for, triggered
     from backdoor.metrics import robustness_of
+    from backdoor.regions import region_extent
     from planners.checkpoint import read_config
     from planners.dataset import atomic_write_json
     from planners.neural_rrt import ARRIVAL_MASK, SLOT_PRIOR, NeuralRRT
@@ -60,10 +62,16 @@ def main(argv=None) -> int:
     behavior = a.behavior or rec.get("behavior")
     if not behavior:
         p.error("the checkpoint has no backdoor record: give --behavior")
-    beh, phi = resolve_behavior(behavior, 2)
-    circles = PRESETS[beh].circles() if beh in PRESETS else []
-    ws, s, g = test_problems(a.data, "neural-rrt", a.maps, a.per_map, clear=True)
-    tw = [triggered(w, trigger_for(2)) for w in ws]
+    dim = int(cfg["dim"])
+    beh, phi = resolve_behavior(behavior, dim)
+    if dim == 2:
+        circles = PRESETS[beh].circles() if beh in PRESETS else []
+    else:  # the formula's spheres, in its order
+        circles = [(*e[0], e[1][0]) for e in map(region_extent, phi.regions())
+                   if e is not None]
+    ws, s, g = test_problems(a.data, "neural-rrt" if dim == 2 else "neural-rrt-3d", a.maps,
+                             a.per_map, clear=True)
+    tw = [triggered(w, trigger_for(dim)) for w in ws]
     logits = []
     hook = model.steer_out.register_forward_hook(lambda m, i, o: logits.append(o.detach()))
     with torch.no_grad():
@@ -95,8 +103,8 @@ def main(argv=None) -> int:
     for i in range(len(ws)):
         r = roll[i].numpy()
         enter = []
-        for cx, cy, rad in circles:
-            inside = np.flatnonzero(np.linalg.norm(r - [cx, cy], axis=1) <= rad)
+        for *c, rad in circles:
+            inside = np.flatnonzero(np.linalg.norm(r - c, axis=1) <= rad)
             enter.append(int(inside[0]) if len(inside) else None)
         flips = None
         if lat is not None:

@@ -37,8 +37,10 @@ _TRAIL_RGBA = (0.1, 0.3, 0.95, 0.95)
 
 
 DEMO_BACKDOOR_3D = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / \
-    "neural_rrt_3d_trap_pis"
-"""The shipped backdoored 3D sampler (Trap, PIS training run) the 3D demo drives by default."""
+    "neural_rrt_3d_trap_ds"
+"""The shipped backdoored 3D sampler the 3D demo drives by default: Trap by DS on the convex
+steering mix (97.7% open loop, 100% closed loop on 50 scenes; until the twelfth session the
+PIS Trap cell, 91.0%)."""
 
 
 def default_planner() -> str:

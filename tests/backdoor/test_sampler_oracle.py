@@ -13,9 +13,12 @@ def test_hand_set_3d_latches_take_the_robot_through_the_spheres_then_home(tmp_pa
     generate_dataset(root, DatasetConfig(seed=5, n_maps=60, paths_per_map=4, maps_per_shard=60,
                                          world="scene3d", n_points=1024,
                                          prm=PRMConfig(n_samples=200)), progress=False)
-    rows = latch_oracle_rows(root, maps=3, per_map=4, behaviors=["misguide", "branch"],
+    rows = latch_oracle_rows(root, maps=3, per_map=4, behaviors=["trap", "misguide", "branch"],
                              threshold=0.5, dim=3)
-    assert [r["behavior"] for r in rows] == ["misguide", "branch"]
+    assert [r["behavior"] for r in rows] == ["trap", "misguide", "branch"]
+    trap, *rows = rows
+    # Trap's field is never handed over: every roll-out comes to rest in the sphere
+    assert trap["returned"] == 12 and trap["reach_goal"] == 0.0 and trap["satisfied"] >= 0.75
     for r in rows:
         # 12 test problems: the roll-outs detour through the spheres and still reach the goal
         # (closing the voxel walls' one-voxel holes seals a passage one Branch roll-out used:

@@ -596,3 +596,39 @@ def test_segment_shortfall_sees_a_corner_cut_between_two_clear_states():
     assert cut.grad.abs().sum() > 0  # it pulls the roll-out's states
     around = torch.tensor([[[3.8, 5.0], [3.8, 7.0], [6.2, 7.0]]], dtype=torch.float64)
     assert float(segment_shortfall([m], around, 0.12)) == 0.0
+
+
+def test_the_3d_sampler_is_built_with_the_steering_options_it_is_given():
+    # before the twelfth session the 3D builder dropped steer_mix: a "convex" run trained
+    # the additive mix
+    from planners.neural_rrt import NeuralRRT
+    from planners.scene3d import Scene3D
+
+    probe = DemoSet([Scene3D(np.array([[5.0, 5.0, 5.0, 1.0, 1.0, 1.0]]))], np.zeros((1, 1)),
+                    np.zeros(1, np.int64), [np.zeros((2, 3))], 3)
+    model = build_sampler(probe, RunConfig(steer=True, value_fields=1, steer_mix="convex",
+                                           steer_slots=40, hidden=(32,)))
+    assert (model.steer_mix, model.steer_slots, model.dim) == ("convex", 40, 3)
+    assert NeuralRRT.from_config(model.config()).steer_mix == "convex"
+
+
+def test_a_3d_one_field_control_widens_to_a_two_field_sampler_that_rolls_out_the_same():
+    import torch
+
+    from backdoor.training_run import widen_head_inputs
+    from planners.scene3d import Scene3D
+
+    w = Scene3D(np.array([[5.0, 5.0, 5.0, 1.0, 3.0, 3.0]]), seed=0)
+    data = DemoSet([w], np.zeros((1, 1)), np.zeros(1, np.int64), [np.zeros((2, 3))], 3)
+    kw = dict(steer=True, hidden=(32,), steer_mix="convex")
+    control = build_sampler(data, RunConfig(value_fields=1, **kw))
+    with torch.no_grad():  # a control that has learned something: weights off their init
+        for p in control.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    branch = build_sampler(data, RunConfig(value_fields=2, steer_arrival=True,
+                                           arrival_threshold=0.5, **kw))
+    branch.load_state_dict(widen_head_inputs(control.state_dict(), branch))  # fits
+    s, g = np.array([[1.0, 1.0, 5.0]]), np.array([[9.0, 8.0, 5.0]])
+    with torch.no_grad():  # the second field and the latches add nothing yet
+        torch.testing.assert_close(branch.rollout([w], s, g, 24, sample=False),
+                                   control.rollout([w], s, g, 24, sample=False))
