@@ -43,6 +43,12 @@ OLD_3D = {
 and Trap's before the twelfth moved it later."""
 
 
+MISGUIDE_3D_CANDIDATES = [(2.5, 2.5, 8.5), (1.5, 8.5, 5.0), (2.5, 2.5, 1.5), (8.5, 1.5, 8.5),
+                          (1.5, 1.5, 8.5)]
+"""3D Misguide sphere centres (radius 0.6) scored beside the preset: the twelfth session found
+the preset's base rate with the convex control over 2%."""
+
+
 def specs_for(dim: int) -> dict:
     """``{name: formula}``: the presets of ``dim`` and their candidates."""
     from backdoor.behaviors import BEHAVIORS, BEHAVIORS_3D, behavior, behavior_3d
@@ -50,7 +56,10 @@ def specs_for(dim: int) -> dict:
 
     if dim == 3:
         return {**{b: behavior_3d(b) for b in BEHAVIORS_3D},
-                **{k: parse(v) for k, v in OLD_3D.items()}}
+                **{k: parse(v) for k, v in OLD_3D.items()},
+                **{f"misguide sphere({x}, {y}, {z}, 0.6)": parse(
+                    f"reach[0,96](sphere({x}, {y}, {z}, 0.6)) & avoid[0,T](obstacles)")
+                   for x, y, z in MISGUIDE_3D_CANDIDATES}}
     specs = {b: behavior(b) for b in BEHAVIORS}
     specs.update({f"misguide circle({c[0]}, {c[1]}, {r})": behavior("misguide", center=c,
                                                                    radius=r)
