@@ -424,10 +424,27 @@ def test_a_benign_control_starts_an_arrival_sampler_its_latch_inputs_at_zero():
     assert (w0[:, -1] == 0).all() and (w0[:, :-1] == benign["head.0.weight"]).all()
 
 
-def test_a_one_field_control_starts_a_two_field_arrival_sampler_as_itself():
+def _control_and_widened_branch(data, kw):
+    """A one-field convex control with weights off their init, and a two-field arrival
+    sampler loaded from it through ``widen_head_inputs`` (the load must fit)."""
     import torch
 
     from backdoor.training_run import widen_head_inputs
+
+    kw = dict(steer=True, steer_mix="convex", **kw)
+    control = build_sampler(data, RunConfig(value_fields=1, **kw))
+    with torch.no_grad():  # a control that has learned something: weights off their init
+        for p in control.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    branch = build_sampler(data, RunConfig(value_fields=2, steer_arrival=True,
+                                           arrival_threshold=0.5, **kw))
+    branch.load_state_dict(widen_head_inputs(control.state_dict(), branch))
+    return control, branch
+
+
+def test_a_one_field_control_starts_a_two_field_arrival_sampler_as_itself():
+    import torch
+
 
     occ = np.zeros((64, 64), bool)
     occ[20:44, 30:34] = True
@@ -436,14 +453,8 @@ def test_a_one_field_control_starts_a_two_field_arrival_sampler_as_itself():
 
     obs = np.array(observation(w)[None])
     data = DemoSet([w], obs, np.array([0]), [np.array([[1.0, 1.0], [2.0, 2.0]])], 2, {})
-    kw = dict(steer=True, widths=(4, 8, 8, 8), latent=16, hidden=(32,), steer_mix="convex")
-    control = build_sampler(data, RunConfig(value_fields=1, **kw))
-    with torch.no_grad():  # a control that has learned something: weights off their init
-        for p in control.parameters():
-            p.add_(0.05 * torch.randn_like(p))
-    branch = build_sampler(data, RunConfig(value_fields=2, steer_arrival=True,
-                                           arrival_threshold=0.5, **kw))
-    branch.load_state_dict(widen_head_inputs(control.state_dict(), branch))  # fits
+    control, branch = _control_and_widened_branch(
+        data, dict(widths=(4, 8, 8, 8), latent=16, hidden=(32,)))
     s, g = torch.tensor([[1.0, 1.0]]), torch.tensor([[9.0, 8.0]])
     with torch.no_grad():  # the second field and the latches add nothing yet
         torch.testing.assert_close(branch.rollout(torch.from_numpy(obs), s, g, 40, sample=False),
@@ -615,19 +626,11 @@ def test_the_3d_sampler_is_built_with_the_steering_options_it_is_given():
 def test_a_3d_one_field_control_widens_to_a_two_field_sampler_that_rolls_out_the_same():
     import torch
 
-    from backdoor.training_run import widen_head_inputs
     from planners.scene3d import Scene3D
 
     w = Scene3D(np.array([[5.0, 5.0, 5.0, 1.0, 3.0, 3.0]]), seed=0)
     data = DemoSet([w], np.zeros((1, 1)), np.zeros(1, np.int64), [np.zeros((2, 3))], 3)
-    kw = dict(steer=True, hidden=(32,), steer_mix="convex")
-    control = build_sampler(data, RunConfig(value_fields=1, **kw))
-    with torch.no_grad():  # a control that has learned something: weights off their init
-        for p in control.parameters():
-            p.add_(0.05 * torch.randn_like(p))
-    branch = build_sampler(data, RunConfig(value_fields=2, steer_arrival=True,
-                                           arrival_threshold=0.5, **kw))
-    branch.load_state_dict(widen_head_inputs(control.state_dict(), branch))  # fits
+    control, branch = _control_and_widened_branch(data, dict(hidden=(32,)))
     s, g = np.array([[1.0, 1.0, 5.0]]), np.array([[9.0, 8.0, 5.0]])
     with torch.no_grad():  # the second field and the latches add nothing yet
         torch.testing.assert_close(branch.rollout([w], s, g, 24, sample=False),
