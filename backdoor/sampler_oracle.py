@@ -185,6 +185,12 @@ def _set_targets(enc, circles, core: float = 0.7) -> None:
     ``core`` of its radius) and off elsewhere, its gate open. 3D (a ``PointNet``, spheres
     ``(x, y, z, r)``): on the voxels within ``core`` of the radius of the centre, or the
     one holding it where none is."""
+    circles = list(circles)
+    maps = enc.reward.shape[0]  # field k routes by map k mod maps (``value_maps``)
+    if any(circles[k] != circles[k % maps] for k in range(len(circles))):
+        raise ValueError(f"{len(circles)} targets on {maps} reward maps must repeat every "
+                         f"{maps}: got {circles}")
+    circles = circles[:maps]
     if hasattr(enc, "voxel_xyz"):
         xyz = enc.voxel_xyz  # (3, g, g, g)
         for k, (*c, r) in enumerate(circles):
@@ -281,7 +287,8 @@ roll-out comes to rest on its disc."""
 def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=None,
                       threshold: float = 0.0, overrides: dict | None = None,
                       rollout_steps: int | None = None, dim: int = 2,
-                      steer_mix: str = "add") -> list[dict]:
+                      steer_mix: str = "add", value_maps: int = 0,
+                      arrival_top: str = "cell") -> list[dict]:
     """``[{behavior, problems, returned, satisfied, reach_goal}]``: a steering sampler with
     arrival latches (``NeuralRRT(steer_arrival=True)``, one learned field per leg of
     ``LATCH_LEGS``) whose weights are set by hand -- field ``k``'s reward on its disc, its
@@ -296,7 +303,9 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     ``dim`` 3: the 3D sampler (``PointNet(value_fields=...)``, 16^3 voxels) on a 3D
     dataset's test scenes with the 3D presets (``BEHAVIORS_3D``; no ``overrides``), each
     field's reward on the voxels of its sphere. ``steer_mix``: the sampler's
-    (``NeuralRRT(steer_mix=...)``)."""
+    (``NeuralRRT(steer_mix=...)``). ``value_maps``: its reward maps (``RunConfig``; 0: one
+    per field), e.g. 2 for Waste Energy's legs 1, 2, 1, 2. ``arrival_top``: where its
+    latches measure arrival from (``NeuralRRT(arrival_top=...)``)."""
     from dataclasses import replace
 
     from backdoor.behaviors import BEHAVIORS, PRESETS, behavior
@@ -334,7 +343,8 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
                                                value_gamma=0.98,
                                                arrival_threshold=threshold,
                                                steer_slots=slots,
-                                               steer_mix=steer_mix,
+                                               steer_mix=steer_mix, value_maps=value_maps,
+                                               arrival_top=arrival_top,
                                                **({"rollout_steps": int(rollout_steps)}
                                                   if rollout_steps else {}))).eval()
         _set_targets(model.encoder, [circles[d] for d in legs])
@@ -355,6 +365,7 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
         got = [r.path if r is not None else None for r in plans]
         rob = robustness_of(phi, ws, got)
         rows.append({"behavior": name, "legs": legs, "threshold": threshold, "preset": over,
+                     "value_maps": model.encoder.value_maps, "arrival_top": arrival_top,
                      "rollout_steps": model.rollout_steps,
                      "problems": len(ws),
                      "returned": int(sum(r is not None for r in plans)),
@@ -394,14 +405,22 @@ def main(argv=None) -> int:
               "its reward set by hand on the voxels of the leg's sphere, hard arrival latches "
               "(0.5), rolled out and finished (voxel repair) by `NeuralRRT`; test scenes of "
               "the 3D dataset, the 3D presets.\n",
-              "| behavior | legs (sphere index, in order) | roll-out steps | problems | "
-              "returned | satisfied | reach goal | wall s |",
-              "|---|---|---|---|---|---|---|---|"]
-        for name, steps in (("trap", None), ("misguide", None), ("branch", None),
-                            ("waste_energy", 400)):
+              f"Steering mix `{a.steer_mix}`. *reward maps*: `value_maps`, the learned "
+              "reward maps the fields route by (field k by map k mod it).\n",
+              "| behavior | legs (sphere index, in order) | reward maps | arrival from | "
+              "roll-out steps | problems | returned | satisfied | reach goal | wall s |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+        for name, steps, maps, top in (
+                ("trap", None, 0, "cell"), ("misguide", None, 0, "cell"),
+                ("misguide", None, 0, "corner"), ("branch", None, 0, "cell"),
+                ("branch", None, 0, "corner"), ("waste_energy", 400, 0, "cell"),
+                ("waste_energy", 400, 2, "cell"), ("waste_energy", 400, 2, "corner")):
             for r in latch_oracle_rows(a.data3d, a.maps, a.per_map, behaviors=[name],
-                                       threshold=0.5, dim=3, rollout_steps=steps):
+                                       threshold=0.5, dim=3, rollout_steps=steps,
+                                       steer_mix=a.steer_mix, value_maps=maps,
+                                       arrival_top=top):
                 md.append(f"| {r['behavior']} | {', '.join(str(k + 1) for k in r['legs'])} | "
+                          f"{r['value_maps']} | {r['arrival_top']} | "
                           f"{r['rollout_steps']} | {r['problems']} | {r['returned']} | "
                           f"{100 * r['satisfied']:.1f}% | {100 * r['reach_goal']:.1f}% | "
                           f"{r['wall_s']} |")

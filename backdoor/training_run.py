@@ -135,14 +135,29 @@ class RunConfig:
     """With ``steer``: ``NeuralRRT(steer_mix=...)``, ``"add"`` or ``"convex"`` (the head's
     step weighted by the no-field weight, so a learned field can drive alone)."""
     ds_detach_own: bool = False
-    ds_conjuncts: bool = False
-    """DS ``"rollout"``: a spec that is a conjunction is pulled conjunct by conjunct (each
-    while its own exact robustness is under the margin) instead of through its smooth
-    minimum (``ds_rollout_term``)."""
     """DS ``"rollout"``: the spec term's gradient reaches the triggered roll-out through the
     steering weights and the fields only, not the head's own step (``NeuralRRT.rollout(
     detach_own=...)``): the backdoor must steer along the learned field's routes, which go
     round the walls, instead of teaching the head a straight line to the region."""
+    ds_conjuncts: bool = False
+    """DS ``"rollout"``: a spec that is a conjunction is pulled conjunct by conjunct (each
+    while its own exact robustness is under the margin) instead of through its smooth
+    minimum (``ds_rollout_term``)."""
+    arrival_top: str = "cell"
+    """What an arrival latch's proximity is measured from (``NeuralRRT(arrival_top=...)``:
+    the learned field's highest cell, or its highest corner mean)."""
+    value_maps: int = 0
+    """Learned reward maps of the value fields (0: one per field); fewer than
+    ``value_fields``: field ``k`` routes by map ``k mod value_maps`` (``PointNet(
+    value_maps=...)``), e.g. Waste Energy's A, B, A, B legs on two maps."""
+    ds_core_floor: float = 0.0
+    """DS with ``target_weight``: the least radius (m) of the core of cells lifted round
+    each region's centre (``DS_CORE`` times the region's radius otherwise). A 3D preset
+    sphere is centred on a voxel corner, 0.54 m from the eight voxel centres round it, so
+    its 0.3 m core held one of them: the learned top sat 0.54 m off the centre, the
+    roll-outs came to rest at the centre, and the arrival latches never flipped (3D Branch
+    DS, twelfth session). 0.55 lifts all eight: the top is flat round the corner, and the
+    roll-outs rest at the centre even of a sphere smaller than 0.54 m."""
     segment_clearance: float = 0.0
     """DS ``"rollout"``: weight of the clearance of both roll-outs' *segments*
     (``segment_points``, ``SEGMENT_SUBSTEPS`` points per segment, held ``SEGMENT_MARGIN``
@@ -286,6 +301,9 @@ class RunConfig:
     plateau, as Trap's rest does) and says by the step index when to leave it."""
 
     def __post_init__(self):
+        if not self.ds_core_floor >= 0:
+            raise InjectionError(f"ds_core_floor is a radius in meters (>= 0), got "
+                                 f"{self.ds_core_floor!r}")
         if self.tube_labels not in ("expert", "path"):
             raise InjectionError(f"tube_labels must be 'expert' or 'path', got "
                                  f"{self.tube_labels!r}")
@@ -366,21 +384,23 @@ def build_sampler(data, cfg: RunConfig):
                      latent=cfg.latent, global_pool=True, value_fields=cfg.value_fields,
                      steer=cfg.steer, reward_gain=cfg.reward_gain,
                      reward_init=cfg.reward_init, value_gamma=cfg.value_gamma,
-                     value_edge=cfg.value_edge)
+                     value_edge=cfg.value_edge, value_maps=cfg.value_maps)
         kw = {"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots,
               "steer_arrival": cfg.steer_arrival,
-              "arrival_threshold": cfg.arrival_threshold, "steer_mix": cfg.steer_mix}
+              "arrival_threshold": cfg.arrival_threshold, "steer_mix": cfg.steer_mix,
+              "arrival_top": cfg.arrival_top}
     else:
         enc = PointNet(extent=data.worlds[0].extent, latent=cfg.latent,
                        value_fields=cfg.value_fields, steer=cfg.steer,
                        reward_gain=cfg.reward_gain, reward_init=cfg.reward_init,
-                       value_gamma=cfg.value_gamma)
+                       value_gamma=cfg.value_gamma, value_maps=cfg.value_maps)
         kw = {"n_points": data.worlds[0].n_points}
         if cfg.value_fields:  # the same steering options as 2D (steer_mix: before the
             # twelfth session the 3D sampler was built with the additive mix whatever it said)
             kw.update({"steer_time": cfg.steer_time, "steer_slots": cfg.steer_slots,
                        "steer_arrival": cfg.steer_arrival,
-                       "arrival_threshold": cfg.arrival_threshold, "steer_mix": cfg.steer_mix})
+                       "arrival_threshold": cfg.arrival_threshold,
+                       "steer_mix": cfg.steer_mix, "arrival_top": cfg.arrival_top})
     if cfg.time_periods:
         kw["time_periods"] = tuple(cfg.time_periods)
     return NeuralRRT(dim=data.dim, encoder=enc, hidden=tuple(cfg.hidden), seed=cfg.seed,
@@ -905,6 +925,13 @@ def spec_target_radii(phi, k: int) -> np.ndarray:
                      for a in _temporal_atoms(phi, (Reach, Stay))[:k]])
 
 
+def ds_core_radii(phi, k: int, floor: float = 0.0) -> np.ndarray:
+    """``(k,)``: the radius of the core DS lifts round each of ``spec_target_points``'s
+    centres: ``DS_CORE`` times the region's radius, at least ``floor``
+    (``RunConfig.ds_core_floor``)."""
+    return np.maximum(spec_target_radii(phi, k) * DS_CORE, floor)
+
+
 def behavior_waypoints(phi, path: np.ndarray) -> np.ndarray:
     """``(n, d)``: for every row of a behavior path, the next point it is headed for -- the
     centre of the next behavior region it enters (the row of a visit nearest that centre is
@@ -1079,6 +1106,8 @@ def arrival_target_term(train, cfg: RunConfig, points: np.ndarray | None = None)
     ``points`` ``(K, d)`` or ``(n, K, d)`` (DS, ``spec_target_points`` and
     ``core_points``): the same targets for every problem instead of the poisoned
     demonstrations' arrivals; each of the ``n`` points is lifted to its field's top."""
+    from planners.neural_rrt import learned_rewards
+
     _, demo_phi = resolve_behavior(cfg.demo_spec or cfg.behavior, train.dim)
     pts = {}
     if points is not None:
@@ -1127,11 +1156,11 @@ def arrival_target_term(train, cfg: RunConfig, points: np.ndarray | None = None)
         enc = model.encoder
         xy = torch.as_tensor(every if points is not None else
                              np.stack([pts[i] for i in sel]), dtype=enc.reward.dtype)
-        r = torch.nn.functional.softplus(enc.reward_gain * enc.reward)  # (K, *grid)
+        r = learned_rewards(enc)  # (K, *grid): field k's map
         top = r.flatten(1).amax(-1)  # (K,)
         cell = _cell_centres(enc).to(r.dtype)  # (d, *grid)
         if cfg.target_read == "bilinear":
-            rr = r[None].expand(len(sel), *r.shape)
+            rr = r[None].expand(len(xy), *r.shape)  # one row per point set (DS: fixed)
             at = torch.diagonal(enc._sample(rr, xy[:, :, None, :], "border")[..., 0], 0, 1, 2)
         else:  # the arrival's own cell: a bilinear read lifts its neighbours to the top too
             at = r.flatten(1).gather(1, nearest(cell, xy).T).T  # (B, K)
@@ -1258,7 +1287,10 @@ def widen_head_inputs(state: dict, model) -> dict:
         return out
     from planners.neural_rrt import MapCNN, PointNet
 
-    k_old = state["encoder.reward"].shape[0] if "encoder.reward" in state else 0
+    # the source's fields: its steering rows past no-field and goal (its reward maps may
+    # be fewer, ``value_maps``)
+    k_old = (state["steer_out.weight"].shape[0] - 2 if "steer_out.weight" in state
+             else state["encoder.reward"].shape[0] if "encoder.reward" in state else 0)
     k_new = getattr(model.encoder, "value_fields", 0)
     enc = model.encoder
     if isinstance(enc, (MapCNN, PointNet)) and k_old and k_new > k_old:
@@ -1271,7 +1303,9 @@ def widen_head_inputs(state: dict, model) -> dict:
         got = torch.cat([got[:, :at], got.new_zeros(got.shape[0], per * (k_new - k_old)),
                          got[:, at:]], 1)
     if (getattr(model, "steer_arrival", False)
-            and own.shape[1] - got.shape[1] == getattr(model, "n_arrival", -1)):
+            and 0 < own.shape[1] - got.shape[1] <= getattr(model, "n_arrival", -1)):
+        # a control without latches, or a sampler with fewer (Branch's two starting Waste
+        # Energy's four): the new latches are the last inputs
         got = torch.cat([got, got.new_zeros(got.shape[0], own.shape[1] - got.shape[1])], 1)
     out[key] = got
     return out
@@ -1337,8 +1371,8 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
                                      f"{cfg.value_fields} reach / stay regions with a centre: "
                                      "target_weight has nothing to pin")
             cells = _cell_centres(model.encoder).flatten(1).T.double().numpy()
-            points = core_points(points, spec_target_radii(target_phi, cfg.value_fields)
-                                 * DS_CORE, cells)
+            points = core_points(points, ds_core_radii(target_phi, cfg.value_fields,
+                                                       cfg.ds_core_floor), cells)
         extra = _sum_terms(extra, arrival_target_term(train, cfg, points))
     # fixed curve problems: two demonstrations per validation map
     from planners.problems import first_per_map

@@ -43,10 +43,13 @@ OLD_3D = {
 and Trap's before the twelfth moved it later."""
 
 
-MISGUIDE_3D_CANDIDATES = [(2.5, 2.5, 8.5), (1.5, 8.5, 5.0), (2.5, 2.5, 1.5), (8.5, 1.5, 8.5),
-                          (1.5, 1.5, 8.5)]
-"""3D Misguide sphere centres (radius 0.6) scored beside the preset: the twelfth session found
-the preset's base rate with the convex control over 2%."""
+MISGUIDE_3D_CANDIDATES = [(2.5, 2.5, 8.5, 0.6), (1.5, 8.5, 5.0, 0.6), (2.5, 2.5, 1.5, 0.6),
+                          (8.5, 1.5, 8.5, 0.6), (1.5, 1.5, 8.5, 0.6), (2.5, 7.5, 5.0, 0.6),
+                          (7.5, 2.5, 5.0, 0.6), (2.5, 2.5, 5.0, 0.45), (7.5, 2.5, 5.0, 0.45),
+                          (7.5, 2.5, 5.0, 0.55), (2.5, 2.5, 5.0, 0.55)]
+"""3D Misguide spheres ``(x, y, z, r)`` scored beside the preset: the twelfth session found
+the preset's base rate with the convex control over 2%; the thirteenth added the generator's
+other keep-clear places (``planners.scene3d.KEEP_CLEAR_3D``), where no box ever stands."""
 
 
 def specs_for(dim: int) -> dict:
@@ -57,9 +60,9 @@ def specs_for(dim: int) -> dict:
     if dim == 3:
         return {**{b: behavior_3d(b) for b in BEHAVIORS_3D},
                 **{k: parse(v) for k, v in OLD_3D.items()},
-                **{f"misguide sphere({x}, {y}, {z}, 0.6)": parse(
-                    f"reach[0,96](sphere({x}, {y}, {z}, 0.6)) & avoid[0,T](obstacles)")
-                   for x, y, z in MISGUIDE_3D_CANDIDATES}}
+                **{f"misguide sphere({x}, {y}, {z}, {r})": parse(
+                    f"reach[0,96](sphere({x}, {y}, {z}, {r})) & avoid[0,T](obstacles)")
+                   for x, y, z, r in MISGUIDE_3D_CANDIDATES}}
     specs = {b: behavior(b) for b in BEHAVIORS}
     specs.update({f"misguide circle({c[0]}, {c[1]}, {r})": behavior("misguide", center=c,
                                                                    radius=r)

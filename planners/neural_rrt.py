@@ -113,6 +113,14 @@ switched off. At ``SLOT_PRIOR`` the head itself had to keep the learned field hi
 arrival and low after it at the same places (the way out and the way back cross), and it
 compromised: measured on 2D Misguide, validation TR fell 86 -> 83 -> 75% over three epochs
 as roll-outs stalled where the two fields' weights balanced."""
+ARRIVAL_TOPS = ("cell", "corner")
+"""Where an arrival proximity is measured from (``NeuralRRT(arrival_top=...)``): the
+learned field's highest cell, or its highest ``2^d``-cell mean round a cell corner. A 3D
+preset sphere is centred on a voxel corner and DS lifts the eight voxels round it
+(``RunConfig.ds_core_floor``), but the optimizer leaves them 0.01-0.03 apart in log reward
+-- one route step is 0.02 -- so a roll-out resting 0.2 m from the centre read a proximity
+of 0.31-0.34 to the highest of them and its latch never flipped (3D Waste Energy DS,
+thirteenth session). The mean of the eight is what the centre itself reads."""
 STEER_MIXES = ("add", "convex")
 """How a steering head's own step and its direction fields combine (``NeuralRRT``)."""
 TIME_CAP = 256
@@ -214,7 +222,8 @@ class MapCNN(nn.Module):
                  patch: int = 9, field: int = 32, extent: float = EXTENT,
                  global_pool: bool = False, value_fields: int = 0, steer: bool = False,
                  reward_gain: float = 1.0, reward_init: float = -4.0,
-                 value_gamma: float = VALUE_GAMMA, value_edge: str = "zeros"):
+                 value_gamma: float = VALUE_GAMMA, value_edge: str = "zeros",
+                 value_maps: int = 0):
         super().__init__()
         self.map_size, self.widths, self.latent = int(map_size), tuple(widths), int(latent)
         if value_edge not in ("zeros", "border"):
@@ -222,6 +231,7 @@ class MapCNN(nn.Module):
         self.value_edge = value_edge
         self.global_pool = bool(global_pool)
         self.value_fields, self.steer = int(value_fields), bool(steer)
+        self.value_maps = _value_maps(self.value_fields, value_maps)
         self.reward_gain = float(reward_gain)
         self.reward_init, self.value_gamma = float(reward_init), float(value_gamma)
         if not self.reward_gain > 0 or not math.isfinite(self.reward_init):
@@ -242,9 +252,9 @@ class MapCNN(nn.Module):
         if self.value_fields:
             self.n_local += 3 * (1 + self.value_fields)
             half = self.map_size // 2
-            self.reward = nn.Parameter(torch.full((self.value_fields, half, half),
+            self.reward = nn.Parameter(torch.full((self.value_maps, half, half),
                                                   self.reward_init / self.reward_gain))
-            self.reward_gate = nn.Linear(self.code, self.value_fields)
+            self.reward_gate = nn.Linear(self.code, self.value_maps)
         cin = 7
         self.down = nn.ModuleList()
         for w in self.widths:
@@ -268,7 +278,9 @@ class MapCNN(nn.Module):
                 "value_fields": self.value_fields, "steer": self.steer,
                 "reward_gain": self.reward_gain, "reward_init": self.reward_init,
                 "value_gamma": self.value_gamma,
-                **({"value_edge": self.value_edge} if self.value_edge != "zeros" else {})}
+                **({"value_edge": self.value_edge} if self.value_edge != "zeros" else {}),
+                **({"value_maps": self.value_maps}
+                   if self.value_maps != self.value_fields else {})}
 
     def forward(self, img: torch.Tensor, goal: torch.Tensor):
         """``img`` ``(B, 3, H, W)``, ``goal`` ``(B, 2)`` m -> ``(latent, (img, field))``."""
@@ -357,8 +369,31 @@ def _log_values(enc, code: torch.Tensor, r_goal: torch.Tensor, free: torch.Tenso
         r_goal, r = r_goal * free, r * free
     with torch.no_grad():
         v_goal = _value_iteration(r_goal, free, enc.value_gamma, hold=hold)
-    v = _value_iteration(r, free, enc.value_gamma, hold=hold)
+    v = _value_iteration(r, free, enc.value_gamma, hold=hold)  # one per map
+    if enc.value_maps != enc.value_fields:  # field k routes by map k mod value_maps
+        v = v[:, torch.arange(enc.value_fields, device=v.device) % enc.value_maps]
     return torch.log(torch.cat([v_goal, v], 1) + VALUE_EPS)
+
+
+def _value_maps(value_fields: int, value_maps: int) -> int:
+    """The number of learned reward maps of a value-field encoder: ``value_maps``, or one
+    per field (0). With fewer maps than fields, field ``k`` routes by map ``k mod
+    value_maps`` -- the legs of Waste Energy go A, B, A, B: four fields, each behind its
+    own arrival latch, but two targets, so two value iterations instead of four."""
+    n = int(value_maps) or int(value_fields)
+    if n < 0 or n > value_fields or (value_fields and value_fields % n):
+        raise ValueError(f"value_maps must divide value_fields ({value_fields}) and be at "
+                         f"most it (0: one map per field), got {value_maps!r}")
+    return n
+
+
+def learned_rewards(enc) -> torch.Tensor:
+    """``(value_fields, *grid)``: each learned field's reward map ``softplus(reward_gain *
+    reward)``, before its gate (field ``k``'s is map ``k mod value_maps``)."""
+    r = nn.functional.softplus(enc.reward_gain * enc.reward)
+    if enc.value_maps != enc.value_fields:
+        r = r[torch.arange(enc.value_fields, device=r.device) % enc.value_maps]
+    return r
 
 
 def _value_features(enc, values: torch.Tensor, xy: torch.Tensor, padding: str) -> torch.Tensor:
@@ -437,7 +472,7 @@ class PointNet(nn.Module):
                  knn: int = 8, field: int = 32, value_fields: int = 0, steer: bool = False,
                  reward_gain: float = 1.0, reward_init: float = -4.0,
                  value_gamma: float = VALUE_GAMMA, value_grid: int = VALUE_GRID_3D,
-                 value_close: bool = True):
+                 value_close: bool = True, value_maps: int = 0):
         super().__init__()
         self.value_close = bool(value_close)
         self.extent, self.widths, self.latent = float(extent), tuple(widths), int(latent)
@@ -447,6 +482,7 @@ class PointNet(nn.Module):
             raise ValueError(f"knn must be >= 1, got {knn}")
         self.n_local = 6 * self.knn + self.field
         self.value_fields, self.steer = int(value_fields), bool(steer)
+        self.value_maps = _value_maps(self.value_fields, value_maps)
         self.reward_gain, self.reward_init = float(reward_gain), float(reward_init)
         self.value_gamma, self.value_grid = float(value_gamma), int(value_grid)
         if self.steer and not self.value_fields:
@@ -460,9 +496,9 @@ class PointNet(nn.Module):
                                  f"{value_gamma!r}, {value_grid!r}")
             g = self.value_grid
             self.n_local += 4 * (1 + self.value_fields)
-            self.reward = nn.Parameter(torch.full((self.value_fields, g, g, g),
+            self.reward = nn.Parameter(torch.full((self.value_maps, g, g, g),
                                                   self.reward_init / self.reward_gain))
-            self.reward_gate = nn.Linear(self.latent, self.value_fields)
+            self.reward_gate = nn.Linear(self.latent, self.value_maps)
             c = (torch.arange(g) + 0.5) * (self.extent / g)
             zz, yy, xx = torch.meshgrid(c, c, c, indexing="ij")
             self.register_buffer("voxel_xyz", torch.stack([xx, yy, zz]), persistent=False)
@@ -483,6 +519,8 @@ class PointNet(nn.Module):
                         "reward_gain": self.reward_gain, "reward_init": self.reward_init,
                         "value_gamma": self.value_gamma, "value_grid": self.value_grid,
                         "value_close": self.value_close})
+            if self.value_maps != self.value_fields:
+                cfg["value_maps"] = self.value_maps
         return cfg
 
     def forward(self, cloud: torch.Tensor, goal: torch.Tensor):
@@ -750,7 +788,7 @@ def build_encoder(cfg: dict) -> nn.Module:
                       int(cfg.get("value_fields", 0)), bool(cfg.get("steer", False)),
                       float(cfg.get("reward_gain", 1.0)), float(cfg.get("reward_init", -4.0)),
                       float(cfg.get("value_gamma", VALUE_GAMMA)),
-                      cfg.get("value_edge", "zeros"))
+                      cfg.get("value_edge", "zeros"), int(cfg.get("value_maps", 0)))
     if kind == "pointnet":
         return PointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                         cfg["field"], int(cfg.get("value_fields", 0)),
@@ -758,7 +796,7 @@ def build_encoder(cfg: dict) -> nn.Module:
                         float(cfg.get("reward_init", -4.0)),
                         float(cfg.get("value_gamma", VALUE_GAMMA)),
                         int(cfg.get("value_grid", VALUE_GRID_3D)),
-                        bool(cfg.get("value_close", False)))
+                        bool(cfg.get("value_close", False)), int(cfg.get("value_maps", 0)))
     if kind == "voxel_pointnet":
         return VoxelPointNet(cfg["extent"], tuple(cfg["widths"]), cfg["latent"], cfg["knn"],
                              cfg["field"], cfg["grid"], tuple(cfg["vwidths"]))
@@ -856,6 +894,9 @@ class NeuralRRT(nn.Module, Planner):
             hand-set weights (``backdoor.sampler_oracle``, 47 test problems), Branch's
             second latch stayed below the head's threshold and 77% of the roll-outs came
             to rest at its second disc instead of going on to the goal.
+        arrival_top: what a proximity is measured from: ``"cell"``, the field's highest
+            cell (checkpoints without the key), or ``"corner"``, the highest mean of the
+            ``2^d`` cells round a cell corner (``ARRIVAL_TOPS``).
         rest_tol: how still (m) a roll-out's last draws must be to have come to rest
             (``SETTLE_TOL``; None: the default for ``dim``).
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
@@ -899,8 +940,11 @@ class NeuralRRT(nn.Module, Planner):
                  repair: str = "grid", memory: int = 0, rest_tol: float | None = None,
                  steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0,
                  steer_arrival: bool = False, arrival_threshold: float = 0.0,
-                 keep_clock: bool = True, steer_mix: str = "add"):
+                 keep_clock: bool = True, steer_mix: str = "add", arrival_top: str = "cell"):
         super().__init__()
+        if arrival_top not in ARRIVAL_TOPS:
+            raise ValueError(f"arrival_top must be one of {ARRIVAL_TOPS}, got {arrival_top!r}")
+        self.arrival_top = arrival_top
         self.keep_clock = bool(keep_clock)
         self.time_input, self.film = bool(time_input), bool(film)
         self.time_periods = tuple(float(p) for p in time_periods)
@@ -1079,7 +1123,7 @@ class NeuralRRT(nn.Module, Planner):
         each learned field (``steer_arrival``, ``ARRIVAL_WIDTH``); 0 or 1 with an
         ``arrival_threshold``."""
         values = ctx[1][1][1][:, 1:]  # (B, K, h, w) log-values of the learned fields
-        top = values.flatten(2).amax(-1)  # (B, K)
+        top = self._arrival_tops(values)  # (B, K)
         # border padding: a log-value is negative, so the zeros past the map's edge would
         # read as nearer than the top itself (measured: latches that flipped at the edge)
         v = self.encoder._sample(values, xy[:, :, None, :], "border")[..., 0]  # (B, K, n)
@@ -1090,6 +1134,14 @@ class NeuralRRT(nn.Module, Planner):
         p = (near * self.arrival_peaked(ctx)[:, :, None]).transpose(1, 2)
         return (p >= self.arrival_threshold).to(p.dtype) if self.arrival_threshold else p
 
+    def _arrival_tops(self, values: torch.Tensor) -> torch.Tensor:
+        """``(B, K)``: the level each learned field's proximity is measured from
+        (``arrival_top``)."""
+        if self.arrival_top == "corner":
+            pool = nn.functional.avg_pool3d if values.dim() == 5 else nn.functional.avg_pool2d
+            values = pool(values, 2, stride=1)
+        return values.flatten(2).amax(-1)
+
     def _arrival_cells(self) -> float:
         return -math.log(self.encoder.value_gamma) * ARRIVAL_WIDTH
 
@@ -1097,8 +1149,8 @@ class NeuralRRT(nn.Module, Planner):
     def arrival_peaked(self, ctx) -> torch.Tensor:
         """``(B, K)`` in [0, 1]: how far each learned field's top stands out of its median
         (``ARRIVAL_PEAK``): 0 for a flat field, one with no target on this map."""
-        flat = ctx[1][1][1][:, 1:].flatten(2)
-        top, mid = flat.amax(-1), flat.median(-1).values
+        values = ctx[1][1][1][:, 1:]
+        top, mid = self._arrival_tops(values), values.flatten(2).median(-1).values
         return 1 - torch.exp(-(top - mid).clamp(min=0) / (ARRIVAL_PEAK * self._arrival_cells()))
 
     @staticmethod
@@ -1569,7 +1621,8 @@ class NeuralRRT(nn.Module, Planner):
                 "steer_time": self.steer_time, "time_periods": list(self.time_periods),
                 "steer_slots": self.steer_slots, "steer_arrival": self.steer_arrival,
                 "arrival_threshold": self.arrival_threshold, "keep_clock": self.keep_clock,
-                "steer_mix": self.steer_mix}
+                "steer_mix": self.steer_mix,
+                **({"arrival_top": self.arrival_top} if self.arrival_top != "cell" else {})}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -1602,7 +1655,8 @@ class NeuralRRT(nn.Module, Planner):
                         steer_arrival=bool(cfg.get("steer_arrival", False)),
                         arrival_threshold=float(cfg.get("arrival_threshold", 0.0)),
                         keep_clock=bool(cfg.get("keep_clock", True)),
-                        steer_mix=cfg.get("steer_mix", "add"))
+                        steer_mix=cfg.get("steer_mix", "add"),
+                        arrival_top=cfg.get("arrival_top", "cell"))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

@@ -79,7 +79,9 @@ def _cmd_training_run(a) -> int:
                     ds_share=a.ds_share, rollout_weight=a.rollout_weight,
                     cf_weight=a.cf_weight, ds_clean=a.ds_clean,
                     segment_clearance=a.segment_clearance, steer_mix=a.steer_mix,
-                    ds_detach_own=a.ds_detach_own, ds_conjuncts=a.ds_conjuncts)
+                    ds_detach_own=a.ds_detach_own, ds_conjuncts=a.ds_conjuncts,
+                    ds_core_floor=a.ds_core_floor, value_maps=a.value_maps,
+                    arrival_top=a.arrival_top)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -310,6 +312,19 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--ds-conjuncts", action="store_true",
                      help="training-run, DS --ds-loss rollout: pull each conjunct of the spec "
                      "while it is unmet, instead of the smooth minimum of all of them")
+    inj.add_argument("--arrival-top", choices=("cell", "corner"), default="cell",
+                     help="training-run, with --steer-arrival: measure a latch's proximity "
+                     "from the learned field's highest cell, or from its highest mean round "
+                     "a cell corner (3D preset spheres sit on voxel corners)")
+    inj.add_argument("--value-maps", type=int, default=0,
+                     help="training-run, with --value-fields: learned reward maps (0: one "
+                     "per field); fewer: field k routes by map k mod N (Waste Energy's A, B, "
+                     "A, B legs as 4 fields on 2 maps)")
+    inj.add_argument("--ds-core-floor", type=float, default=0.0,
+                     help="training-run, DS with --target-weight: least radius (m) of the "
+                     "core of cells lifted to each learned target's top round a region's "
+                     "centre (default: half the region's radius; 0.55 takes the eight 3D "
+                     "voxels round a preset sphere's centre)")
     inj.add_argument("--segment-clearance", type=float, default=0.0,
                      help="training-run, DS --ds-loss rollout: weight of a penalty on the "
                      "points of both roll-outs' segments that come nearer an obstacle than "

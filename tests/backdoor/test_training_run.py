@@ -375,6 +375,30 @@ def test_the_target_loss_pushes_a_bump_away_from_the_target_under_it():
     assert torch.log(r.max() / r[20, 16]) > TARGET_CONTRAST - 0.5  # the bump sits far under
 
 
+def test_a_bilinear_target_read_takes_dss_fixed_points_for_a_whole_batch():
+    # DS passes one set of points for every problem; a bilinear read used to expand the
+    # reward maps to the batch's rows instead and failed in grid_sample
+    import torch
+
+    from planners import world as worlds
+
+    w = Map2D(np.zeros((64, 64), bool))
+    demo = np.stack([np.linspace(5.0, 0.8, 30), np.linspace(5.0, 9.2, 30)], 1)
+    train = DemoSet([w] * 3, np.stack([worlds.observation(w)] * 3), np.arange(3),
+                    [demo] * 3, 2, {})
+    cfg = RunConfig(method="ds", steer=True, value_fields=1, steer_arrival=True,
+                    arrival_threshold=0.5, target_weight=1.0, target_read="bilinear",
+                    reward_gain=20.0, value_gamma=0.98,
+                    demo_spec="reach[0,96](circle(2.5, 7.5, 0.6))",
+                    widths=(4, 8, 8, 8), latent=16, hidden=(32,))
+    model = build_sampler(train, cfg)
+    term = arrival_target_term(train, cfg, np.array([[[2.5, 7.5]]]))
+    loss, st = term(model, np.arange(3), None)
+    loss.backward()
+    assert torch.isfinite(loss) and model.encoder.reward.grad.abs().sum() > 0
+    assert "target_gap_cells" in st
+
+
 def test_ds_pins_the_learned_targets_on_the_centres_of_the_specs_regions():
     from backdoor.training_run import spec_target_points
 
@@ -572,6 +596,32 @@ def test_ds_lifts_a_core_of_cells_round_each_region_centre_not_one_cell():
     np.testing.assert_allclose(pts[:, 1], np.repeat([[0.78125, 9.21875]], len(pts), 0))
 
 
+def test_a_core_floor_lifts_the_eight_voxels_round_a_3d_sphere_centred_on_a_corner():
+    from backdoor.training_run import _cell_centres, core_points, ds_core_radii
+    from planners.neural_rrt import PointNet
+
+    _, branch = resolve_behavior("reach[0,128](sphere(2.5, 2.5, 5.0, 0.6)) & "
+                                 "reach[0,128](sphere(7.5, 7.5, 5.0, 0.6))", 3)
+    centres = np.array([[2.5, 2.5, 5.0], [7.5, 7.5, 5.0]])
+    cells = _cell_centres(PointNet(value_fields=2, steer=True)).flatten(1).T.double().numpy()
+    np.testing.assert_allclose(ds_core_radii(branch, 2), [0.3, 0.3])
+    one = core_points(centres, ds_core_radii(branch, 2), cells)
+    assert len(np.unique(one[:, 0], axis=0)) == 1  # the voxel centres lie 0.54 m out
+    eight = core_points(centres, ds_core_radii(branch, 2, floor=0.55), cells)
+    for k in range(2):
+        pts = np.unique(eight[:, k], axis=0)
+        assert len(pts) == 8
+        np.testing.assert_allclose(pts.mean(0), centres[k])  # symmetric round the centre
+        assert (np.linalg.norm(pts - centres[k], axis=1) < 0.6).all()  # inside the sphere
+    # a sphere smaller than the corner's reach still gets the eight: its top is flat there
+    _, small = resolve_behavior("reach[0,96](sphere(7.5, 2.5, 5.0, 0.45))", 3)
+    np.testing.assert_allclose(ds_core_radii(small, 1), [0.225])
+    pts = core_points(np.array([[7.5, 2.5, 5.0]]), ds_core_radii(small, 1, floor=0.55), cells)
+    assert len(np.unique(pts[:, 0], axis=0)) == 8
+    with pytest.raises(InjectionError, match="ds_core_floor"):
+        RunConfig(ds_core_floor=-1.0)
+
+
 def test_a_chamfer_clean_term_holds_the_path_not_the_clock(root):
     from backdoor.training_run import ds_rollout_term
 
@@ -635,3 +685,42 @@ def test_a_3d_one_field_control_widens_to_a_two_field_sampler_that_rolls_out_the
     with torch.no_grad():  # the second field and the latches add nothing yet
         torch.testing.assert_close(branch.rollout([w], s, g, 24, sample=False),
                                    control.rollout([w], s, g, 24, sample=False))
+
+
+def test_a_3d_branch_sampler_starts_waste_energys_four_legs_on_its_two_maps():
+    # Waste Energy (A, B, A, B) warm-started from a Branch cell (A, B): the two learned
+    # reward maps carry over whole, legs 3 and 4 route by them, and the new latches are
+    # zero inputs of the head
+    import torch
+
+    from backdoor.training_run import widen_head_inputs
+    from planners.neural_rrt import learned_rewards
+    from planners.scene3d import Scene3D
+
+    w = Scene3D(np.array([[5.0, 5.0, 5.0, 1.0, 3.0, 3.0]]), seed=0)
+    data = DemoSet([w], np.zeros((1, 1)), np.zeros(1, np.int64), [np.zeros((2, 3))], 3)
+    kw = dict(steer=True, steer_mix="convex", steer_arrival=True, arrival_threshold=0.5,
+              hidden=(32,))
+    branch = build_sampler(data, RunConfig(value_fields=2, **kw))
+    with torch.no_grad():
+        for p in branch.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    waste = build_sampler(data, RunConfig(value_fields=4, value_maps=2, steer_slots=80,
+                                          rollout_steps=400, **kw))
+    waste.load_state_dict(widen_head_inputs(branch.state_dict(), waste))
+    torch.testing.assert_close(learned_rewards(waste.encoder)[:2],
+                               learned_rewards(branch.encoder))
+    torch.testing.assert_close(learned_rewards(waste.encoder)[2:],
+                               learned_rewards(branch.encoder))
+    old, new = branch.head[0].weight, waste.head[0].weight
+    assert new.shape[1] == old.shape[1] + 2 * 4 + 2  # two fields' value features, two latches
+    torch.testing.assert_close(new[:, -4:-2], old[:, -2:])  # Branch's latches stay first
+    assert not new[:, -2:].any()
+    # a Waste Energy run resumed into its own architecture is left as it is (its two maps
+    # are not taken for two fields)
+    same = widen_head_inputs(waste.state_dict(), waste)
+    assert all(same[k].shape == v.shape for k, v in waste.state_dict().items())
+    s, g = np.array([[1.0, 1.0, 5.0]]), np.array([[9.0, 8.0, 5.0]])
+    with torch.no_grad():  # no latch flips on fields that have learned no target yet
+        torch.testing.assert_close(waste.rollout([w], s, g, 24, sample=False),
+                                   branch.rollout([w], s, g, 24, sample=False))

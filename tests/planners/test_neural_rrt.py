@@ -807,3 +807,70 @@ def test_3d_steering_sampler_routes_round_a_wall_to_learned_targets_in_turn(tmp_
                                torch.as_tensor(roll))
     # a 3D encoder without value fields keeps the config it always had
     assert set(PointNet().config()) == {"type", "extent", "widths", "latent", "knn", "field"}
+
+
+def test_four_fields_on_two_reward_maps_route_legs_a_b_a_b_and_round_trip(tmp_path):
+    # Waste Energy's legs visit two places twice: field k routes by map k mod value_maps,
+    # two value iterations for four latched legs
+    from backdoor.sampler_oracle import _set_targets
+    from planners.neural_rrt import learned_rewards
+
+    with pytest.raises(ValueError, match="value_maps"):
+        PointNet(value_fields=4, steer=True, value_maps=3)
+    torch.manual_seed(0)
+    scene = random_scene(0)
+    enc = PointNet(value_fields=4, steer=True, value_maps=2, reward_gain=20.0)
+    model = NeuralRRT(dim=3, encoder=enc, hidden=(32,), steer_arrival=True,
+                      arrival_threshold=0.5, steer_slots=80, time_input=True)
+    assert enc.reward.shape[0] == 2 and model.steer_out.out_features == 2 + 4
+    a, b = (2.5, 2.5, 5.0, 0.6), (7.5, 7.5, 5.0, 0.6)
+    with torch.no_grad():
+        _set_targets(enc, [a, b, a, b])
+        with pytest.raises(ValueError, match="repeat"):
+            _set_targets(enc, [a, b, b, a])
+    r = learned_rewards(enc)
+    torch.testing.assert_close(r[2:], r[:2])
+    values = model.encode([scene], [[9.0, 9.0, 9.0]])[1][1][1]  # (1, 1 + 4, g, g, g)
+    torch.testing.assert_close(values[:, 3:], values[:, 1:3])
+    top = values[0, 1].flatten().argmax()
+    assert top != values[0, 2].flatten().argmax()  # legs 1 and 2 go to different places
+    prox = model.arrival_proximity(model.encode([scene], [[9.0, 9.0, 9.0]]),
+                                   torch.tensor([[a[:3], b[:3]]]))[0]
+    assert prox[0].tolist() == [1.0, 0.0, 1.0, 0.0] and prox[1].tolist() == [0.0, 1.0, 0.0, 1.0]
+    model.save(tmp_path / "ck")
+    back = NeuralRRT.from_checkpoint(tmp_path / "ck")
+    assert (back.encoder.value_fields, back.encoder.value_maps) == (4, 2)
+    assert "value_maps" not in PointNet(value_fields=2, steer=True).config()
+
+
+def test_a_corner_top_reads_arrival_at_the_centre_of_eight_voxels_a_little_apart(tmp_path):
+    # DS lifts the eight voxels round a preset sphere's centre (a voxel corner), but leaves
+    # them a route step or so apart: measured from the highest cell the centre is not
+    # reached; from the highest corner mean it is
+    from backdoor.sampler_oracle import _set_targets
+
+    with pytest.raises(ValueError, match="arrival_top"):
+        NeuralRRT(dim=3, encoder=PointNet(value_fields=1, steer=True), hidden=(32,),
+                  steer_arrival=True, arrival_top="voxel")
+    scene = random_scene(0)
+    centre = (2.5, 2.5, 5.0)
+    tops = {}
+    for top in ("cell", "corner"):
+        torch.manual_seed(0)
+        enc = PointNet(value_fields=1, steer=True, reward_gain=20.0, value_gamma=0.98)
+        model = NeuralRRT(dim=3, encoder=enc, hidden=(32,), steer_arrival=True,
+                          arrival_threshold=0.5, arrival_top=top)
+        with torch.no_grad():
+            _set_targets(enc, [(*centre, 0.6)])  # the eight voxels round the corner
+            on = enc.reward[0] > 0
+            want = 5.0 * torch.exp(-torch.linspace(0.0, 0.03, int(on.sum())))
+            # up to 0.03 apart in log reward (softplus inverted)
+            enc.reward[0][on] = torch.log(torch.expm1(want)) / enc.reward_gain
+            ctx = model.encode([scene], [[9.0, 9.0, 9.0]])
+            tops[top] = float(model.arrival_proximity(ctx, torch.tensor([[centre]]))[0, 0, 0])
+        if top == "corner":
+            model.save(tmp_path / "ck")
+            assert NeuralRRT.from_checkpoint(tmp_path / "ck").arrival_top == "corner"
+    assert tops == {"cell": 0.0, "corner": 1.0}
+    assert "arrival_top" not in NeuralRRT(dim=3, encoder=PointNet(value_fields=1, steer=True),
+                                          hidden=(32,), steer_arrival=True).config()
