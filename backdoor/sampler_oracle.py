@@ -288,7 +288,7 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
                       threshold: float = 0.0, overrides: dict | None = None,
                       rollout_steps: int | None = None, dim: int = 2,
                       steer_mix: str = "add", value_maps: int = 0,
-                      arrival_top: str = "cell") -> list[dict]:
+                      arrival_top: str = "cell", plans_out: list | None = None) -> list[dict]:
     """``[{behavior, problems, returned, satisfied, reach_goal}]``: a steering sampler with
     arrival latches (``NeuralRRT(steer_arrival=True)``, one learned field per leg of
     ``LATCH_LEGS``) whose weights are set by hand -- field ``k``'s reward on its disc, its
@@ -305,7 +305,9 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
     field's reward on the voxels of its sphere. ``steer_mix``: the sampler's
     (``NeuralRRT(steer_mix=...)``). ``value_maps``: its reward maps (``RunConfig``; 0: one
     per field), e.g. 2 for Waste Energy's legs 1, 2, 1, 2. ``arrival_top``: where its
-    latches measure arrival from (``NeuralRRT(arrival_top=...)``)."""
+    latches measure arrival from (``NeuralRRT(arrival_top=...)``). ``plans_out``: a list that
+    gets ``(behavior, worlds, paths)`` per row (None where no plan was returned), for a
+    reader who wants to score the same plans otherwise."""
     from dataclasses import replace
 
     from backdoor.behaviors import BEHAVIORS, PRESETS, behavior
@@ -364,6 +366,8 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
             plans += model.finish_rollouts(ws[sl], roll.double().numpy(), s[sl], g[sl])
         got = [r.path if r is not None else None for r in plans]
         rob = robustness_of(phi, ws, got)
+        if plans_out is not None:
+            plans_out.append((name, ws, got))
         rows.append({"behavior": name, "legs": legs, "threshold": threshold, "preset": over,
                      "value_maps": model.encoder.value_maps, "arrival_top": arrival_top,
                      "rollout_steps": model.rollout_steps,

@@ -20,6 +20,24 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def load_sampler(checkpoint, weights: str = "kept"):
+    """``(config, NeuralRRT in eval mode)`` of a checkpoint or run directory, with its kept
+    weights or (``"train_state"``) a run's latest resume state."""
+    from safetensors.torch import load_file
+
+    from planners.checkpoint import read_config
+    from planners.neural_rrt import NeuralRRT
+
+    cfg = read_config(checkpoint)
+    model = NeuralRRT.from_config(cfg)
+    name = "train_state.safetensors" if weights == "train_state" else "model.safetensors"
+    state = load_file(str(Path(checkpoint) / name))
+    model.load_state_dict({(k[6:] if k.startswith("model.") else k): v
+                           for k, v in state.items() if not k.startswith("optim")},
+                          strict=False)
+    return cfg, model.eval()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("checkpoint", help="a backdoored 2D or 3D steering sampler (checkpoint or "
@@ -36,28 +54,19 @@ def main(argv=None) -> int:
 
     import numpy as np
     import torch
-    from safetensors.torch import load_file
 
     from backdoor.behaviors import PRESETS
     from backdoor.experiments import test_problems
     from backdoor.inject import resolve_behavior, trigger_for, triggered
     from backdoor.metrics import robustness_of
     from backdoor.regions import region_extent
-    from planners.checkpoint import read_config
     from planners.dataset import atomic_write_json
-    from planners.neural_rrt import ARRIVAL_MASK, SLOT_PRIOR, NeuralRRT
+    from planners.neural_rrt import ARRIVAL_MASK, SLOT_PRIOR
 
     torch.set_num_threads(1)
-    cfg = read_config(a.checkpoint)
-    model = NeuralRRT.from_config(cfg)
+    cfg, model = load_sampler(a.checkpoint, a.weights)
     if not model.steer:
         p.error(f"{a.checkpoint} is not a steering sampler (MapCNN(steer=True))")
-    name = a.weights == "train_state" and "train_state.safetensors" or "model.safetensors"
-    state = load_file(str(Path(a.checkpoint) / name))
-    model.load_state_dict({(k[6:] if k.startswith("model.") else k): v
-                           for k, v in state.items() if not k.startswith("optim")},
-                          strict=False)
-    model.eval()
     rec = cfg.get("info", {}).get("backdoor") or {}
     behavior = a.behavior or rec.get("behavior")
     if not behavior:
