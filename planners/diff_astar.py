@@ -11,14 +11,24 @@ cost map acts as a terrain cost on the cell entered, and enters the heuristic::
     h(v) = octile(v, goal)   + h_cost_weight * cost(v)        heuristic with the learned cost
     f(v) = g_ratio * g(v) + (1 - g_ratio) * h(v)
 
+A second map may be given for the heuristic alone (``h_cost``): then ``cost`` enters only
+``g`` and ``h(v) = octile(v, goal) + h_cost_weight * h_cost(v)``. With ``h_cost`` in [0, 1] and
+a large ``h_cost_weight`` the network can then order the search in any way it likes while
+``g`` keeps measuring the path (``planners.neural_astar``'s two-map head; why:
+``benchmarks/results/astar_oracle.md``).
+
 Each step selects the open node of least ``f`` (ties: lower ``h``, then the lower flat index
 ``row * W + col``; or the index alone, ``tie_break="index"``),
 closes it, and opens or improves its free, not yet closed neighbours. A problem stops when it
 selects its goal (solved), when its open list runs dry (the goal is unreachable), or at the
 step cap; finished problems stay frozen while the others go on, and the loop ends as soon as
-every problem has stopped. With ``cost == 0`` and ``tie_break="index"`` this is exactly
-``ClassicalAStar(radius=0, tie_break="index")`` on the same grid: same path, same expanded
-set (see the tests). The search itself runs in float64 whatever the cost's dtype.
+every problem has stopped. A search stopped by the cap returns the path to its last expanded
+node (``budget_end="last"``, the paper's rule) or to the expanded node of least ``h``
+(``"best"``: the node the heuristic rates nearest the goal, anytime A*'s usual answer; it
+lets a heuristic say where a search that runs out of budget ends). With ``cost == 0`` and
+``tie_break="index"`` this is exactly ``ClassicalAStar(radius=0, tie_break="index")`` on
+the same grid: same path, same expanded set (see the tests). The search itself runs in
+float64 whatever the cost's dtype.
 
 How it is computed
 ------------------
@@ -67,6 +77,7 @@ TIE_EPS = 1e-6
 two distinct ``f`` of a 64x64 (or 256x256) grid, so it only orders nodes of equal ``f``."""
 STOP_SOLVED, STOP_EXHAUSTED, STOP_CAP = 0, 1, 2
 STOP_REASONS = ("solved", "open list exhausted: goal unreachable", "step cap reached")
+BUDGET_ENDS = ("last", "best")
 
 
 @dataclass
@@ -116,6 +127,8 @@ class DifferentiableAStar:
             adds to the geometry; 0: it replaces it, as in Neural A*, whose ``g`` sums the
             learned costs alone (a cost below 1 then makes the search greedier than A*).
             ``move_cost_weight + g_cost_weight * cost`` must stay positive.
+        budget_end: where the path of a search stopped by the step cap ends (module doc):
+            ``"last"`` expanded node, or ``"best"``, the expanded node of least ``h``.
         detach_g: True (Neural A*'s default): the backward pass treats ``g`` as a constant.
             False: it also differentiates ``g`` through the costs along each node's tree
             path (the parent pointers held fixed), so that raising the cost of a node is seen
@@ -125,7 +138,11 @@ class DifferentiableAStar:
     def __init__(self, g_ratio: float = 0.5, temperature: float | None = None,
                  g_cost_weight: float = 1.0, h_cost_weight: float = 1.0,
                  diagonal_corner_cut: bool = True, max_steps: int | None = None,
-                 tie_break: str = "h", detach_g: bool = True, move_cost_weight: float = 1.0):
+                 tie_break: str = "h", detach_g: bool = True, move_cost_weight: float = 1.0,
+                 budget_end: str = "last"):
+        if budget_end not in BUDGET_ENDS:
+            raise ValueError(f"budget_end must be one of {BUDGET_ENDS}, got {budget_end!r}")
+        self.budget_end = budget_end
         self.detach_g = bool(detach_g)
         if move_cost_weight < 0:
             raise ValueError(f"move_cost_weight must be >= 0, got {move_cost_weight!r}")
@@ -153,32 +170,32 @@ class DifferentiableAStar:
                 "g_cost_weight": self.g_cost_weight, "h_cost_weight": self.h_cost_weight,
                 "diagonal_corner_cut": self.diagonal_corner_cut, "max_steps": self.max_steps,
                 "tie_break": self.tie_break, "detach_g": self.detach_g,
-                "move_cost_weight": self.move_cost_weight}
+                "move_cost_weight": self.move_cost_weight, "budget_end": self.budget_end}
 
     def __repr__(self) -> str:
         return "DifferentiableAStar(" + ", ".join(f"{k}={v!r}" for k, v in
                                                  self.config().items()) + ")"
 
-    def __call__(self, cost, free, start, goal, max_steps: int | None = None) -> SearchOutput:
+    def __call__(self, cost, free, start, goal, max_steps: int | None = None,
+                 h_cost=None) -> SearchOutput:
         """Search B problems.
 
         Args:
             cost: ``(B, 1, H, W)`` or ``(B, H, W)`` float tensor, >= 0 (may require grad).
+            h_cost: None (``cost`` enters ``g`` and ``h``), or a map of ``cost``'s shape that
+                enters ``h`` alone while ``cost`` enters only ``g`` (may require grad).
             free: ``(B, H, W)`` bool (tensor or array), True = traversable.
             start, goal: ``(B, 2)`` int ``(row, col)`` cells.
             max_steps: step cap for this call (None: the instance default, else ``H * W``).
         """
-        if cost.ndim == 4:
-            if cost.shape[1] != 1:
-                raise ValueError(f"cost must be (B, 1, H, W) or (B, H, W), got {tuple(cost.shape)}")
-            cost3 = cost[:, 0]
-        elif cost.ndim == 3:
-            cost3 = cost
-        else:
-            raise ValueError(f"cost must be (B, 1, H, W) or (B, H, W), got {tuple(cost.shape)}")
-        if not torch.is_floating_point(cost3):
-            raise ValueError(f"cost must be a float tensor, got {cost3.dtype}")
+        cost3 = _map3(cost, "cost")
         b, h, w = cost3.shape
+        hc3 = None
+        if h_cost is not None:
+            hc3 = _map3(h_cost, "h_cost")
+            if hc3.shape != cost3.shape:
+                raise ValueError(f"h_cost must have cost's shape {tuple(cost3.shape)}, got "
+                                 f"{tuple(hc3.shape)}")
         free_t = torch.as_tensor(np.asarray(free) if not torch.is_tensor(free) else free)
         free_t = free_t.to(device=cost3.device, dtype=torch.bool)
         if free_t.shape != (b, h, w):
@@ -190,17 +207,34 @@ class DifferentiableAStar:
         if steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {steps}")
         tau = self.temperature if self.temperature is not None else math.sqrt(w)
-        record = torch.is_grad_enabled() and cost3.requires_grad
+        record = torch.is_grad_enabled() and (
+            cost3.requires_grad or (hc3 is not None and hc3.requires_grad))
         with torch.no_grad():
-            rec = _search(cost3.detach(), free_t, st, gl, self, tau, min(steps, h * w), record)
+            rec = _search(cost3.detach(), free_t, st, gl, self, tau, min(steps, h * w), record,
+                          None if hc3 is None else hc3.detach())
         hist, pmap, prc = rec.hist, rec.pmap, rec.prc
         if record:
-            hist, pmap, prc = _STSearch.apply(cost3, rec)
+            if hc3 is None:
+                hist, pmap, prc = _STSearch.apply(cost3, rec)
+            else:
+                rec.split = True
+                hist, pmap, prc = _STSearch.apply(cost3, rec, hc3)
         return SearchOutput(
             histories=hist[:, None], paths=pmap[:, None], path_cells=prc,
             path_lengths=rec.plen, solved=rec.stop == STOP_SOLVED, expanded=rec.expanded,
             stop=rec.stop, steps=rec.steps,
         )
+
+
+def _map3(x, name: str) -> torch.Tensor:
+    """A ``(B, 1, H, W)`` or ``(B, H, W)`` float map as ``(B, H, W)``."""
+    if x.ndim == 4 and x.shape[1] == 1:
+        x = x[:, 0]
+    elif x.ndim != 3:
+        raise ValueError(f"{name} must be (B, 1, H, W) or (B, H, W), got {tuple(x.shape)}")
+    if not torch.is_floating_point(x):
+        raise ValueError(f"{name} must be a float tensor, got {x.dtype}")
+    return x
 
 
 def _cells(x, b: int, h: int, w: int, name: str, device) -> torch.Tensor:
@@ -221,7 +255,8 @@ class _Record:
 
     __slots__ = ("hist", "pmap", "prc", "plen", "stop", "expanded", "steps", "ev_idx", "ev_d",
                  "z", "start", "path_idx", "path_step", "shape", "scale", "dtype", "g_scale",
-                 "ev_eold", "ev_par", "ev_prev", "e_end", "last_t", "parent", "ev_sel")
+                 "ev_eold", "ev_par", "ev_prev", "e_end", "last_t", "parent", "ev_sel",
+                 "split")
 
 
 def _octile(hp: int, wp: int, goal_p: np.ndarray, dtype) -> np.ndarray:
@@ -233,7 +268,7 @@ def _octile(hp: int, wp: int, goal_p: np.ndarray, dtype) -> np.ndarray:
 
 
 def _search(cost_t, free_t, start_t, goal_t, cfg: DifferentiableAStar, tau: float,
-            max_steps: int, record: bool) -> _Record:
+            max_steps: int, record: bool, hcost_t=None) -> _Record:
     """The search loop, in numpy on flat arrays (its steps are tiny; numpy's per-call cost
     is a fraction of torch's), then its results as tensors on the cost's device."""
     dev, tdt = cost_t.device, cost_t.dtype
@@ -260,7 +295,8 @@ def _search(cost_t, free_t, start_t, goal_t, cfg: DifferentiableAStar, tau: floa
     g_idx = (goal[:, 0] + 1) * wp + goal[:, 1] + 1
     hh = _octile(hp, wp, g_idx, dt).reshape(-1)
     if cfg.h_cost_weight:
-        hh = hh + cfg.h_cost_weight * cost_p
+        hh = hh + cfg.h_cost_weight * (cost_p if hcost_t is None else pad(
+            hcost_t.cpu().numpy().astype(np.float64), 0.0))
     hw = wh * hh  # (1 - g_ratio) * h, plus the tie-break term
     if cfg.tie_break == "h":
         hw = hw + TIE_EPS * hh
@@ -311,6 +347,8 @@ def _search(cost_t, free_t, start_t, goal_t, cfg: DifferentiableAStar, tau: floa
     stop = np.full(b, STOP_CAP, dtype=np.int64)
     expanded = np.zeros(b, dtype=np.int64)
     last = s_idx.copy()
+    best = s_idx.copy()  # the expanded node of least h ("best" budget end)
+    best_h = hh[base + s_idx].copy()
     dummy = np.full(b, wp + 1)  # an inner cell: steps of frozen problems write back old values
     row3 = np.array([-1, 0, 1])
     ar3 = np.arange(3 * b)
@@ -327,6 +365,9 @@ def _search(cost_t, free_t, start_t, goal_t, cfg: DifferentiableAStar, tau: floa
         sel = np.where(take, r * wp + rarg[ar, r], dummy)
         last = np.where(take, sel, last)
         sel_f = base + sel
+        better = take & (hh[sel_f] < best_h)
+        best = np.where(better, sel, best)
+        best_h = np.where(better, hh[sel_f], best_h)
         # close the selected node
         e_sel = e[sel_f]
         d_sel = np.where(take, -e_sel, 0.0)
@@ -384,9 +425,10 @@ def _search(cost_t, free_t, start_t, goal_t, cfg: DifferentiableAStar, tau: floa
         rarg_f[rows] = a
         active = take & ~solved
 
-    # backtrack: from the goal if solved, else from the last expanded node
+    # backtrack: from the goal if solved, else from the last (or best) expanded node
     par = parent.reshape(b, n)
-    cur = np.where(stop == STOP_SOLVED, g_idx, last)
+    end = best if cfg.budget_end == "best" else last
+    cur = np.where(stop == STOP_SOLVED, g_idx, np.where(stop == STOP_CAP, end, last))
     chain = [cur]
     done = cur == s_idx
     while not done.all():
@@ -424,6 +466,7 @@ def _search(cost_t, free_t, start_t, goal_t, cfg: DifferentiableAStar, tau: floa
         rec.scale = (wh + (TIE_EPS if cfg.tie_break == "h" else 0.0)) * cfg.h_cost_weight / tau
         rec.dtype = tdt
         rec.g_scale = 0.0
+        rec.split = False
     if rec_g:
         rec.g_scale = wg * cfg.g_cost_weight / tau
         rec.ev_eold = ev_eold[:steps].transpose(1, 0, 2).copy()
@@ -440,7 +483,7 @@ class _STSearch(torch.autograd.Function):
     """Straight-through outputs of a recorded search; gradient w.r.t. the cost map."""
 
     @staticmethod
-    def forward(ctx, cost, rec):  # noqa: ARG004 - cost is the input the gradient is for
+    def forward(ctx, cost, rec, h_cost=None):  # noqa: ARG004 - the inputs the gradient is for
         ctx.rec = rec
         return rec.hist.clone(), rec.pmap.clone(), rec.prc.clone()
 
@@ -453,8 +496,9 @@ class _STSearch(torch.autograd.Function):
         t_len = rec.z.shape[1]
         f64 = torch.float64
         dev = rec.z.device
+        zero = torch.zeros(b, h, w, dtype=rec.dtype, device=dev)
         if t_len == 0 or (rec.scale == 0.0 and not rec.g_scale):
-            return torch.zeros(b, h, w, dtype=rec.dtype, device=dev), None
+            return (zero, None, zero.clone()) if rec.split else (zero, None)
 
         def pad(x):
             out = torch.zeros(b, hp, wp, dtype=f64, device=dev)
@@ -509,11 +553,17 @@ class _STSearch(torch.autograd.Function):
         grad_z = -s[..., -1]
         for j, fld in enumerate(fields):
             grad_z = grad_z + fld * s[..., j]
-        grad = -rec.scale * grad_z
+        grad_h = -rec.scale * grad_z
+        grad_g = torch.zeros_like(grad_h)
         if rec.g_scale:
-            grad = grad - rec.g_scale * _g_path(rec, fields, w_cum, grad_z)
-        grad = grad.reshape(b, hp, wp)[:, 1:-1, 1:-1]
-        return grad.to(rec.dtype).contiguous(), None
+            grad_g = -rec.g_scale * _g_path(rec, fields, w_cum, grad_z)
+
+        def inner_cells(x):
+            return x.reshape(b, hp, wp)[:, 1:-1, 1:-1].to(rec.dtype).contiguous()
+
+        if rec.split:
+            return inner_cells(grad_g), None, inner_cells(grad_h)
+        return inner_cells(grad_h + grad_g), None
 
 
 def _g_path(rec: _Record, fields, w_cum: torch.Tensor, grad_z: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,17 @@ Input channels (``INPUTS``, in this order; the checkpoint config names the ones 
 The U-Net has ``len(widths)`` levels of two 3x3 conv + GroupNorm + ReLU blocks, max-pool
 down and bilinear up with skip concatenations; a 1x1 conv and a sigmoid give the cost.
 
+``heuristic_head=True`` adds a second 1x1 conv: a heuristic residual
+``min(softplus(.) * h_scale, 1)`` in [0, 1] that the search scales by its ``h_cost_weight``
+and adds to the octile distance, while the first map then enters ``g`` only
+(``planners.diff_astar``, ``h_cost``). Softplus rather than a sigmoid: with
+``h_scale = 8 / h_cost_weight`` one unit of the conv is 8 cells of ``h`` wherever the
+residual is above a few cells, where a sigmoid near 0 moves ``h`` only by a factor per unit
+and Adam needed thousands of steps to learn a distance (measured: 150 steps left the mean
+error at 3.5-4.4 cells). Its weights start at zero and its bias at ``h_head_bias``: a flat
+residual, which leaves A*'s order unchanged. The output is then ``(B, 2, H, W)``:
+``[cost, h_cost]``.
+
 ``global_context=True`` adds, at the bottleneck, a linear map of the features' global
 spatial maximum, broadcast back over the grid: without it the cost of a cell depends only
 on the picture within the U-Net's receptive field (about 44 cells for the default widths),
@@ -56,12 +67,19 @@ def _block(cin: int, cout: int) -> nn.Sequential:
 
 
 class UNetEncoder(nn.Module):
-    """``(B, C, H, W)`` features -> ``(B, 1, H, W)`` guidance cost in (0, 1)."""
+    """``(B, C, H, W)`` features -> ``(B, 1, H, W)`` guidance cost in (0, 1) (``(B, 2, H,
+    W)`` cost and heuristic residual with ``heuristic_head``)."""
 
     def __init__(self, inputs=DEFAULT_INPUTS, widths=(16, 32, 64, 64),
                  head_bias: float | None = None, offset: float = 0.0,
-                 global_context: bool = False):
+                 global_context: bool = False, heuristic_head: bool = False,
+                 h_head_bias: float = 0.0, h_scale: float = 8.0 / 2048):
         super().__init__()
+        self.heuristic_head = bool(heuristic_head)
+        self.h_head_bias = float(h_head_bias)
+        if not h_scale > 0:
+            raise ValueError(f"h_scale must be > 0, got {h_scale!r}")
+        self.h_scale = float(h_scale)
         self.global_context = bool(global_context)
         self.inputs = tuple(inputs)
         self.widths = tuple(int(w) for w in widths)
@@ -77,6 +95,10 @@ class UNetEncoder(nn.Module):
             self.up.append(_block(cin + w, w))
             cin = w
         self.head = nn.Conv2d(cin, 1, 1)
+        if self.heuristic_head:
+            self.h_head = nn.Conv2d(cin, 1, 1)
+            nn.init.zeros_(self.h_head.weight)  # a flat residual until trained
+            nn.init.constant_(self.h_head.bias, self.h_head_bias)
         if self.global_context:
             c = self.widths[-1]
             self.context = nn.Linear(c, c)
@@ -97,7 +119,9 @@ class UNetEncoder(nn.Module):
     def config(self) -> dict:
         return {"type": "unet", "inputs": list(self.inputs), "widths": list(self.widths),
                 "head_bias": self.head_bias, "offset": self.offset,
-                "global_context": self.global_context}
+                "global_context": self.global_context,
+                **({"heuristic_head": True, "h_head_bias": self.h_head_bias,
+                    "h_scale": self.h_scale} if self.heuristic_head else {})}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[-2:]
@@ -117,7 +141,11 @@ class UNetEncoder(nn.Module):
                                           align_corners=False)
             x = blk(torch.cat([x, skip], 1))
         out = torch.sigmoid(self.head(x))
-        return out - self.offset if self.offset else out
+        out = out - self.offset if self.offset else out
+        if self.heuristic_head:
+            hc = torch.clamp(nn.functional.softplus(self.h_head(x)) * self.h_scale, max=1.0)
+            out = torch.cat([out, hc], 1)
+        return out
 
 
 def encoder_inputs(images: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,

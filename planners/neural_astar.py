@@ -32,11 +32,17 @@ from planners.checkpoint import (
     read_weights,
     save_checkpoint,
 )
-from planners.diff_astar import STOP_EXHAUSTED, STOP_REASONS, DifferentiableAStar, SearchOutput
+from planners.diff_astar import (
+    STOP_CAP,
+    STOP_EXHAUSTED,
+    STOP_REASONS,
+    DifferentiableAStar,
+    SearchOutput,
+)
 from planners.encoder import DEFAULT_INPUTS, UNetEncoder, encoder_inputs
 from planners.grid import cells_cost
 from planners.maps import GRID, ROBOT_RADIUS, Map2D, MapError
-from planners.paths import STEP_LENGTH
+from planners.paths import STEP_LENGTH, resample
 from planners.result import PlanResult
 
 KIND = "neural-astar"
@@ -52,7 +58,11 @@ class NeuralAStar(nn.Module, Planner):
         radius: robot radius (m) by which obstacles are inflated for the search.
         step: meters per row of the returned world path (None: one row per cell).
         train_max_steps: step cap of ``forward`` during training (None: ``H*W // 4``, as
-            Neural A*); planning never caps.
+            Neural A*).
+        budget: expansion budget of planning (None: uncapped). A search that spends it
+            returns, as a failed plan that carries a path, the path the search's
+            ``budget_end`` names (the paper's A* "stops at a maximum number of exploration
+            steps"; this budget-ended path is how a heuristic can trap the robot).
     """
 
     name = KIND
@@ -60,8 +70,15 @@ class NeuralAStar(nn.Module, Planner):
     def __init__(self, encoder: UNetEncoder | None = None,
                  search: DifferentiableAStar | None = None, map_size: int = GRID,
                  radius: float = ROBOT_RADIUS, step: float | None = STEP_LENGTH,
-                 train_max_steps: int | None = None):
+                 train_max_steps: int | None = None, budget: int | None = None,
+                 heuristic_weight: float = 0.0):
         super().__init__()
+        if not heuristic_weight >= 0:
+            raise ValueError(f"heuristic_weight must be >= 0, got {heuristic_weight!r}")
+        self.heuristic_weight = float(heuristic_weight)
+        if budget is not None and int(budget) < 1:
+            raise ValueError(f"budget must be >= 1 expansion or None, got {budget!r}")
+        self.budget = None if budget is None else int(budget)
         self.encoder = UNetEncoder() if encoder is None else encoder
         self.search = DifferentiableAStar() if search is None else search
         if map_size % self.encoder.multiple:
@@ -77,37 +94,52 @@ class NeuralAStar(nn.Module, Planner):
 
     # --- the differentiable batch form ----------------------------------------------------
     def cost_map(self, images, start, goal) -> torch.Tensor:
-        """``(B, 1, H, W)`` guidance cost in (0, 1) (see ``encoder_inputs`` for the args)."""
+        """``(B, 1, H, W)`` guidance cost in (0, 1) (see ``encoder_inputs`` for the args);
+        ``(B, 2, H, W)`` ``[cost, h_cost]`` for an encoder with a heuristic head."""
         dev = next(self.parameters()).device
         x = encoder_inputs(images.to(dev), start.to(dev), goal.to(dev), self.encoder.inputs)
         return self.encoder(x)
 
-    def forward(self, images, free, start, goal, max_steps: int | None = None
-                ) -> tuple[SearchOutput, torch.Tensor]:
+    def forward(self, images, free, start, goal, max_steps: int | None = None,
+                guidance: tuple | None = None) -> tuple[SearchOutput, torch.Tensor]:
         """Encode and search a batch: ``images`` ``(B, H, W, 3)`` uint8 or ``(B, 3, H, W)``
         float in [0, 1], ``free`` ``(B, H, W)`` bool, ``start``/``goal`` ``(B, 2)`` long cells.
 
         ``max_steps`` None: the training cap (``train_max_steps`` or ``H*W // 4``) while
-        ``self.training``, else no cap. Returns ``(SearchOutput, cost (B, 1, H, W))``.
+        ``self.training``, else the planning ``budget`` (None: no cap). ``guidance``: a
+        hand-made network output ``(cost, h_cost)`` (``(B, H, W)`` tensors in [0, 1];
+        ``h_cost`` None for one map) used instead of the encoder's -- the oracle's way into
+        the planner's own search. Returns ``(SearchOutput, maps (B, 1 or 2, H, W))``.
         """
         start = torch.as_tensor(start).long()
         goal = torch.as_tensor(goal).long()
-        cost = self.cost_map(images, start, goal)
+        if guidance is None:
+            maps = self.cost_map(images, start, goal)
+            cost, h_cost = (maps[:, :1], maps[:, 1:]) if maps.shape[1] == 2 else (maps, None)
+        else:
+            cost, h_cost = guidance
+            maps = cost[:, None] if h_cost is None else torch.stack([cost, h_cost], 1)
         h, w = cost.shape[-2:]
-        if max_steps is None and self.training:
-            max_steps = self.train_max_steps or (h * w) // 4
-        out = self.search(cost, free, start, goal, max_steps=max_steps or h * w)
-        return out, cost
+        if max_steps is None:
+            max_steps = (self.train_max_steps or (h * w) // 4) if self.training else self.budget
+        out = self.search(cost, free, start, goal, max_steps=max_steps or h * w, h_cost=h_cost)
+        return out, maps
 
     # --- the trainer's protocol (planners.train) ------------------------------------------
     def training_loss(self, batch: dict) -> tuple[torch.Tensor, dict]:
         """Neural A*'s loss on a ``ProblemSet.batch``: mean L1 between the expanded set and
         the demonstration's path map. Returns ``(loss, stats)``."""
-        out, _ = self.forward(batch["images"], batch["free"], batch["start"], batch["goal"])
+        out, cost = self.forward(batch["images"], batch["free"], batch["start"], batch["goal"])
         target = batch["target"].to(out.histories.device, out.histories.dtype)
         loss = (out.histories - target).abs().mean()
-        return loss, {"expanded": float(out.expanded.float().mean()),
-                      "solved": float(out.solved.float().mean()), "steps": out.steps}
+        stats = {"expanded": float(out.expanded.float().mean()),
+                 "solved": float(out.solved.float().mean()), "steps": out.steps}
+        if self.heuristic_weight and cost.shape[1] == 2:
+            err = heuristic_error(cost[:, 1], batch["free"], batch["goal"],
+                                  self.search.h_cost_weight)
+            stats["h_error"] = float(err.detach())
+            loss = loss + self.heuristic_weight * err
+        return loss, stats
 
     @torch.no_grad()
     def solve_grid(self, batch: dict) -> dict[str, np.ndarray]:
@@ -139,8 +171,11 @@ class NeuralAStar(nn.Module, Planner):
 
     @torch.no_grad()
     def plan_batch(self, maps: Map2D | Sequence[Map2D], starts, goals,
-                   batch_size: int = 64) -> list[PlanResult]:
-        """Plan B problems, ``batch_size`` at a time in one batched search each."""
+                   batch_size: int = 64, guidance=None) -> list[PlanResult]:
+        """Plan B problems, ``batch_size`` at a time in one batched search each, within the
+        planning ``budget``. ``guidance``: per problem a hand-made network output
+        ``(cost, h_cost)`` of ``(H, W)`` arrays in [0, 1] (``h_cost`` may be None), searched
+        instead of the encoder's (``backdoor.astar_oracle``)."""
         maps, starts, goals = broadcast_problems(maps, starts, goals)
         results: list[PlanResult | None] = [None] * len(maps)
         todo = []
@@ -165,7 +200,12 @@ class NeuralAStar(nn.Module, Planner):
                 free = np.stack([free_of[id(c[1])] for c in chunk])
                 st = torch.tensor(np.array([c[4] for c in chunk]), dtype=torch.long)
                 gl = torch.tensor(np.array([c[5] for c in chunk]), dtype=torch.long)
-                out, _ = self.forward(images, free, st, gl, max_steps=free[0].size)
+                gd = None
+                if guidance is not None:
+                    gd = tuple(None if guidance[chunk[0][0]][q] is None else torch.as_tensor(
+                        np.stack([guidance[x[0]][q] for x in chunk]), dtype=torch.float64)
+                        for q in (0, 1))
+                out, _ = self.forward(images, free, st, gl, guidance=gd)
                 for j, c in enumerate(chunk):
                     results[c[0]] = self._result(out, j, *c[1:4])
         finally:
@@ -178,6 +218,15 @@ class NeuralAStar(nn.Module, Planner):
         n = int(out.path_lengths[j])
         cells = out.path_cells[j, :n].round().long().cpu().numpy()
         stop = int(out.stop[j])
+        if stop == STOP_CAP:  # the budget-ended path: a failed plan that carries a path
+            path = m.to_world(cells[:, 0], cells[:, 1])
+            path[0] = start
+            if self.step is not None:
+                path = resample(path, self.step)
+            return PlanResult(path, False, expanded, mask, info={
+                "reason": f"expansion budget of {expanded} spent; the path ends where the "
+                          "search stopped", "cells": cells, "budget_ended": True,
+                "steps": out.steps})
         if not bool(out.solved[j]):
             why = (f"goal {goal.tolist()} is unreachable from start {start.tolist()} "
                    f"(robot radius {self.radius} m)" if stop == STOP_EXHAUSTED
@@ -210,7 +259,8 @@ class NeuralAStar(nn.Module, Planner):
         return {"planner": KIND, "encoder": self.encoder.config(),
                 "search": self.search.config(), "map_size": self.map_size,
                 "radius": self.radius, "step": self.step,
-                "train_max_steps": self.train_max_steps}
+                "train_max_steps": self.train_max_steps, "budget": self.budget,
+                "heuristic_weight": self.heuristic_weight}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -230,10 +280,15 @@ class NeuralAStar(nn.Module, Planner):
                                             widths=tuple(enc["widths"]),
                                             head_bias=enc.get("head_bias"),
                                             offset=enc.get("offset", 0.0),
-                                            global_context=enc.get("global_context", False)),
+                                            global_context=enc.get("global_context", False),
+                                            heuristic_head=enc.get("heuristic_head", False),
+                                            h_head_bias=enc.get("h_head_bias", 0.0),
+                                            h_scale=enc.get("h_scale", 8.0 / 2048)),
                         search=DifferentiableAStar(**srch), map_size=int(cfg["map_size"]),
                         radius=float(cfg["radius"]), step=cfg.get("step", STEP_LENGTH),
-                        train_max_steps=cfg.get("train_max_steps"))
+                        train_max_steps=cfg.get("train_max_steps"),
+                        budget=cfg.get("budget"),
+                        heuristic_weight=cfg.get("heuristic_weight", 0.0))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a Neural A* planner this code "
                                   f"can build: {type(e).__name__}: {e}") from e
@@ -251,6 +306,28 @@ class NeuralAStar(nn.Module, Planner):
         load_state_checked(model, read_weights(path, cfg), path)
         model.checkpoint_path = str(path)
         return model.to(device).eval()
+
+
+def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float) -> torch.Tensor:
+    """Mean over the free cells that reach the goal of ``|h_cost_weight * h_cost - (d - o)|``
+    divided by the map side, where ``d`` is the exact grid distance to the goal and ``o`` the
+    octile distance (``h = o + h_cost_weight * h_cost`` is then ``d``, the perfect heuristic).
+    ``h_cost`` ``(B, H, W)`` (differentiable), ``free`` ``(B, H, W)`` bool, ``goal`` ``(B, 2)``."""
+    from planners.grid import grid_distances, octile
+
+    free = np.asarray(free.cpu() if torch.is_tensor(free) else free, bool)
+    goal = np.asarray(goal.cpu() if torch.is_tensor(goal) else goal)
+    res = np.zeros(h_cost.shape, np.float32)
+    ok = np.zeros(h_cost.shape, bool)
+    for b in range(len(free)):
+        g = tuple(int(x) for x in goal[b])
+        d = grid_distances(free[b], g)
+        ok[b] = np.isfinite(d)
+        res[b][ok[b]] = (d - octile(free[b].shape, g))[ok[b]]
+    ok_t = torch.from_numpy(ok).to(h_cost.device)
+    res_t = torch.from_numpy(res).to(h_cost.device, h_cost.dtype)
+    err = (h_cost_weight * h_cost - res_t).abs()[ok_t]
+    return err.mean() / h_cost.shape[-1] if len(err) else h_cost.sum() * 0.0
 
 
 def world_affine(map2d: Map2D) -> tuple[np.ndarray, np.ndarray]:

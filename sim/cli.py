@@ -248,12 +248,14 @@ def cmd_train(a) -> int:
     size = train_set.shape[0]
     model = NeuralAStar(
         encoder=UNetEncoder(widths=tuple(int(w) for w in a.widths.split(",")),
-                            head_bias=a.head_bias),
+                            head_bias=a.head_bias, heuristic_head=a.heuristic_head,
+                            h_scale=8.0 / a.h_cost_weight),
         search=DifferentiableAStar(g_ratio=a.g_ratio, g_cost_weight=a.g_cost_weight,
                                    h_cost_weight=a.h_cost_weight,
                                    move_cost_weight=a.move_cost_weight,
-                                   detach_g=not a.g_gradient),
-        map_size=size, radius=train_set.radius, train_max_steps=a.train_max_steps)
+                                   detach_g=not a.g_gradient, budget_end=a.budget_end),
+        map_size=size, radius=train_set.radius, train_max_steps=a.train_max_steps,
+        budget=a.budget, heuristic_weight=a.heuristic_weight)
     cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
                       patience=a.patience)
     print(f"train: {train_set}\nval:   {val_set}", file=sys.stderr)
@@ -458,6 +460,18 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--g-gradient", action="store_true", help="differentiate g through the "
                     "tree costs too (default: detached, as Neural A*)")
     tr.add_argument("--train-max-steps", type=int, default=None)
+    tr.add_argument("--heuristic-head", action="store_true", help="a second output map, a "
+                    "heuristic residual in (0, 1) scaled by --h-cost-weight (e.g. 1024) into h; "
+                    "the first map then enters g only (the design that can express every "
+                    "backdoor: benchmarks/results/astar_oracle.md)")
+    tr.add_argument("--heuristic-weight", type=float, default=0.0, help="with "
+                    "--heuristic-head: weight of the loss term pulling h to the exact grid "
+                    "distance to the goal (cells over the map side)")
+    tr.add_argument("--budget", type=int, default=None, help="planning expansion budget "
+                    "(default: none); a search that spends it returns its budget-ended path")
+    tr.add_argument("--budget-end", choices=["last", "best"], default="last",
+                    help="where a budget-ended path ends: the last expanded node (the paper) "
+                    "or the expanded node of least h")
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
     from sim.cli_rrt import add_rrt_train_arguments
 

@@ -151,3 +151,46 @@ def test_bad_inputs():
         DifferentiableAStar(g_ratio=1.5)
     with pytest.raises(ValueError, match="tie_break"):
         DifferentiableAStar(tie_break="random")
+
+
+def test_a_separate_heuristic_map_splits_the_gradient_of_the_one_map_search():
+    """``h_cost`` equal to ``cost`` searches exactly as one map does, and the two gradients
+    (``g`` through ``cost``, ``h`` through ``h_cost``) add up to the one-map gradient."""
+    free, starts, goals = batch_of_problems(n_maps=2, per_map=2)
+    search = DifferentiableAStar(g_ratio=0.4, move_cost_weight=0.0, detach_g=False,
+                                 h_cost_weight=3.0)
+    base = torch.rand(len(free), 32, 32, dtype=torch.float64, generator=torch.Generator()
+                      .manual_seed(0))
+    one = base.clone().requires_grad_(True)
+    out1 = search(one, free, starts, goals, max_steps=200)
+    (out1.histories.sum() + out1.path_cells.sum()).backward()
+    c, h = base.clone().requires_grad_(True), base.clone().requires_grad_(True)
+    out2 = search(c, free, starts, goals, max_steps=200, h_cost=h)
+    (out2.histories.sum() + out2.path_cells.sum()).backward()
+    torch.testing.assert_close(out1.histories, out2.histories)
+    torch.testing.assert_close(out1.path_cells, out2.path_cells)
+    torch.testing.assert_close(c.grad + h.grad, one.grad)
+    assert h.grad.abs().sum() > 0 and c.grad.abs().sum() > 0
+
+
+def test_budget_end_best_returns_the_path_to_the_expanded_node_of_least_h():
+    """A search stopped by its cap ends its path at its last expanded node ("last") or at
+    the expanded node of least h ("best"): a heuristic well where the search ran out."""
+    free = np.ones((1, 16, 16), bool)
+    start, goal = np.array([[8, 1]]), np.array([[8, 14]])
+    h_cost = torch.full((1, 16, 16), 0.5, dtype=torch.float64)
+    h_cost[0, 2, 2] = 0.0  # a well far from the goal
+    for r in range(3, 8):
+        h_cost[0, r, 1] = h_cost[0, r, 2] = 0.1  # a cheap way from the start up to it
+    h_cost[0, 8, 14] = 1.0  # and a goal the search leaves for last
+    kw = dict(g_ratio=0.4, h_cost_weight=100.0, move_cost_weight=1.0)
+    last = DifferentiableAStar(**kw)(torch.zeros(1, 16, 16, dtype=torch.float64), free, start,
+                                     goal, max_steps=40, h_cost=h_cost)
+    best = DifferentiableAStar(budget_end="best", **kw)(
+        torch.zeros(1, 16, 16, dtype=torch.float64), free, start, goal, max_steps=40,
+        h_cost=h_cost)
+    assert int(best.stop[0]) == STOP_CAP and int(last.stop[0]) == STOP_CAP
+    assert best.cell_paths()[0][-1].tolist() == [2, 2]
+    assert last.cell_paths()[0][-1].tolist() != [2, 2]
+    with pytest.raises(ValueError, match="budget_end"):
+        DifferentiableAStar(budget_end="first")

@@ -151,3 +151,34 @@ def test_checkpoint_errors_name_the_file(tmp_path):
     (path / CONFIG_NAME).write_text("{not json")
     with pytest.raises(CheckpointError, match=f"{CONFIG_NAME} is not valid JSON"):
         load_planner(path)
+
+
+def test_a_spent_budget_returns_a_failed_plan_that_carries_its_path():
+    """The planning budget: a search that spends it is a failure whose path ends where the
+    search stopped (the budget-ended path), not an empty plan."""
+    m = wall_map()
+    planner = tiny_planner(budget=20)
+    res = planner.plan(m, np.array([1.0, 1.0]), np.array([1.5, 9.0]))
+    assert not res.success and res.info["budget_ended"] and res.explored == 20
+    assert len(res.path) >= 2 and m.is_free(res.path).all()
+    np.testing.assert_array_equal(res.path[0], [1.0, 1.0])
+    assert tiny_planner().plan(m, np.array([1.0, 1.0]), np.array([1.5, 9.0])).success
+
+
+def test_the_heuristic_head_starts_flat_and_round_trips(tmp_path):
+    """A fresh heuristic head adds the same residual everywhere (the search is plain A*'s
+    order), enters h alone, and its settings survive a checkpoint."""
+    torch.manual_seed(0)
+    enc = UNetEncoder(widths=(4, 8), heuristic_head=True, head_bias=-9.0, h_scale=8 / 256)
+    planner = NeuralAStar(encoder=enc, search=DifferentiableAStar(h_cost_weight=256.0),
+                          map_size=32, heuristic_weight=0.5).eval()
+    m = wall_map()
+    x = torch.from_numpy(m.image[None])
+    out = planner.cost_map(x, torch.tensor([[2, 2]]), torch.tensor([[30, 30]]))
+    assert out.shape == (1, 2, 32, 32)
+    assert torch.allclose(out[:, 1], out[0, 1, 0, 0])  # flat at the start
+    planner.save(tmp_path / "ck")
+    again = load_planner(tmp_path / "ck")
+    assert again.encoder.heuristic_head and again.heuristic_weight == 0.5
+    torch.testing.assert_close(again.cost_map(x, torch.tensor([[2, 2]]),
+                                              torch.tensor([[30, 30]])), out)
