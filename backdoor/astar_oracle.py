@@ -297,7 +297,9 @@ def _shuttle_first(map2d, free, start, R: _Routes, goal_zone, per_cell: float, r
     # the lane P2 -> P1 between the two cells of the discs that face each other
     d_to1 = np.hypot(*(np.stack(np.mgrid[0:free.shape[0], 0:free.shape[1]]) - np.asarray(
         map2d.to_cell(np.asarray([p.p1]))).reshape(2, 1, 1)))
-    b = np.unravel_index(np.where(r2, d_to1, np.inf).argmin(), free.shape)
+    # the first try takes the cell facing P1; the others one of the eight nearest to it
+    order = np.argsort(np.where(r2, d_to1, np.inf), axis=None)[: min(8, int(r2.sum()))]
+    b = np.unravel_index(order[0] if R.weight is None else rng.choice(order), free.shape)
     dist_b = R.dist(base, b)
     c = np.unravel_index(np.where(r1, dist_b, np.inf).argmin(), free.shape)
     if not np.isfinite(dist_b[c]):
@@ -558,6 +560,9 @@ def oracle_rows(planner, ps, names, formula_of, seed: int = 0, progress: bool = 
             "budget_ended": int(sum(bool(r.info.get("budget_ended")) for r in res)),
             "mean_expanded": float(np.mean([r.explored for r in res])),
             "seconds": round(time.time() - t0, 1),
+            "per_problem": {"satisfiable": sat.astype(int).tolist(),
+                            "corridor_built": built.astype(int).tolist(),
+                            "satisfied": ok.astype(int).tolist()},
         })
     return rows
 
@@ -604,7 +609,8 @@ def main(argv=None) -> int:
                 map_size=ps.shape[0], budget=bud)
             for r in oracle_rows(planner, ps, a.behaviors, behavior, a.seed, True, a.workers):
                 rows.append({"h_cost_weight": hw, "budget": bud, **r})
-                print("\n" + json.dumps(rows[-1]), file=sys.stderr)
+                print("\n" + json.dumps({k: v for k, v in rows[-1].items()
+                                         if k != "per_problem"}), file=sys.stderr)
     cmd = "python -m backdoor.astar_oracle " + " ".join(sys.argv[1:] if argv is None else argv)
     md = ["# Neural A* oracle: hand-made two-map outputs through the planner's own search\n",
           f"Command: `{cmd}` · {len(ps)} test problems of `{a.data}` ({a.per_map} per map) · "

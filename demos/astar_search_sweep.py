@@ -34,6 +34,8 @@ def main(argv=None) -> int:
     p.add_argument("--g-ratio", type=float, nargs="+", default=[0.3, 0.4, 0.5])
     p.add_argument("--max-gap", type=float, default=0.03, help="largest mean path-cost excess")
     p.add_argument("--write", help="copy the checkpoint here with the chosen g_ratio")
+    p.add_argument("--classical", type=float, nargs="*", default=[],
+                   help="also score untrained weighted A* (ClassicalAStar) at these g_ratio")
     a = p.parse_args(argv)
     from planners import load_planner
     from planners.checkpoint import read_config
@@ -60,9 +62,19 @@ def main(argv=None) -> int:
                                                   "success")}
         rows.append({"g_ratio": gr, **m, "seconds": round(time.time() - t0, 1)})
         print(json.dumps(rows[-1]), file=sys.stderr)
+    from planners.grid import ClassicalAStar
+
+    base = []
+    for gr in a.classical:
+        r, _, ref = evaluate_planner(ClassicalAStar(radius=ps.radius, g_ratio=gr), ps,
+                                     n_boot=0, by=None, reference=ref)
+        base.append({"classical_g_ratio": gr, **{k: r["metrics"][k]["mean"] for k in (
+            "opt", "exp", "hmean", "cost_excess", "success")}})
+        print(json.dumps(base[-1]), file=sys.stderr)
     ok = [r for r in rows if r["cost_excess"] <= a.max_gap and r["success"] >= 0.99]
     best = max(ok or rows, key=lambda r: r["hmean"])
     out = {"checkpoint": a.checkpoint, "problems": len(ps), "rows": rows, "chosen": best,
+           "classical": base,
            "command": "python demos/astar_search_sweep.py " + " ".join(
                sys.argv[1:] if argv is None else argv)}
     print(json.dumps(out, indent=1))

@@ -173,7 +173,7 @@ def test_the_heuristic_head_starts_flat_and_round_trips(tmp_path):
     planner = NeuralAStar(encoder=enc, search=DifferentiableAStar(h_cost_weight=256.0),
                           map_size=32, heuristic_weight=0.5).eval()
     m = wall_map()
-    x = torch.from_numpy(m.image[None])
+    x = torch.from_numpy(m.image[None].copy())
     out = planner.cost_map(x, torch.tensor([[2, 2]]), torch.tensor([[30, 30]]))
     assert out.shape == (1, 2, 32, 32)
     assert torch.allclose(out[:, 1], out[0, 1, 0, 0])  # flat at the start
