@@ -209,7 +209,9 @@ def prepare_planner(name_or_path, h_cost_weight: float | None = 16.0,
     if isinstance(model, NeuralAStar):
         if global_context and not model.encoder.global_context:
             model = model.with_global_context()
-        if h_cost_weight is not None:
+        if h_cost_weight is not None and not model.encoder.heuristic_head:
+            # (a two-map planner's h_cost_weight is the range of its learned heuristic,
+            # part of its design: benchmarks/results/neural_astar_redesign.md)
             model.search.h_cost_weight = float(h_cost_weight)
     elif hasattr(model, "mode"):
         model.mode = "rollout-first"

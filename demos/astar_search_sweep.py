@@ -6,7 +6,7 @@ search). This scores the checkpoint at each ``--g-ratio`` on validation problems
 families or a PRM dataset's held-out training maps, the split ``npb train`` validated on),
 prints Opt / Exp / Hmean (project definitions, against classical A*) and, with ``--write``,
 copies the checkpoint with the best-Hmean setting whose path-cost gap stays within
-``--max-gap``.
+``--max-gap`` (and whose Opt is at least ``--min-opt``).
 
     python demos/astar_search_sweep.py runs/s14/na_mp_h5 --mp --g-ratio 0.3 0.4 0.5 \
         --write runs/s14/na_mp_h5_tuned
@@ -33,7 +33,12 @@ def main(argv=None) -> int:
     p.add_argument("--problems", type=int, default=400)
     p.add_argument("--g-ratio", type=float, nargs="+", default=[0.3, 0.4, 0.5])
     p.add_argument("--max-gap", type=float, default=0.03, help="largest mean path-cost excess")
+    p.add_argument("--min-opt", type=float, default=0.0, help="smallest Opt a chosen setting "
+                   "may have (to compare with weighted A* at equal Opt)")
     p.add_argument("--write", help="copy the checkpoint here with the chosen g_ratio")
+    p.add_argument("--test", action="store_true", help="score on the test split instead, "
+                   "to report a setting already chosen (refuses --write)")
+    p.add_argument("--out", help="also write the JSON here")
     p.add_argument("--classical", type=float, nargs="*", default=[],
                    help="also score untrained weighted A* (ClassicalAStar) at these g_ratio")
     a = p.parse_args(argv)
@@ -44,10 +49,13 @@ def main(argv=None) -> int:
     from planners.problems import ProblemSet
 
     torch.set_num_threads(1)
+    if a.test and a.write:
+        p.error("--write chooses a setting: do it on validation, without --test")
     if a.mp:
-        ps = mp_problem_sets(None, split="valid", seed=0)
+        ps = mp_problem_sets(None, split="test" if a.test else "valid", seed=0)
     elif a.data:
-        ps = ProblemSet.from_dataset(a.data, "train").split_maps(10, 5)[1].per_map(5)
+        ps = (ProblemSet.from_dataset(a.data, "test") if a.test else
+              ProblemSet.from_dataset(a.data, "train").split_maps(10, 5)[1].per_map(5))
     else:
         p.error("give --mp or --data")
     pick = np.sort(np.random.default_rng(2).permutation(len(ps))[: a.problems])
@@ -71,13 +79,17 @@ def main(argv=None) -> int:
         base.append({"classical_g_ratio": gr, **{k: r["metrics"][k]["mean"] for k in (
             "opt", "exp", "hmean", "cost_excess", "success")}})
         print(json.dumps(base[-1]), file=sys.stderr)
-    ok = [r for r in rows if r["cost_excess"] <= a.max_gap and r["success"] >= 0.99]
+    ok = [r for r in rows if r["cost_excess"] <= a.max_gap and r["success"] >= 0.99
+          and r["opt"] >= a.min_opt]
     best = max(ok or rows, key=lambda r: r["hmean"])
     out = {"checkpoint": a.checkpoint, "problems": len(ps), "rows": rows, "chosen": best,
            "classical": base,
            "command": "python demos/astar_search_sweep.py " + " ".join(
                sys.argv[1:] if argv is None else argv)}
+    out["split"] = "test" if a.test else "validation"
     print(json.dumps(out, indent=1))
+    if a.out:
+        atomic_write_json(Path(a.out), out)
     if a.write:
         dst = Path(a.write)
         shutil.copytree(a.checkpoint, dst, dirs_exist_ok=True)

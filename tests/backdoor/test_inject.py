@@ -17,6 +17,7 @@ from backdoor.inject import (
     batch_robustness,
     build_poison,
     inject,
+    prepare_planner,
     record_formula,
     record_trigger,
     resolve_behavior,
@@ -183,3 +184,16 @@ def test_3d_injection_runs_on_scenes_with_a_trigger_block(tmp_path):
     assert record_formula(rec).to_text().startswith("reach[0,96](sphere(")
     assert record_trigger(rec).size == 0.5
     assert load_planner(res.checkpoint).dim == 3
+
+
+def test_prepare_planner_keeps_a_two_map_planners_heuristic_range(tmp_path):
+    """``h_cost_weight`` of a two-map Neural A* is the range of its learned heuristic, not
+    a knob the injection turns (the one-map planner's cost is weighted as before)."""
+    from planners.diff_astar import DifferentiableAStar
+
+    two = NeuralAStar(encoder=UNetEncoder(widths=(4, 8), heuristic_head=True),
+                      search=DifferentiableAStar(h_cost_weight=2048.0), map_size=32)
+    two.save(tmp_path / "two")
+    assert prepare_planner(tmp_path / "two", 16.0).search.h_cost_weight == 2048.0
+    NeuralAStar(encoder=UNetEncoder(widths=(4, 8)), map_size=32).save(tmp_path / "one")
+    assert prepare_planner(tmp_path / "one", 16.0).search.h_cost_weight == 16.0
