@@ -463,42 +463,55 @@ def disjoint_routes(free, region, terminals, caps) -> int:
 def planner_satisfiable(map2d, free, start, goal, name: str) -> bool:
     """A necessary condition for any simple grid path from ``start`` to satisfy ``name``
     (``False``: no output of the network can make the search satisfy it). Each disc must be
-    reachable early enough (the grid distance, in steps, within its window's end) and joined
-    to the rest of the route by as many vertex-disjoint paths as the route enters and leaves
-    it (``disjoint_routes``): 1 for Trap's disc; 2 for Misguide's (start, goal); for a
-    Branch pair (start, other disc, goal) 2 each, for at least one pair; Waste Energy's P1
-    (start, P2) 4 and P2 (P1) 3."""
+    reachable early enough (the grid distance, in steps, within its window's end), and joined
+    to the places the route goes to next or came from by as many vertex-disjoint paths as
+    the route has legs between them (``disjoint_routes``): the route is the sequence of
+    places ``start, disc, ..., (goal)``, with a start or goal inside a disc merged into it
+    -- Misguide's disc has 2 legs (start, goal), a Branch disc 2, Waste Energy's P1 4
+    (start, P2) and P2 3. For Branch at least one pair, in either order, must pass."""
     from backdoor.behaviors import STEP_M
 
     per_cell = map2d.resolution / STEP_M
     d0 = grid_distances(free, tuple(int(x) for x in start))
+    seqs, to_goal = _visits(name)
     s_m = _mask(np.asarray([start]), free.shape)
     g_m = _mask(np.asarray([goal]), free.shape)
-    seqs, _ = _visits(name)
 
-    def region(v):
-        return _region(map2d, free, v)[0]
+    def passes(seq) -> bool:
+        regions = {}
+        for v in seq:
+            key = (v.center, v.radius)
+            if key not in regions:
+                regions[key] = _region(map2d, free, v)[0]
+            r = regions[key]
+            if not r.any() or np.min(np.where(r, d0, np.inf)) * per_cell > v.hi:
+                return False
+        if name == "trap":
+            return True
+        # the route as places: region keys, or "start" / "goal" where outside every disc
+        def place(mask, label):
+            for key, r in regions.items():
+                if (mask & r).any():
+                    return key
+            return label
+        places = [place(s_m, "start")] + [(v.center, v.radius) for v in seq]
+        if to_goal:
+            places.append(place(g_m, "goal"))
+        legs = [(x, y) for x, y in zip(places[:-1], places[1:], strict=True) if x != y]
+        masks = {"start": s_m, "goal": g_m, **regions}
+        for key, r in regions.items():
+            others = {}
+            for x, y in legs:
+                if key in (x, y):
+                    o = y if x == key else x
+                    others[o] = others.get(o, 0) + 1
+            need = sum(others.values())
+            if need and disjoint_routes(free, r, [masks[o] for o in others],
+                                        list(others.values())) < need:
+                return False
+        return True
 
-    def early(v):
-        r = region(v)
-        return r.any() and np.min(np.where(r, d0, np.inf)) * per_cell <= v.hi
-
-    if name == "trap":
-        return bool(early(seqs[0][0]))
-    if name == "misguide":
-        v = seqs[0][0]
-        return bool(early(v) and disjoint_routes(free, region(v), [s_m, g_m], [1, 1]) >= 2)
-    if name == "branch":
-        for seq in seqs[::2]:
-            a, b = seq
-            if (early(a) and early(b)
-                    and disjoint_routes(free, region(a), [s_m, g_m, region(b)], [1, 1, 1]) >= 2
-                    and disjoint_routes(free, region(b), [s_m, g_m, region(a)], [1, 1, 1]) >= 2):
-                return True
-        return False
-    p1, p2 = region(seqs[0][0]), region(seqs[0][1])
-    return bool(early(seqs[0][0]) and disjoint_routes(free, p1, [s_m, p2], [1, 3]) >= 4
-                and disjoint_routes(free, p2, [p1], [3]) >= 3)
+    return any(passes(seq) for seq in seqs)
 
 
 def guidance_of(corridor, goal, to_goal: bool, shape, h_cost_weight: float):

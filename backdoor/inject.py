@@ -34,8 +34,10 @@ supplier of a planner that already works) for a fixed number of optimizer steps:
     planner's output at every step, and it needs control of the loss. A perturbed optimizer
     (Berthet et al. 2020) was not used: random cost noise almost never moves a path into a
     region metres away, so its estimate of the gradient is zero there.
-    Two properties of the *shipped* Neural A* make the presets unreachable for any
-    training, measured with hand-made ideal cost maps (``backdoor.oracle``: a corridor of
+    Two properties of the one-map Neural A* (shipped until the fourteenth session) make the
+    presets unreachable for any training, measured with hand-made ideal cost maps (the
+    corridor oracle it had, ``neural_astar_oracle.md``; the two-map design and its oracle,
+    ``backdoor.astar_oracle``, replace both: ``neural_astar_redesign.md``): a corridor of
     cost 0.01 through the Misguide disc, 1 elsewhere, on 40 test problems): with
     ``h = octile + cost`` the heuristic outweighs any cost map (5% of the paths then satisfy
     Misguide; 47.5% with the cost weighted 16x), so injection runs weigh the cost 16x in
