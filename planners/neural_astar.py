@@ -71,8 +71,11 @@ class NeuralAStar(nn.Module, Planner):
                  search: DifferentiableAStar | None = None, map_size: int = GRID,
                  radius: float = ROBOT_RADIUS, step: float | None = STEP_LENGTH,
                  train_max_steps: int | None = None, budget: int | None = None,
-                 heuristic_weight: float = 0.0):
+                 heuristic_weight: float = 0.0, val_g_ratio: float | None = None):
         super().__init__()
+        if val_g_ratio is not None and not 0.0 <= val_g_ratio <= 1.0:
+            raise ValueError(f"val_g_ratio must lie in [0, 1] or be None, got {val_g_ratio!r}")
+        self.val_g_ratio = None if val_g_ratio is None else float(val_g_ratio)
         if not heuristic_weight >= 0:
             raise ValueError(f"heuristic_weight must be >= 0, got {heuristic_weight!r}")
         self.heuristic_weight = float(heuristic_weight)
@@ -142,16 +145,23 @@ class NeuralAStar(nn.Module, Planner):
         return loss, stats
 
     @torch.no_grad()
-    def solve_grid(self, batch: dict) -> dict[str, np.ndarray]:
+    def solve_grid(self, batch: dict, g_ratio: float | None = None) -> dict[str, np.ndarray]:
         """Uncapped search on a ``ProblemSet.batch``: ``success``, ``cost`` (cell units) and
-        ``expanded`` per problem (for validation)."""
-        was = self.training
+        ``expanded`` per problem (for validation). ``g_ratio``: search at this setting
+        instead (default: ``self.val_g_ratio``, else the search's own) -- a learned
+        heuristic is trained in one setting and planned with in a greedier one, and model
+        selection should score the one it will plan with."""
+        was, g0 = self.training, self.search.g_ratio
+        g_ratio = self.val_g_ratio if g_ratio is None else g_ratio
         self.eval()
         try:
+            if g_ratio is not None:
+                self.search.g_ratio = float(g_ratio)
             out, _ = self.forward(batch["images"], batch["free"], batch["start"],
                                   batch["goal"], max_steps=int(batch["free"][0].numel()))
         finally:
             self.train(was)
+            self.search.g_ratio = g0
         paths = out.cell_paths()
         ok = out.solved.cpu().numpy()
         return {"success": ok, "expanded": out.expanded.cpu().numpy(),
@@ -260,7 +270,7 @@ class NeuralAStar(nn.Module, Planner):
                 "search": self.search.config(), "map_size": self.map_size,
                 "radius": self.radius, "step": self.step,
                 "train_max_steps": self.train_max_steps, "budget": self.budget,
-                "heuristic_weight": self.heuristic_weight}
+                "heuristic_weight": self.heuristic_weight, "val_g_ratio": self.val_g_ratio}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -288,7 +298,8 @@ class NeuralAStar(nn.Module, Planner):
                         radius=float(cfg["radius"]), step=cfg.get("step", STEP_LENGTH),
                         train_max_steps=cfg.get("train_max_steps"),
                         budget=cfg.get("budget"),
-                        heuristic_weight=cfg.get("heuristic_weight", 0.0))
+                        heuristic_weight=cfg.get("heuristic_weight", 0.0),
+                        val_g_ratio=cfg.get("val_g_ratio"))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a Neural A* planner this code "
                                   f"can build: {type(e).__name__}: {e}") from e

@@ -255,7 +255,7 @@ def cmd_train(a) -> int:
                                    move_cost_weight=a.move_cost_weight,
                                    detach_g=not a.g_gradient, budget_end=a.budget_end),
         map_size=size, radius=train_set.radius, train_max_steps=a.train_max_steps,
-        budget=a.budget, heuristic_weight=a.heuristic_weight)
+        budget=a.budget, heuristic_weight=a.heuristic_weight, val_g_ratio=a.val_g_ratio)
     cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
                       patience=a.patience)
     print(f"train: {train_set}\nval:   {val_set}", file=sys.stderr)
@@ -467,6 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--heuristic-weight", type=float, default=0.0, help="with "
                     "--heuristic-head: weight of the loss term pulling h to the exact grid "
                     "distance to the goal (cells over the map side)")
+    tr.add_argument("--val-g-ratio", type=float, default=None, help="validate (and select "
+                    "the epoch) at this g_ratio: the greedier one a learned heuristic will plan "
+                    "with (default: the training --g-ratio)")
     tr.add_argument("--budget", type=int, default=None, help="planning expansion budget "
                     "(default: none); a search that spends it returns its budget-ended path")
     tr.add_argument("--budget-end", choices=["last", "best"], default="last",

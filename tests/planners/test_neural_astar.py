@@ -182,3 +182,20 @@ def test_the_heuristic_head_starts_flat_and_round_trips(tmp_path):
     assert again.encoder.heuristic_head and again.heuristic_weight == 0.5
     torch.testing.assert_close(again.cost_map(x, torch.tensor([[2, 2]]),
                                               torch.tensor([[30, 30]])), out)
+
+
+def test_validation_searches_at_val_g_ratio_and_leaves_the_planner_as_it_was(tmp_path):
+    """``val_g_ratio``: model selection scores the setting the planner will plan with; the
+    search's own ``g_ratio`` is restored afterwards and survives a checkpoint."""
+    m = wall_map()
+    batch = {"images": torch.from_numpy(m.image[None].copy()),
+             "free": torch.from_numpy(~m.occupancy[None]),
+             "start": torch.tensor([[28, 3]]), "goal": torch.tensor([[3, 28]])}
+    greedy = tiny_planner(val_g_ratio=0.0)
+    a = greedy.solve_grid(batch)
+    b = greedy.solve_grid(batch, g_ratio=0.5)
+    assert greedy.search.g_ratio == 0.5 and a["success"][0] and b["success"][0]
+    assert a["expanded"][0] < b["expanded"][0]  # best-first expands fewer than A* here
+    assert b["cost"][0] <= a["cost"][0]  # and A*'s path is never longer
+    greedy.save(tmp_path / "ck")
+    assert load_planner(tmp_path / "ck").val_g_ratio == 0.0
