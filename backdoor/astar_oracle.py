@@ -46,7 +46,14 @@ from scipy.ndimage import binary_dilation, distance_transform_edt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra, maximum_flow
 
-from planners.grid import cells_cost, grid_distances, grid_graph, grid_shortest_path, octile
+from planners.grid import (
+    _backtrack,
+    cells_cost,
+    grid_distances,
+    grid_graph,
+    grid_shortest_path,
+    octile,
+)
 
 CORRIDOR = 0.1
 """``h_cost`` on the corridor (its last cell 0): ``CORRIDOR * h_cost_weight`` must exceed
@@ -61,8 +68,7 @@ _EIGHT = np.ones((3, 3), bool)
 
 @dataclass(frozen=True)
 class Visit:
-    """One region the corridor must be in at some step in ``[lo, hi]`` (``end``: the
-    corridor ends there)."""
+    """One disc the corridor must be in at some step in ``[lo, hi]``."""
 
     center: tuple[float, float]
     radius: float
@@ -109,46 +115,35 @@ def _region(map2d, free, v: Visit, margin: float = 0.15):
 
 class _Routes:
     """Shortest paths and distances over free cells, the cost of entering a cell scaled by
-    ``weight`` (``None``: plain grid distances). Random weights give the depth-first search
-    other routes to try where the shortest ones wall each other off."""
+    ``weight`` (``None``: plain grid distances, as ``planners.grid``). Random weights give
+    the depth-first search other routes to try where the shortest ones wall each other
+    off."""
 
     def __init__(self, weight=None):
         self.weight = weight
 
-    def _graph(self, free):
+    def _search(self, free, src, preds: bool = False):
         g = grid_graph(free)
         if self.weight is not None:
-            g = g.copy()
             g.data = g.data * self.weight.ravel()[g.indices]
-        return g
+        return dijkstra(g, indices=src[0] * free.shape[1] + src[1],
+                        return_predecessors=preds)
 
     def dist(self, free, src) -> np.ndarray:
         src = tuple(int(x) for x in src)
-        if self.weight is None:
-            return grid_distances(free, src)
         if not free[src]:
             return np.full(free.shape, np.inf)
-        return dijkstra(self._graph(free), indices=src[0] * free.shape[1] + src[1]
-                        ).reshape(free.shape)
+        return self._search(free, src).reshape(free.shape)
 
     def path(self, free, a, b):
         a, b = tuple(int(x) for x in a), tuple(int(x) for x in b)
-        if self.weight is None:
-            p = grid_shortest_path(free, a, b)
-            return None if p is None else np.asarray(p)
         if not (free[a] and free[b]):
             return None
         w = free.shape[1]
-        d, pred = dijkstra(self._graph(free), indices=a[0] * w + a[1],
-                           return_predecessors=True)
-        t = b[0] * w + b[1]
-        if not np.isfinite(d[t]):
+        d, pred = self._search(free, a, preds=True)
+        if not np.isfinite(d[b[0] * w + b[1]]):
             return None
-        nodes = [t]
-        while nodes[-1] != a[0] * w + a[1]:
-            nodes.append(int(pred[nodes[-1]]))
-        nodes = np.asarray(nodes[::-1])
-        return np.stack([nodes // w, nodes % w], axis=1)
+        return _backtrack(pred, a[0] * w + a[1], b[0] * w + b[1], w)
 
 
 def _legs(R: _Routes, free_ok, u, s_u: float, target, dcentre, lo: float, hi: float,
@@ -177,8 +172,7 @@ def _legs(R: _Routes, free_ok, u, s_u: float, target, dcentre, lo: float, hi: fl
             continue
         if arr > hi:
             continue
-        # too early: lengthen through a via-point v with d(u, v) + d(v, e) near the window's
-        # middle and room round v to turn (the way back keeps a cell away from the way out)
+        # too early: lengthen the leg (below)
         if room is None:
             room = distance_transform_edt(np.pad(free_ok, 1))[1:-1, 1:-1]
         dist_e = R.dist(free_ok, e)
@@ -192,7 +186,6 @@ def _legs(R: _Routes, free_ok, u, s_u: float, target, dcentre, lo: float, hi: fl
             want = (lo + frac * (hi - lo)) / per_cell - s_u
             ok = np.isfinite(tot) & (tot <= want) & (tot >= 0.6 * want) & (room >= 3)
             vs = np.argwhere(ok)
-            _dbg(" frac", frac, "candidates", len(vs))
             if not len(vs):
                 continue
             side = (d[0] * (vs[:, 1] - u[1]) - d[1] * (vs[:, 0] - u[0])) / max(np.hypot(*d), 1)
@@ -213,8 +206,6 @@ def _legs(R: _Routes, free_ok, u, s_u: float, target, dcentre, lo: float, hi: fl
                     if p2 is None:
                         continue
                     p = np.concatenate([p1, p2[1:]])
-                    _dbg("  via", v, "tot", tot[tuple(v)], "want", want, "arr",
-                         (s_u + cells_cost(p)) * per_cell, lo, hi)
                     if (s_u + cells_cost(p)) * per_cell < lo:  # short of it: wiggle the rest
                         p = _bulge(free_ok, p, s_u, lo, hi, per_cell, rng, moves=300)
                     if p is not None and lo <= (s_u + cells_cost(p)) * per_cell <= hi:
@@ -337,15 +328,7 @@ def _shuttle_first(map2d, free, start, R: _Routes, goal_zone, per_cell: float, r
                 corr = np.concatenate([leg0, leg1[1:], lanes[1:]])
                 if cells_cost(corr) * per_cell <= 4 * k and _induced(corr):
                     return corr
-                _dbg("leg1 rejected", cells_cost(corr) * per_cell, _induced(corr))
-            _dbg("no leg1", lo, hi, cells_cost(leg0) * per_cell)
     return None
-
-
-def _dbg(*a):
-    import os
-    if os.environ.get("ORACLE_DEBUG"):
-        print(*a)
 
 
 def build_corridor(map2d, free, start, goal, name: str, seed: int = 0, max_legs: int = 40,
