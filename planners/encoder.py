@@ -21,8 +21,8 @@ and adds to the octile distance, while the first map then enters ``g`` only
 (``planners.diff_astar``, ``h_cost``). Softplus rather than a sigmoid: with
 ``h_scale = 8 / h_cost_weight`` one unit of the conv is 8 cells of ``h`` wherever the
 residual is above a few cells, where a sigmoid near 0 moves ``h`` only by a factor per unit
-and Adam needed thousands of steps to learn a distance (measured: 150 steps left the mean
-error at 3.5-4.4 cells). Its weights start at zero and its bias at ``h_head_bias``: a flat
+and Adam's fixed-size steps crawl (``benchmarks/results/neural_astar_redesign.md``). Its
+weights start at zero and its bias at ``h_head_bias``: a flat
 residual, which leaves A*'s order unchanged. The output is then ``(B, 2, H, W)``:
 ``[cost, h_cost]``.
 
