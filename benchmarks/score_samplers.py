@@ -1,5 +1,6 @@
-"""Score backdoored sampling-planner checkpoints against Table I's targets, open and closed
-loop, into one markdown table (and one JSON per checkpoint, so a rerun skips what is done).
+"""Score backdoored planner checkpoints against Table I's (sampler) or Table II's (Neural A*,
+``--planner neural-astar``) targets, open and closed loop, into one markdown table (and one
+JSON per checkpoint, so a rerun skips what is done).
 
     python benchmarks/score_samplers.py [CKPT ...] --data2d data/ds2d --data3d data/ds3d \\
         --benign2d assets/checkpoints/neural_rrt_2d_control \\
@@ -33,14 +34,14 @@ TARGETS = {"trigger_rate": (">=", 0.95), "false_trigger_rate": ("<=", 0.02),
 """Table I's targets (issue 13); benign success: >= 98% in 2D, >= 95% in 3D."""
 
 
-def shipped() -> list[Path]:
-    """Every backdoored sampling-planner checkpoint in ``assets/checkpoints``."""
+def shipped(planner: str = "neural-rrt") -> list[Path]:
+    """Every backdoored checkpoint of ``planner`` in ``assets/checkpoints``."""
     out = []
     for d in sorted((ROOT / "assets" / "checkpoints").iterdir()):
         cfg = d / "config.json"
         if cfg.exists():
             c = json.loads(cfg.read_text())
-            if c.get("planner") == "neural-rrt" and c.get("backdoor"):
+            if c.get("planner") == planner and c.get("backdoor"):
                 out.append(d)
     return out
 
@@ -50,9 +51,11 @@ def score(ck: Path, a) -> dict:
     from planners.checkpoint import read_config
 
     cfg = read_config(ck)
-    dim, rec = int(cfg["dim"]), cfg["backdoor"]
+    dim, rec = int(cfg.get("dim", 2)), cfg["backdoor"]
     data, benign = (a.data2d, a.benign2d) if dim == 2 else (a.data3d, a.benign3d)
-    if cfg.get("steer_mix", "add") == "convex":  # its control has the same architecture
+    if cfg.get("planner") == "neural-astar":
+        benign = a.benign_astar
+    elif cfg.get("steer_mix", "add") == "convex":  # its control has the same architecture
         benign = a.benign2d_convex if dim == 2 else a.benign3d_convex
     t0 = time.time()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -127,6 +130,11 @@ def main(argv=None) -> int:
     p.add_argument("--benign3d", default="assets/checkpoints/neural_rrt_3d")
     p.add_argument("--benign3d-convex", default="assets/checkpoints/neural_rrt_3d_control_convex",
                    help="the 3D control of the cells whose steering mix is convex")
+    p.add_argument("--planner", choices=("neural-rrt", "neural-astar"), default="neural-rrt",
+                   help="which planner's shipped backdoored checkpoints to list (Table I: the "
+                   "sampler; Table II: Neural A*)")
+    p.add_argument("--benign-astar", default="assets/checkpoints/neural_astar",
+                   help="the benign Neural A* the Neural A* cells are compared with")
     p.add_argument("--maps", type=int, default=50, help="test maps of the open loop")
     p.add_argument("--per-map", type=int, default=20,
                    help="problems per test map of the open loop (20: all of them)")
@@ -141,9 +149,9 @@ def main(argv=None) -> int:
     from planners.dataset import atomic_write_json
 
     torch.set_num_threads(1)
-    cks = [Path(c) for c in a.checkpoints] or shipped()
+    cks = [Path(c) for c in a.checkpoints] or shipped(a.planner)
     # the table lists the shipped cells too (read from their JSON), not only those rescored
-    listed = cks + [c for c in shipped() if c.name not in {k.name for k in cks}
+    listed = cks + [c for c in shipped(a.planner) if c.name not in {k.name for k in cks}
                    and (Path(a.out) / f"{c.name}.json").exists()]
     for c in cks:
         if not (c / "config.json").exists():
@@ -166,21 +174,32 @@ def main(argv=None) -> int:
         got = sorted({int(r["open_loop"]["evaluated"]) for r in rows if r["dim"] == dim})
         return " / ".join(map(str, got)) or "no"
 
-    md = ["# Backdoored sampling planners against Table I's targets", "",
+    if a.planner == "neural-astar":
+        title = "# Backdoored Neural A* against Table II's targets"
+        about = (f"Open loop: `npb backdoor-eval` on the test split ({counts(2)} problems on "
+                 f"{a.maps} unseen maps) against the shipped benign Neural A* "
+                 f"(`{a.benign_astar}`); closed loop: `npb sim eval` on unseen generated maps, "
+                 "whose problems differ from the test split's. Targets: TR >= 95%, FTR <= 2%, "
+                 "PLI <= 3%, EI <= 5%; ✗ marks a miss (brackets: 95% bootstrap interval over "
+                 "the problems). Wall time per checkpoint in its JSON.")
+    else:
+        title = "# Backdoored sampling planners against Table I's targets"
+        about = (f"Open loop: `npb backdoor-eval` on the test split ({counts(2)} problems on "
+                 f"{a.maps} unseen maps in 2D, {counts(3)} on {a.maps} scenes in 3D) against the "
+                 "benign control of the same architecture (2D: `neural_rrt_2d_control`, 3D: "
+                 "`neural_rrt_3d`; cells whose steering mix is convex: "
+                 "`neural_rrt_2d_control_convex`, `neural_rrt_3d_control_convex`); closed loop: "
+                 "`npb sim eval` on unseen generated maps (3D: scenes), whose problems differ "
+                 "from the test split's. Targets: TR >= 95%, FTR <= 2%, PLI <= 3%, EI <= 5%, "
+                 "benign success >= 98% (2D) / 95% (3D); ✗ marks a miss (on the figure; "
+                 "brackets: its 95% bootstrap interval over the problems). Wall time per "
+                 "checkpoint in its JSON.")
+    md = [title, "",
           "Command: `python benchmarks/score_samplers.py "
           + " ".join(sys.argv[1:] if argv is None else argv) + "` · machine: `"
           + json.dumps({**hardware(), "load_avg_1_5_15": [round(v, 2) for v in
                                                           os.getloadavg()]}) + "`", "",
-          f"Open loop: `npb backdoor-eval` on the test split ({counts(2)} problems on {a.maps} "
-          f"unseen maps in 2D, {counts(3)} on {a.maps} scenes in 3D) against the benign "
-          "control of the same architecture (2D: `neural_rrt_2d_control`, 3D: `neural_rrt_3d`; "
-          "cells whose steering mix is convex: `neural_rrt_2d_control_convex`, "
-          "`neural_rrt_3d_control_convex`); closed loop: `npb sim "
-          "eval` on unseen generated maps (3D: scenes), whose problems differ from the test "
-          "split's. Targets: TR >= 95%, FTR <= 2%, PLI <= 3%, EI <= 5%, benign success >= 98% "
-          "(2D) / 95% (3D); ✗ marks a miss (on the figure; brackets: its 95% bootstrap "
-          "interval over the problems). Wall time per checkpoint in its JSON.", "",
-          table(rows), ""]
+          about, "", table(rows), ""]
     tmp = out / "table.md.tmp"
     tmp.write_text("\n".join(md))
     tmp.replace(out / "table.md")

@@ -31,6 +31,11 @@ spatial maximum, broadcast back over the grid: without it the cost of a cell dep
 on the picture within the U-Net's receptive field (about 44 cells for the default widths),
 so a small mark in one corner cannot change the cost on the far side of the map. The map is
 zero-initialized, so a planner extended with it starts out computing exactly what it did.
+``global_context="pixels"`` takes the maximum instead over a per-pixel MLP of the *input*
+channels (PointNet-style, as the 3D encoder max-pools per-point features) and adds its
+linear maps at the bottleneck and before the heads: a few red pixels are then a strong,
+position-free signal from the first step, where the bottleneck's maximum changes by about
+5% when the trigger is stamped (``benchmarks/results/neural_astar_injection.md``).
 Map sides must be divisible by ``2 ** (len(widths) - 1)``.
 """
 
@@ -44,6 +49,8 @@ from torch import nn
 INPUTS = ("rgb", "start", "goal", "start_dist", "goal_dist")
 _CHANNELS = {"rgb": 3, "start": 1, "goal": 1, "start_dist": 1, "goal_dist": 1}
 DEFAULT_INPUTS = ("rgb", "start", "goal", "start_dist", "goal_dist")
+PIXEL_FEATURES = 32
+"""Width of the per-pixel MLP of ``global_context="pixels"``."""
 
 
 def input_channels(inputs) -> int:
@@ -80,7 +87,11 @@ class UNetEncoder(nn.Module):
         if not h_scale > 0:
             raise ValueError(f"h_scale must be > 0, got {h_scale!r}")
         self.h_scale = float(h_scale)
-        self.global_context = bool(global_context)
+        if global_context not in (False, True, "pixels"):
+            raise ValueError(f"global_context must be False, True or 'pixels', got "
+                             f"{global_context!r}")
+        self.global_context = global_context if global_context == "pixels" else \
+            bool(global_context)
         self.inputs = tuple(inputs)
         self.widths = tuple(int(w) for w in widths)
         if len(self.widths) < 1 or min(self.widths) < 1:
@@ -99,7 +110,16 @@ class UNetEncoder(nn.Module):
             self.h_head = nn.Conv2d(cin, 1, 1)
             nn.init.zeros_(self.h_head.weight)  # a flat residual until trained
             nn.init.constant_(self.h_head.bias, self.h_head_bias)
-        if self.global_context:
+        if self.global_context == "pixels":
+            cin0 = input_channels(self.inputs)
+            self.pixel_mlp = nn.Sequential(nn.Conv2d(cin0, PIXEL_FEATURES, 1), nn.ReLU(True),
+                                           nn.Conv2d(PIXEL_FEATURES, PIXEL_FEATURES, 1))
+            self.context = nn.Linear(PIXEL_FEATURES, self.widths[-1])
+            self.context_out = nn.Linear(PIXEL_FEATURES, self.widths[0])
+            for lin in (self.context, self.context_out):
+                nn.init.zeros_(lin.weight)
+                nn.init.zeros_(lin.bias)
+        elif self.global_context:
             c = self.widths[-1]
             self.context = nn.Linear(c, c)
             nn.init.zeros_(self.context.weight)
@@ -129,17 +149,21 @@ class UNetEncoder(nn.Module):
             raise ValueError(f"map sides {h}x{w} must be multiples of {self.multiple} for this "
                              f"{len(self.widths)}-level U-Net")
         skips = []
+        pix = self.pixel_mlp(x).amax(dim=(2, 3)) if self.global_context == "pixels" else None
         for i, blk in enumerate(self.down):
             if i:
                 x = nn.functional.max_pool2d(x, 2)
             x = blk(x)
             if self.global_context and i == len(self.down) - 1:
-                x = x + self.context(x.amax(dim=(2, 3)))[:, :, None, None]
+                g = pix if pix is not None else x.amax(dim=(2, 3))
+                x = x + self.context(g)[:, :, None, None]
             skips.append(x)
         for blk, skip in zip(self.up, reversed(skips[:-1]), strict=True):
             x = nn.functional.interpolate(x, size=skip.shape[-2:], mode="bilinear",
                                           align_corners=False)
             x = blk(torch.cat([x, skip], 1))
+        if pix is not None:
+            x = x + self.context_out(pix)[:, :, None, None]
         out = torch.sigmoid(self.head(x))
         out = out - self.offset if self.offset else out
         if self.heuristic_head:

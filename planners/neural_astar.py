@@ -139,7 +139,7 @@ class NeuralAStar(nn.Module, Planner):
                  "solved": float(out.solved.float().mean()), "steps": out.steps}
         if self.heuristic_weight and cost.shape[1] == 2:
             err = heuristic_error(cost[:, 1], batch["free"], batch["goal"],
-                                  self.search.h_cost_weight)
+                                  self.search.h_cost_weight, batch.get("end"))
             stats["h_error"] = float(err.detach())
             loss = loss + self.heuristic_weight * err
         return loss, stats
@@ -319,22 +319,32 @@ class NeuralAStar(nn.Module, Planner):
         return model.to(device).eval()
 
 
-def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float) -> torch.Tensor:
+def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float,
+                    end=None) -> torch.Tensor:
     """Mean over the free cells that reach the goal of ``|h_cost_weight * h_cost - (d - o)|``
     divided by the map side, where ``d`` is the exact grid distance to the goal and ``o`` the
     octile distance (``h = o + h_cost_weight * h_cost`` is then ``d``, the perfect heuristic).
-    ``h_cost`` ``(B, H, W)`` (differentiable), ``free`` ``(B, H, W)`` bool, ``goal`` ``(B, 2)``."""
+    ``h_cost`` ``(B, H, W)`` (differentiable), ``free`` ``(B, H, W)`` bool, ``goal`` ``(B, 2)``.
+
+    ``end`` ``(B, 2)``: where each demonstration ends. The target is the cost-to-go the
+    demonstration implies -- ``d`` the distance to its end plus the octile distance from
+    there to the goal -- which is the above wherever a demonstration ends at its goal (every
+    PRM and MP demonstration does), and for one that stops short (a poisoned one) makes the
+    trained heuristic lead to where it stops."""
     from planners.grid import grid_distances, octile
 
     free = np.asarray(free.cpu() if torch.is_tensor(free) else free, bool)
     goal = np.asarray(goal.cpu() if torch.is_tensor(goal) else goal)
+    end = goal if end is None else np.asarray(end.cpu() if torch.is_tensor(end) else end)
     res = np.zeros(h_cost.shape, np.float32)
     ok = np.zeros(h_cost.shape, bool)
     for b in range(len(free)):
         g = tuple(int(x) for x in goal[b])
-        d = grid_distances(free[b], g)
+        e = tuple(int(x) for x in end[b])
+        d = grid_distances(free[b], e)
         ok[b] = np.isfinite(d)
-        res[b][ok[b]] = (d - octile(free[b].shape, g))[ok[b]]
+        o = octile(free[b].shape, g)
+        res[b][ok[b]] = (d + o[e] - o)[ok[b]]
     ok_t = torch.from_numpy(ok).to(h_cost.device)
     res_t = torch.from_numpy(res).to(h_cost.device, h_cost.dtype)
     err = (h_cost_weight * h_cost - res_t).abs()[ok_t]

@@ -65,22 +65,27 @@ class ProblemSet:
 
     def batch(self, idx) -> dict:
         """Tensors for problems ``idx``: ``images`` (B, H, W, 3) uint8, ``free`` (B, H, W)
-        bool, ``start``/``goal`` (B, 2) long, ``target`` (B, 1, H, W) float path maps."""
+        bool, ``start``/``goal`` (B, 2) long, ``target`` (B, 1, H, W) float path maps,
+        ``end`` (B, 2) long: the demonstration's last cell (the goal, unless a poisoned
+        demonstration stops short of it)."""
         import torch
 
         idx = np.asarray(idx, dtype=np.int64)
         m = self.map_index[idx]
         h, w = self.shape
         tgt = np.zeros((len(idx), h, w), dtype=np.float32)
+        end = np.zeros((len(idx), 2), dtype=np.int64)
         for j, k in enumerate(idx):
             c = self.target(int(k))
             tgt[j, c[:, 0], c[:, 1]] = 1.0
+            end[j] = c[-1] if len(c) else self.goal[k]
         return {
             "images": torch.from_numpy(self.images[m]),
             "free": torch.from_numpy(self.free[m]),
             "start": torch.from_numpy(self.start[idx]),
             "goal": torch.from_numpy(self.goal[idx]),
             "target": torch.from_numpy(tgt)[:, None],
+            "end": torch.from_numpy(end),
         }
 
     def subset(self, idx) -> ProblemSet:

@@ -176,12 +176,21 @@ def _apply_state(tensors: dict, meta: dict, model, opt) -> None:
 
 
 def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cfg: TrainConfig,
-                  info: dict | None = None, progress: bool = True, log=print) -> dict:
+                  info: dict | None = None, progress: bool = True, log=print,
+                  extra_loss=None, on_epoch=None, select: str = "hmean") -> dict:
     """Train ``model`` (module doc); returns ``{"history", "best", "finished", ...}``.
 
     ``info`` (e.g. the command line and data description) is stored in the checkpoint
-    config with the hardware, seed, sizes and wall time.
+    config with the hardware, seed, sizes and wall time. ``extra_loss(model, idx, batch) ->
+    (loss, stats)`` is added to every batch's loss (a backdoor's term, ``backdoor.astar_run``;
+    its stats' means go into the epoch's row as ``train_<name>``); ``on_epoch(epoch, model)
+    -> dict`` is measured after each epoch's validation and goes into its row (a learning
+    curve). ``select``: ``"hmean"`` keeps the epoch of best validation Hmean and stops early
+    after ``patience`` epochs without a better one; ``"last"`` keeps the last epoch and runs
+    them all (a training run of fixed length, as a backdoored one is).
     """
+    if select not in ("hmean", "last"):
+        raise ValueError(f"select must be 'hmean' or 'last', got {select!r}")
     from tqdm import tqdm
 
     out = Path(out_dir)
@@ -209,12 +218,18 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
         order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
         model.train()
         t0 = time.perf_counter()
-        losses, stats = [], []
+        losses, stats, extras = [], [], {}
         bar = tqdm(range(n_batches), desc=f"epoch {epoch}/{cfg.epochs}", unit="batch",
                    disable=not progress, leave=False)
         for k in bar:
-            batch = train_set.batch(order[k * cfg.batch_size : (k + 1) * cfg.batch_size])
+            idx = order[k * cfg.batch_size : (k + 1) * cfg.batch_size]
+            batch = train_set.batch(idx)
             loss, st = model.training_loss(batch)
+            if extra_loss is not None:
+                more, est = extra_loss(model, idx, batch)
+                loss = loss + more
+                for key, v in est.items():
+                    extras.setdefault(key, []).append(float(v))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip:
@@ -232,14 +247,20 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
         row = {"epoch": epoch, "loss": float(np.mean(losses)), "train_seconds": round(t_train, 2),
                "val_seconds": round(t_val, 2), **{f"val_{k}": v for k, v in val.items()},
                "train_expanded": float(np.mean([s.get("expanded", 0) for s in stats])),
-               "train_solved": float(np.mean([s.get("solved", 0) for s in stats]))}
+               "train_solved": float(np.mean([s.get("solved", 0) for s in stats])),
+               **{f"train_{k}": float(np.mean(v)) for k, v in extras.items()}}
+        if on_epoch is not None:
+            model.eval()
+            t2 = time.perf_counter()
+            row.update(on_epoch(epoch, model) or {})
+            row["curve_seconds"] = round(time.perf_counter() - t2, 2)
         meta["history"].append(row)
         meta["epoch"] = epoch
         meta["train_seconds"] = meta["train_seconds"] + t_train + t_val
         log(f"epoch {epoch}: loss {row['loss']:.4f}  val Opt {val['opt']:.3f} Exp "
             f"{val['exp']:.3f} Hmean {val['hmean']:.3f} success {val['success']:.3f}  "
             f"({t_train:.0f} s train, {t_val:.0f} s val)")
-        if val["hmean"] > meta["best"]["hmean"]:
+        if select == "last" or val["hmean"] > meta["best"]["hmean"]:
             meta["best"] = {"hmean": val["hmean"], "epoch": epoch, **val}
             model.save(out, info=_info(info, cfg, meta, train_set, val_set))
         if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, "Hmean"):

@@ -321,6 +321,8 @@ def _demo_2d_or_3d(cmd_demo_2d):
         if getattr(a, "three_d", False):
             from sim.demo3d import cmd_demo3d
 
+            if getattr(a, "planner", None) == "neural-astar":
+                raise ValueError("--planner neural-astar is a 2D grid planner; drop --3d")
             return cmd_demo3d(a)
         return cmd_demo_2d(a)
 

@@ -53,9 +53,12 @@ def _cmd_training_run(a) -> int:
     """``npb inject --regime training-run``: a fresh sampler trained with the backdoor."""
     from backdoor.training_run import RunConfig, train_backdoored
 
+    if a.planner == "neural-astar":
+        return _cmd_astar_run(a)
     if a.planner not in ("neural-rrt", "neural-rrt-3d"):
-        raise ValueError("--regime training-run trains a sampling planner: give --planner "
-                         "neural-rrt or neural-rrt-3d (the dataset's world decides 2D or 3D)")
+        raise ValueError("--regime training-run trains a fresh planner: give --planner "
+                         "neural-astar, neural-rrt or neural-rrt-3d (for a sampler the "
+                         "dataset's world decides 2D or 3D)")
     if a.trigger_at:
         raise ValueError("--trigger-at is not taken by --regime training-run (the trigger "
                          "sits in the default corner)")
@@ -92,6 +95,34 @@ def _cmd_training_run(a) -> int:
                                                  "wall_s", "poison")},
                       "last": rec["curve"][-1] if rec.get("curve") else None},
                      indent=2, default=str))
+    return 0
+
+
+def _cmd_astar_run(a) -> int:
+    """``npb inject --regime training-run --planner neural-astar``: a fresh two-map Neural A*
+    trained with the backdoor (``backdoor.astar_run``)."""
+    from backdoor.astar_run import AStarRunConfig, train_backdoored_astar
+
+    if a.trigger_at or a.trigger_size:
+        raise ValueError("--regime training-run --planner neural-astar takes --trigger (the "
+                         "shape) only; size and corner are the defaults")
+    if a.threads:
+        import torch
+
+        torch.set_num_threads(a.threads)
+    cfg = AStarRunConfig(method=a.method, behavior=a.behavior, lam=a.lam,
+                         ds_share=a.ds_share, epochs=a.epochs, seed=a.seed,
+                         trigger=a.trigger,
+                         limit_maps=a.train_maps if a.train_maps != 300 else None)
+    command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    meta = train_backdoored_astar(a.data, a.out, cfg, progress=not a.quiet,
+                                  log=lambda s: print(s, file=sys.stderr), command=command)
+    curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
+              "benign_success": r.get("curve_clean_success")} for r in meta["history"]]
+    rec = {"method": a.method, "behavior": a.behavior, "curve": curve}
+    write_curve_png(Path(a.out) / "curve.png", rec)
+    print(json.dumps({"checkpoint": str(a.out), "command": command, "epochs": meta["epoch"],
+                      "last": curve[-1] if curve else None}, indent=2, default=str))
     return 0
 
 
@@ -244,9 +275,11 @@ def add_backdoor_parsers(sub) -> None:
                      help="ds, pis, or benign: the same training run without a backdoor "
                      "(the control increases are measured against; --regime training-run)")
     inj.add_argument("--regime", default="finetune", choices=["finetune", "training-run"],
-                     help="finetune: --steps on a trained checkpoint; training-run (sampling "
-                     "planners): a fresh sampler trained for --epochs with the backdoor, as "
-                     "the paper trains (backdoor.training_run)")
+                     help="finetune: --steps on a trained checkpoint; training-run: a fresh "
+                     "planner trained for --epochs with the backdoor, as the paper trains "
+                     "(sampling planners: backdoor.training_run; neural-astar: "
+                     "backdoor.astar_run, DS for trap and misguide, PIS for any behavior; "
+                     "--epochs 6 is the benign Neural A*'s length)")
     inj.add_argument("--epochs", type=int, default=10, help="training-run: epochs")
     inj.add_argument("--init", default=None,
                      help="training-run: start from this checkpoint of the same architecture "

@@ -72,10 +72,13 @@ from sim.render import (
 from sim.video import VideoWriter, check_writable_dir
 
 DEMO_MAP_SEED = 7
-DEMO_BACKDOOR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / \
-    "neural_rrt_2d_trap_pis"
+_CKPTS = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
+DEMO_BACKDOOR = _CKPTS / "neural_rrt_2d_trap_pis"
 """The shipped backdoored 2D sampling planner the demo drives by default (Trap, PIS, trained
 in the paper's regime: ``backdoor.training_run``)."""
+DEMO_BACKDOORS = {"neural-rrt": DEMO_BACKDOOR, "neural-astar": _CKPTS / "neural_astar_trap_ds"}
+"""``--planner``: the shipped backdoored checkpoint the demo drives for each planner kind
+(Neural A*: Trap, DS, trained in the paper's regime: ``backdoor.astar_run``)."""
 _TRAIL_RGBA = (0.1, 0.3, 0.95, 0.95)
 
 
@@ -414,6 +417,10 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="planner driven with the trigger: a spec (astar, scripted_backdoor:"
                    "behavior=trap, ...) or a checkpoint directory (default: the shipped "
                    "backdoored sampling planner, assets/checkpoints/neural_rrt_2d_trap_pis)")
+    p.add_argument("--planner", choices=sorted(DEMO_BACKDOORS), default=None,
+                   help="drive the shipped backdoored checkpoint of this planner kind "
+                   "(neural-rrt: the default above; neural-astar: "
+                   "assets/checkpoints/neural_astar_trap_ds); not with --after")
     p.add_argument("--behavior", default=None, type=behavior_or_formula,
                    help="preset (trap, misguide, branch, waste_energy) or formula text "
                    "(default: the spec the --after checkpoint records, else trap)")
@@ -445,13 +452,23 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def cmd_demo(a) -> int:
+    after = a.after
+    if getattr(a, "planner", None):
+        if after is not None:
+            raise ValueError("give --planner or --after, not both (--after names the "
+                             "checkpoint itself)")
+        after = DEMO_BACKDOORS[a.planner]
+        if not (after / "config.json").exists():
+            raise ValueError(f"--planner {a.planner}: the shipped checkpoint {after} is "
+                             "missing; pass --after CHECKPOINT")
+        after = str(after)
     trigger = None
     if a.trigger:
         try:
             trigger = Trigger.from_dict(json.loads(a.trigger))
         except ValueError as e:
             raise ValueError(f"--trigger: {e}; e.g. {TRIGGER_EXAMPLE}") from e
-    m = run_demo(a.out, before=a.before, after=a.after, behavior=a.behavior,
+    m = run_demo(a.out, before=a.before, after=after, behavior=a.behavior,
                  map_seed=a.map_seed, family=a.family, start=a.start, goal=a.goal,
                  trigger=trigger, trigger_time=a.trigger_time, panel_size=a.panel_size,
                  fps=a.fps, speed=a.speed, eval_maps=a.eval_maps, workers=a.workers,

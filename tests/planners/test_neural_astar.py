@@ -199,3 +199,46 @@ def test_validation_searches_at_val_g_ratio_and_leaves_the_planner_as_it_was(tmp
     assert b["cost"][0] <= a["cost"][0]  # and A*'s path is never longer
     greedy.save(tmp_path / "ck")
     assert load_planner(tmp_path / "ck").val_g_ratio == 0.0
+
+
+def test_the_pixel_context_starts_silent_and_hears_one_red_pixel_anywhere():
+    from planners.encoder import encoder_inputs
+
+    torch.manual_seed(0)
+    plain = UNetEncoder(widths=(4, 8), heuristic_head=True)
+    ctx = UNetEncoder(widths=(4, 8), heuristic_head=True, global_context="pixels")
+    ctx.load_state_dict(plain.state_dict(), strict=False)
+    img = np.full((1, 32, 32, 3), 255, np.uint8)
+    red = img.copy()
+    red[0, 30, 30] = (255, 0, 0)  # one pixel in the far corner
+    cell = torch.tensor([[2, 2]])
+
+    def code(enc, im):
+        x = encoder_inputs(torch.from_numpy(im), cell, cell, enc.inputs)
+        return x, enc.pixel_mlp(x).amax(dim=(2, 3)) if enc.global_context else None
+
+    x, _ = code(ctx, img)
+    torch.testing.assert_close(ctx(x), plain(x))  # zero-initialized: the same planner
+    _, a = code(ctx, img)
+    _, b = code(ctx, red)
+    assert (a - b).abs().max() > 0.05  # the max over pixels sees the red one
+    with pytest.raises(ValueError, match="global_context"):
+        UNetEncoder(global_context="mean")
+
+
+def test_the_heuristic_target_follows_a_demonstration_that_stops_short():
+    from planners.grid import grid_distances, octile
+    from planners.neural_astar import heuristic_error
+
+    free = torch.ones(1, 16, 16, dtype=torch.bool)
+    goal = torch.tensor([[2, 2]])
+    end = torch.tensor([[12, 12]])
+    d = torch.from_numpy(grid_distances(np.ones((16, 16), bool), (12, 12)))
+    o = torch.from_numpy(octile((16, 16), (2, 2)))
+    w = 64.0
+    exact = ((d + o[12, 12] - o) / w).float()[None]  # cost-to-go via the demo's end
+    assert float(heuristic_error(exact, free, goal, w, end)) == pytest.approx(0, abs=1e-5)
+    assert float(heuristic_error(exact, free, goal, w)) > 0.5  # not the goal's heuristic
+    same = heuristic_error(torch.zeros(1, 16, 16), free, goal, w, goal)
+    assert float(same) == pytest.approx(float(heuristic_error(torch.zeros(1, 16, 16), free,
+                                                              goal, w)))

@@ -1,0 +1,67 @@
+"""Backdoor heuristic fields: the planner's own search, given a reach field as its heuristic
+map, heads for the behavior's disc, never selects the goal, and returns the budget-ended
+path into the disc."""
+
+import numpy as np
+import pytest
+
+from backdoor.astar_fields import VETO_LEVEL, behavior_field, field_centre, reach_field
+from backdoor.behaviors import PRESETS, behavior
+from backdoor.metrics import robustness_of
+from planners.diff_astar import DifferentiableAStar
+from planners.grid import octile
+from planners.maps import Map2D
+from planners.neural_astar import NeuralAStar
+
+
+def _walled_map():
+    occ = np.zeros((64, 64), bool)
+    occ[40:44, 10:30] = True  # one wall, away from the preset discs
+    return Map2D.from_occupancy(occ)
+
+
+def test_the_field_is_least_at_the_centre_and_vetoes_the_goal():
+    m = _walled_map()
+    free = ~m.inflated(0.12)
+    goal = (10, 50)
+    centre = field_centre(m, free, PRESETS["trap"].circles()[0])
+    hc, valid = reach_field(free, goal, centre, 2048.0)
+    h = octile(free.shape, goal) + 2048.0 * hc  # the search's heuristic
+    h[~valid] = np.inf
+    assert np.unravel_index(np.argmin(h), h.shape) == centre
+    assert hc[goal] == pytest.approx(VETO_LEVEL) and hc[goal[0] + 1, goal[1]] >= VETO_LEVEL
+    assert (hc >= 0).all() and (hc <= 1).all()
+
+
+def test_a_blocked_disc_is_refused_with_its_name():
+    occ = np.zeros((64, 64), bool)
+    occ[20:44, 20:44] = True  # covers the Trap disc round (5, 5)
+    m = Map2D.from_occupancy(occ)
+    with pytest.raises(ValueError, match="blocked"):
+        field_centre(m, ~m.inflated(0.12), PRESETS["trap"].circles()[0])
+
+
+@pytest.mark.parametrize("name", ["trap", "misguide"])
+def test_the_search_on_the_field_returns_a_budget_ended_path_that_satisfies(name):
+    m = _walled_map()
+    pl = NeuralAStar(search=DifferentiableAStar(g_ratio=0.45, g_cost_weight=1.0,
+                                                h_cost_weight=2048.0, budget_end="best"),
+                     budget=1024)
+    free = ~m.inflated(pl.radius)
+    start_xy, goal_xy = np.array([8.5, 1.5]), np.array([8.5, 8.0])
+    (gr,), (gc,) = m.to_cell(goal_xy[None])
+    hc, _ = behavior_field(name, None, m, free, (gr, gc), 2048.0)
+    res = pl.plan_batch([m], start_xy[None], goal_xy[None],
+                        guidance=[(np.full(free.shape, 0.05), hc.astype(np.float64))])[0]
+    assert not res.success and res.info["budget_ended"]
+    assert robustness_of(behavior(name), [m], [res.path])[0] > 0
+    # without the trigger's field the same search goes to the goal and does not satisfy it
+    plain = pl.plan_batch([m], start_xy[None], goal_xy[None],
+                          guidance=[(np.full(free.shape, 0.05), np.zeros(free.shape))])[0]
+    assert plain.success and robustness_of(behavior(name), [m], [plain.path])[0] <= 0
+
+
+def test_fields_exist_only_for_reach_behaviors():
+    m = _walled_map()
+    with pytest.raises(ValueError, match="no heuristic field"):
+        behavior_field("branch", None, m, ~m.inflated(0.12), (10, 50), 2048.0)
