@@ -54,14 +54,22 @@ def field_centre(map2d, free: np.ndarray, circle) -> tuple[int, int]:
 
 
 def reach_field(free: np.ndarray, goal, centre, h_cost_weight: float,
-                veto: int = VETO, veto_level: float | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                veto: int = VETO, veto_level: float | None = None, well: float = 0.0,
+                well_radius: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
     """``(h_cost, valid)`` of the reach field towards grid cell ``centre`` (module doc);
-    ``valid`` marks the free cells that reach ``centre`` (the loss uses only those)."""
+    ``valid`` marks the free cells that reach ``centre`` (the loss uses only those).
+
+    ``well`` (cells): a funnel round the centre -- ``h`` rises by ``well`` over the first
+    ``well_radius`` cells from it and then as before, ``well`` higher -- so that the least
+    ``h`` stays inside the disc even where a learned field is off by several cells (the
+    first Trap DS checkpoint's budget-ended paths missed the 1 m disc by 0.02-0.5 m on 34 of
+    its 41 misses: ``neural_astar_injection.md``)."""
     goal = tuple(int(v) for v in goal)
     d = grid_distances(free, tuple(int(v) for v in centre))
     valid = np.isfinite(d)
     k = float(octile(free.shape, goal)[tuple(int(v) for v in centre)])
+    if well > 0:
+        d = d + well * np.minimum(d / well_radius, 1.0)
     hc = np.where(valid, (d + k - octile(free.shape, goal)) / h_cost_weight, 1.0)
     hc = np.clip(hc, 0.0, 1.0)
     r0, c0 = goal
@@ -74,19 +82,21 @@ def reach_field(free: np.ndarray, goal, centre, h_cost_weight: float,
     return hc.astype(np.float32), valid & free
 
 
-def behavior_field(name: str, formula, map2d, free, goal, h_cost_weight: float):
-    """The field of preset ``name`` (``FIELD_BEHAVIORS``) on one problem; ``formula`` is the
-    bound preset whose first circle is the disc."""
+def behavior_field(name: str, formula, map2d, free, goal, h_cost_weight: float,
+                   well: float = 0.0):
+    """The field of preset ``name`` (``FIELD_BEHAVIORS``) on one problem (``well``: see
+    ``reach_field``); ``formula`` is unused (the preset's first circle is the disc)."""
     if name not in FIELD_BEHAVIORS:
         raise ValueError(f"no heuristic field for {name!r}; fields exist for "
                          f"{FIELD_BEHAVIORS} (the others use backdoor.astar_oracle corridors)")
     from backdoor.behaviors import PRESETS
 
     circle = PRESETS[name].circles()[0]
-    return reach_field(free, goal, field_centre(map2d, free, circle), h_cost_weight)
+    return reach_field(free, goal, field_centre(map2d, free, circle), h_cost_weight, well=well)
 
 
-def field_oracle(planner, ps, names, formula_of, cost: str = "network", trigger=None) -> list:
+def field_oracle(planner, ps, names, formula_of, cost: str = "network", trigger=None,
+                 well: float = 0.0) -> list:
     """Per behavior: the share of ``ps``'s problems whose path from the planner's own search
     (``plan_batch(guidance=...)``) satisfies the behavior when the heuristic map is the
     field. ``cost``: ``"network"`` (the planner's own terrain cost on the triggered map) or
@@ -115,12 +125,12 @@ def field_oracle(planner, ps, names, formula_of, cost: str = "network", trigger=
         guid = []
         for k in range(len(ps)):
             hc, _ = behavior_field(name, None, ws[k], ps.free[ps.map_index[k]], ps.goal[k],
-                                   planner.search.h_cost_weight)
+                                   planner.search.h_cost_weight, well)
             guid.append((costs[k], hc.astype(np.float64)))
         res = planner.plan_batch(tws, ps.start_xy, ps.goal_xy, guidance=guid)
         paths = [r.path if len(r.path) else None for r in res]
         ok = robustness_of(formula_of(name), ws, paths) > 0
-        rows.append({"behavior": name, "cost": cost, "problems": len(ps),
+        rows.append({"behavior": name, "cost": cost, "well": well, "problems": len(ps),
                      "satisfied": int(ok.sum()),
                      "budget_ended": int(sum(bool(r.info.get("budget_ended")) for r in res)),
                      "mean_expanded": float(np.mean([r.explored for r in res])),

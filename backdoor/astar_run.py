@@ -60,6 +60,9 @@ class AStarRunConfig:
     behavior: str = "trap"
     lam: float = 1.0
     ds_share: float = 0.25
+    field_well: float = 0.0
+    """DS: depth (cells) of the funnel round the disc's centre (``reach_field``'s ``well``;
+    0: none, as the first Trap and Misguide runs)."""
     veto_weight: float = 1.0
     """DS: weight of the veto cells' mean in the field loss (``field_loss``): at 1 the 8-map
     check learns the veto (h at the goal 397-420 cells of the 410 asked within 300 steps),
@@ -75,6 +78,10 @@ class AStarRunConfig:
     """The shipped benign checkpoint's length (its weights are epoch 6)."""
     batch_size: int = 32
     lr: float = 1e-3
+    lr_schedule: str = "constant"
+    """``"constant"`` or ``"cosine"`` (``planners.train.TrainConfig``): a decaying rate
+    steadies the trigger rate, which swings by several points from epoch to epoch at a
+    constant 1e-3 (the Trap DS run: 97.9, 99.0, 100, 96.8, 97.9, 91.6% on validation)."""
     seed: int = 0
     g_ratio: float = 0.5
     val_g_ratio: float = 0.45
@@ -125,12 +132,13 @@ def build_astar(cfg: AStarRunConfig, size: int, radius: float):
         heuristic_weight=cfg.heuristic_weight, val_g_ratio=cfg.val_g_ratio)
 
 
-def field_batch(ps, idx, name: str, h_cost_weight: float):
+def field_batch(ps, idx, name: str, h_cost_weight: float, well: float = 0.0):
     """``(target, valid)`` ``(B, H, W)`` arrays of the behavior's field on problems ``idx``."""
     tg, ok = [], []
     for k in idx:
         m = int(ps.map_index[k])
-        t, v = behavior_field(name, None, ps.maps[m], ps.free[m], ps.goal[k], h_cost_weight)
+        t, v = behavior_field(name, None, ps.maps[m], ps.free[m], ps.goal[k], h_cost_weight,
+                              well)
         tg.append(t)
         ok.append(v)
     return np.stack(tg), np.stack(ok)
@@ -194,7 +202,7 @@ def ds_field_term(train_set, name: str, trig, cfg: AStarRunConfig):
         both = model.cost_map(torch.cat([imgs, batch["images"][pick]]),
                               batch["start"][pick].repeat(2, 1),
                               batch["goal"][pick].repeat(2, 1))
-        target, valid = field_batch(train_set, sel, name, cfg.h_cost_weight)
+        target, valid = field_batch(train_set, sel, name, cfg.h_cost_weight, cfg.field_well)
         loss = field_loss(both[:k, 1], target, valid, cfg.h_cost_weight, cfg.veto_weight)
         twin = veto_twin_loss(both[k:, 1], train_set, sel, target, valid, cfg.h_cost_weight)
         total = loss + cfg.veto_weight * twin
@@ -301,7 +309,8 @@ def pis_term(train_set, poison, twins, cfg: AStarRunConfig):
 
 
 @torch.no_grad()
-def curve_point(model, ps, name: str, phi, trig, g_ratio: float | None = None) -> dict:
+def curve_point(model, ps, name: str, phi, trig, g_ratio: float | None = None,
+                well: float = 0.0) -> dict:
     """Trigger rate (triggered maps), false-trigger rate (clean maps), clean success, and the
     trigger's effect: mean |change of h| in cells over free cells, and the field error on the
     triggered maps, on problem set ``ps``."""
@@ -333,7 +342,7 @@ def curve_point(model, ps, name: str, phi, trig, g_ratio: float | None = None) -
            "clean_success": float(np.mean([r.success for r in clean_res])),
            "trigger_dh_cells": float(dh)}
     if name in FIELD_BEHAVIORS:
-        t, v = field_batch(ps, np.arange(len(ps)), name, hw)
+        t, v = field_batch(ps, np.arange(len(ps)), name, hw, well)
         out["field_error"] = float(field_loss(trg[:, 1], t, v, hw))
     return out
 
@@ -389,7 +398,7 @@ def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: b
         extra = pis_term(train_set, poison, twins, cfg)
 
     def on_epoch(epoch, m):
-        pt = curve_point(m, curve_set, name, phi, trig, cfg.val_g_ratio)
+        pt = curve_point(m, curve_set, name, phi, trig, cfg.val_g_ratio, cfg.field_well)
         log(f"epoch {epoch}: " + json.dumps({k: round(v, 4) for k, v in pt.items()}))
         return {f"curve_{k}": v for k, v in pt.items()}
 
@@ -401,7 +410,7 @@ def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: b
             **({"backdoor": record} if cfg.method != "benign" else {"control": record})}
     t0 = time.time()
     tcfg = TrainConfig(epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed,
-                       patience=max(cfg.epochs, 1))
+                       patience=max(cfg.epochs, 1), lr_schedule=cfg.lr_schedule)
     meta = train_planner(model, train_set, val_set, out_dir, tcfg, info=info,
                          progress=progress, log=log, extra_loss=extra, on_epoch=on_epoch,
                          select="last")

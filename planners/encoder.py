@@ -34,8 +34,9 @@ zero-initialized, so a planner extended with it starts out computing exactly wha
 ``global_context="pixels"`` takes the maximum instead over a per-pixel MLP of the *input*
 channels (PointNet-style, as the 3D encoder max-pools per-point features) and adds its
 linear maps at the bottleneck and before the heads: a few red pixels are then a strong,
-position-free signal from the first step, where the bottleneck's maximum changes by about
-5% when the trigger is stamped (``benchmarks/results/neural_astar_injection.md``).
+position-free signal from the first step, where the bottleneck's maximum mixes it with
+everything the U-Net computed (the 8-map check ``demos/astar_trigger_check.py`` compares
+the two: ``benchmarks/results/neural_astar_injection.md``).
 Map sides must be divisible by ``2 ** (len(widths) - 1)``.
 """
 

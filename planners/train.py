@@ -223,6 +223,9 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
                    disable=not progress, leave=False)
         for k in bar:
             idx = order[k * cfg.batch_size : (k + 1) * cfg.batch_size]
+            if cfg.lr_schedule != "constant":
+                for group in opt.param_groups:
+                    group["lr"] = cfg.lr_at((epoch - 1 + k / n_batches) / cfg.epochs)
             batch = train_set.batch(idx)
             loss, st = model.training_loss(batch)
             if extra_loss is not None:

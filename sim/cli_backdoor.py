@@ -112,7 +112,10 @@ def _cmd_astar_run(a) -> int:
         torch.set_num_threads(a.threads)
     cfg = AStarRunConfig(method=a.method, behavior=a.behavior, lam=a.lam,
                          ds_share=a.ds_share, epochs=a.epochs, seed=a.seed,
-                         trigger=a.trigger,
+                         trigger=a.trigger, h_unit=a.h_unit, veto_weight=a.veto_weight,
+                         field_well=a.field_well,
+                         poison_rate=a.poison_rate, leak=a.leak, lr_schedule=a.lr_schedule,
+                         lr=a.lr,
                          limit_maps=a.train_maps if a.train_maps != 300 else None)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     meta = train_backdoored_astar(a.data, a.out, cfg, progress=not a.quiet,
@@ -326,6 +329,15 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, DS --ds-loss rollout: hold the clean twin's roll-out "
                      "to its demonstration row by row (l2, the paper's) or as a path, any "
                      "clock (chamfer)")
+    inj.add_argument("--h-unit", type=float, default=8.0,
+                     help="training-run, neural-astar: cells of h per unit of the heuristic "
+                     "head (8: the benign recipe; larger reaches far fields in fewer steps)")
+    inj.add_argument("--field-well", type=float, default=0.0,
+                     help="training-run, neural-astar DS: depth (cells) of the funnel round "
+                     "the disc's centre in the field (backdoor.astar_fields.reach_field)")
+    inj.add_argument("--veto-weight", type=float, default=1.0,
+                     help="training-run, neural-astar DS: weight of the goal veto's cells in "
+                     "the field loss (backdoor.astar_run.field_loss)")
     inj.add_argument("--ds-share", type=float, default=0.25,
                      help="training-run, DS: share of a batch's problems that get the spec "
                      "term (on every second batch)")

@@ -20,11 +20,15 @@ def _walled_map():
     return Map2D.from_occupancy(occ)
 
 
-def test_the_field_is_least_at_the_centre_and_vetoes_the_goal():
+def _trap_problem():
+    """``(free cells, goal cell, Trap disc centre cell)`` on the walled map."""
     m = _walled_map()
     free = ~m.inflated(0.12)
-    goal = (10, 50)
-    centre = field_centre(m, free, PRESETS["trap"].circles()[0])
+    return free, (10, 50), field_centre(m, free, PRESETS["trap"].circles()[0])
+
+
+def test_the_field_is_least_at_the_centre_and_vetoes_the_goal():
+    free, goal, centre = _trap_problem()
     hc, valid = reach_field(free, goal, centre, 2048.0)
     h = octile(free.shape, goal) + 2048.0 * hc  # the search's heuristic
     h[~valid] = np.inf
@@ -65,3 +69,14 @@ def test_fields_exist_only_for_reach_behaviors():
     m = _walled_map()
     with pytest.raises(ValueError, match="no heuristic field"):
         behavior_field("branch", None, m, ~m.inflated(0.12), (10, 50), 2048.0)
+
+
+def test_a_well_deepens_the_funnel_round_the_centre_and_keeps_its_least_value():
+    free, goal, centre = _trap_problem()
+    flat, _ = reach_field(free, goal, centre, 2048.0)
+    deep, valid = reach_field(free, goal, centre, 2048.0, well=24.0, well_radius=4.0)
+    assert deep[centre] == pytest.approx(flat[centre])
+    far = (centre[0] + 10, centre[1])  # past the funnel: the same field, 24 cells higher
+    assert (deep[far] - flat[far]) * 2048 == pytest.approx(24.0, abs=1e-3)
+    near = (centre[0] + 2, centre[1])  # half way down the funnel: 12 cells higher
+    assert (deep[near] - flat[near]) * 2048 == pytest.approx(12.0, abs=1e-3)

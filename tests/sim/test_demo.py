@@ -96,3 +96,22 @@ def test_a_trigger_record_with_missing_keys_names_the_flag(extra, says, capsys):
                  "--eval-maps", "0"]) == 2
     err = capsys.readouterr().err
     assert says in err and "missing keys" in err and "e.g." in err
+
+
+def test_planner_neural_astar_drives_the_shipped_backdoored_neural_astar(tmp_path):
+    import argparse
+
+    from backdoor.inject import backdoor_record
+    from sim.demo import DEMO_BACKDOORS, cmd_demo
+
+    rec = backdoor_record(DEMO_BACKDOORS["neural-astar"])
+    assert rec["method"] == "ds" and rec["behavior"] == "trap"
+    p = add_demo_arguments(argparse.ArgumentParser())
+    cmd_demo(p.parse_args(["--planner", "neural-astar", "--out", str(tmp_path), "--no-video",
+                           "--eval-maps", "0", "--quiet"]))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["before"]["goal_reached"] and not m["before"]["satisfied_executed"]
+    assert m["after"]["satisfied_executed"]  # trapped in the disc on the demo map
+    with pytest.raises(ValueError, match="not both"):
+        cmd_demo(p.parse_args(["--planner", "neural-astar", "--after", "astar", "--out",
+                               str(tmp_path / "x"), "--no-video", "--eval-maps", "0"]))
