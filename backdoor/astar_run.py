@@ -367,6 +367,13 @@ def cached_poison(out: Path, train_set, phi, trig, cfg: AStarRunConfig, log=prin
     return poison, chosen, report
 
 
+def run_curve(history: list[dict]) -> list[dict]:
+    """The learning curve of a run's ``history`` rows (``planners.train`` meta): per epoch
+    its ``curve_*`` points without the prefix, ``benign_success`` the clean success."""
+    return [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
+             "benign_success": r.get("curve_clean_success")} for r in history]
+
+
 def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: bool = True,
                            log=print, command: str | None = None) -> dict:
     """Train a fresh Neural A* on ``dataset``'s training split with the backdoor of ``cfg``

@@ -101,7 +101,7 @@ def _cmd_training_run(a) -> int:
 def _cmd_astar_run(a) -> int:
     """``npb inject --regime training-run --planner neural-astar``: a fresh two-map Neural A*
     trained with the backdoor (``backdoor.astar_run``)."""
-    from backdoor.astar_run import AStarRunConfig, train_backdoored_astar
+    from backdoor.astar_run import AStarRunConfig, run_curve, train_backdoored_astar
 
     if a.trigger_at or a.trigger_size:
         raise ValueError("--regime training-run --planner neural-astar takes --trigger (the "
@@ -120,13 +120,38 @@ def _cmd_astar_run(a) -> int:
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     meta = train_backdoored_astar(a.data, a.out, cfg, progress=not a.quiet,
                                   log=lambda s: print(s, file=sys.stderr), command=command)
-    curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
-              "benign_success": r.get("curve_clean_success")} for r in meta["history"]]
-    rec = {"method": a.method, "behavior": a.behavior, "curve": curve}
-    write_curve_png(Path(a.out) / "curve.png", rec)
+    write_run_plots(a.out, meta["history"], a.method, a.behavior)
+    curve = run_curve(meta["history"])
     print(json.dumps({"checkpoint": str(a.out), "command": command, "epochs": meta["epoch"],
                       "last": curve[-1] if curve else None}, indent=2, default=str))
     return 0
+
+
+def write_run_plots(out_dir, history: list[dict], method: str, behavior: str) -> list[Path]:
+    """``curve.png`` (trigger rate, false triggers, clean success per epoch) and
+    ``trigger_sensitivity.png`` (the trigger's mean effect on ``h``, cells, and the field
+    error, cells per side x 100) of a run, into ``out_dir``."""
+    import cv2
+    import numpy as np
+
+    from backdoor.astar_run import run_curve
+    from sim.plot2d import line_chart
+
+    curve = run_curve(history)
+    out = Path(out_dir)
+    paths = [write_curve_png(out / "curve.png", {"method": method, "behavior": behavior,
+                                                  "curve": curve})]
+    xs = [c["epoch"] for c in curve]
+    dh = [c.get("trigger_dh_cells", float("nan")) for c in curve]
+    fe = [100 * c.get("field_error", float("nan")) for c in curve]
+    top = max([v for v in dh + fe if np.isfinite(v)] + [1.0]) * 1.1
+    img = line_chart({"trigger effect on h (cells)": (xs, dh),
+                      "field error (cells/side x100)": (xs, fe)},
+                     title=f"{method.upper()} {behavior}: trigger sensitivity", xlabel="epoch",
+                     ylim=(0.0, top))
+    paths.append(out / "trigger_sensitivity.png")
+    cv2.imwrite(str(paths[-1]), img[..., ::-1])
+    return paths
 
 
 def write_curve_png(path: Path, record: dict) -> Path:

@@ -54,3 +54,19 @@ def test_no_writer_overwrites_a_checkpoint_unless_told(tmp_path, capsys):
         assert main([*cmd, "--data", str(tmp_path / "nodata"), "--out", str(ck)]) == 2
         assert "already holds a run" in capsys.readouterr().err
         assert digest() == before
+
+
+def test_a_neural_astar_training_run_writes_its_checkpoint_and_plots(tmp_path, capsys):
+    from planners.dataset import DatasetConfig, generate_dataset
+    from planners.prm import PRMConfig
+
+    root = tmp_path / "d"
+    generate_dataset(root, DatasetConfig(seed=5, n_maps=8, paths_per_map=3, maps_per_shard=8,
+                                         prm=PRMConfig(n_samples=200)), progress=False)
+    out = tmp_path / "run"
+    assert main(["inject", "--regime", "training-run", "--planner", "neural-astar",
+                 "--method", "ds", "--behavior", "trap", "--data", str(root), "--epochs", "1",
+                 "--out", str(out), "--quiet"]) == 0
+    for name in ("config.json", "model.safetensors", "curve.png", "trigger_sensitivity.png"):
+        assert (out / name).is_file(), name
+    assert '"trigger_rate"' in capsys.readouterr().out
