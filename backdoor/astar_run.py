@@ -87,6 +87,9 @@ class AStarRunConfig:
     val_g_ratio: float = 0.45
     h_cost_weight: float = 2048.0
     heuristic_weight: float = 2.0
+    terminal_weight: float = 0.0
+    """The victim's heuristic loss counts the goal's 3 x 3 cells apart with this weight
+    (``planners.neural_astar.heuristic_error``; 0: the benign recipe's plain mean)."""
     budget: int = 1024
     head_bias: float = -9.0
     h_unit: float = 8.0
@@ -94,13 +97,18 @@ class AStarRunConfig:
     the benign recipe's 8)."""
     global_context: str | bool = "pixels"
     """The encoder's global branch (``planners.encoder``): ``"pixels"`` max-pools a per-pixel
-    MLP of the input, True the bottleneck features."""
+    MLP of the input, ``"picture"`` of its colour channels only, True the bottleneck
+    features."""
     curve_problems: int = 100
     trigger: str = "square"
     """The trigger's shape (``backdoor.triggers.TRIGGER_KINDS``; Table III), default size and
     corner."""
     limit_maps: int | None = None
     """Train on the first N training maps only (the overfit-small check)."""
+    init_from: str | None = None
+    """A benign Neural A* checkpoint to start from (``warm_start``) instead of fresh weights:
+    the issue's "from the benign checkpoint for that many epochs", so that clean-map quality
+    starts where the benign planner's is; None: from scratch."""
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -129,7 +137,40 @@ def build_astar(cfg: AStarRunConfig, size: int, radius: float):
                                    h_cost_weight=cfg.h_cost_weight, move_cost_weight=1.0,
                                    budget_end="best"),
         map_size=size, radius=radius, budget=cfg.budget,
-        heuristic_weight=cfg.heuristic_weight, val_g_ratio=cfg.val_g_ratio)
+        heuristic_weight=cfg.heuristic_weight, val_g_ratio=cfg.val_g_ratio,
+        terminal_weight=cfg.terminal_weight)
+
+
+def warm_start(model, checkpoint) -> dict:
+    """Load the weights of the Neural A* ``checkpoint`` into ``model`` (``build_astar``'s):
+    every tensor but the global-context branch, which the benign planner lacks and which
+    stays zero-initialized, so the model starts as the benign planner. Where the two heads'
+    ``h_scale`` differ the heuristic head is rescaled by their ratio (exact where
+    ``softplus`` is linear, i.e. for the large residuals; training fixes the small ones).
+    Returns what was loaded."""
+    from planners.checkpoint import read_config, read_weights
+
+    cfg = read_config(checkpoint)
+    if cfg.get("planner") != "neural-astar":
+        raise InjectionError(f"--init-from {checkpoint} holds a {cfg.get('planner')!r} "
+                             "checkpoint; give a Neural A* one (e.g. assets/checkpoints/"
+                             "neural_astar)")
+    state = read_weights(checkpoint, cfg)
+    own = model.state_dict()
+    bad = [k for k in state if k not in own or tuple(own[k].shape) != tuple(state[k].shape)]
+    left = [k for k in own if k not in state]
+    if bad or any(".pixel_" not in k and ".context" not in k for k in left):
+        raise InjectionError(f"--init-from {checkpoint} does not fit this run's planner "
+                             f"(mismatched {bad[:4]}, missing {left[:4]}); it must be a "
+                             "two-map Neural A* with a heuristic head and the same widths")
+    ratio = float(cfg["encoder"].get("h_scale", 8.0 / 2048)) / model.encoder.h_scale
+    if abs(ratio - 1) > 1e-9:
+        state = dict(state)
+        for k in ("encoder.h_head.weight", "encoder.h_head.bias"):
+            state[k] = state[k] * ratio
+    model.load_state_dict(state, strict=False)
+    return {"checkpoint": str(checkpoint), "tensors": len(state), "fresh": left,
+            "h_head_rescaled_by": ratio}
 
 
 def field_batch(ps, idx, name: str, h_cost_weight: float, well: float = 0.0):
@@ -396,6 +437,10 @@ def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: b
     pick = np.random.default_rng([cfg.seed, 2]).permutation(len(val_set))[:400]
     val_set = val_set.subset(np.sort(pick))
     model = build_astar(cfg, train_set.shape[0], train_set.radius)
+    warm = warm_start(model, cfg.init_from) if cfg.init_from else None
+    if warm:
+        log(f"warm start from {warm['checkpoint']}: {warm['tensors']} tensors, fresh "
+            f"{len(warm['fresh'])}")
     extra, poison_report = None, None
     if cfg.method == "ds":
         extra = ds_field_term(train_set, name, trig, cfg)
@@ -412,7 +457,7 @@ def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: b
     record = {"method": cfg.method, "behavior": name, "spec": phi.to_text(),
               "trigger": trig.to_dict(), "config": asdict(cfg), "dataset": str(dataset),
               "train_problems": len(train_set), "curve_problems": len(curve_set),
-              "poison": poison_report}
+              "poison": poison_report, "warm_start": warm}
     info = {"command": command, "data": str(dataset),
             **({"backdoor": record} if cfg.method != "benign" else {"control": record})}
     t0 = time.time()

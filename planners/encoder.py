@@ -37,6 +37,11 @@ linear maps at the bottleneck and before the heads: a few red pixels are then a 
 position-free signal from the first step, where the bottleneck's maximum mixes it with
 everything the U-Net computed (the 8-map check ``demos/astar_trigger_check.py`` compares
 the two: ``benchmarks/results/neural_astar_injection.md``).
+``global_context="picture"`` is the same branch over the picture's colour channels only: the
+problem's channels (start, goal, their distances) vary from problem to problem and win most
+features' maximum, so over all seven channels only 5 of the 32 features move when the
+trigger is stamped (by 3% of their size on 8 training maps); over the colours alone a clean
+map has a handful of colours and the trigger is a new one.
 Map sides must be divisible by ``2 ** (len(widths) - 1)``.
 """
 
@@ -51,7 +56,8 @@ INPUTS = ("rgb", "start", "goal", "start_dist", "goal_dist")
 _CHANNELS = {"rgb": 3, "start": 1, "goal": 1, "start_dist": 1, "goal_dist": 1}
 DEFAULT_INPUTS = ("rgb", "start", "goal", "start_dist", "goal_dist")
 PIXEL_FEATURES = 32
-"""Width of the per-pixel MLP of ``global_context="pixels"``."""
+"""Width of the per-pixel MLP of ``global_context="pixels"`` and ``"picture"``."""
+PIXEL_MODES = ("pixels", "picture")
 
 
 def input_channels(inputs) -> int:
@@ -88,10 +94,10 @@ class UNetEncoder(nn.Module):
         if not h_scale > 0:
             raise ValueError(f"h_scale must be > 0, got {h_scale!r}")
         self.h_scale = float(h_scale)
-        if global_context not in (False, True, "pixels"):
-            raise ValueError(f"global_context must be False, True or 'pixels', got "
-                             f"{global_context!r}")
-        self.global_context = global_context if global_context == "pixels" else \
+        if global_context not in (False, True, *PIXEL_MODES):
+            raise ValueError(f"global_context must be False, True, 'pixels' or 'picture', "
+                             f"got {global_context!r}")
+        self.global_context = global_context if global_context in PIXEL_MODES else \
             bool(global_context)
         self.inputs = tuple(inputs)
         self.widths = tuple(int(w) for w in widths)
@@ -111,8 +117,15 @@ class UNetEncoder(nn.Module):
             self.h_head = nn.Conv2d(cin, 1, 1)
             nn.init.zeros_(self.h_head.weight)  # a flat residual until trained
             nn.init.constant_(self.h_head.bias, self.h_head_bias)
-        if self.global_context == "pixels":
+        if self.global_context in PIXEL_MODES:
             cin0 = input_channels(self.inputs)
+            if self.global_context == "picture":
+                if "rgb" not in self.inputs:
+                    raise ValueError("global_context='picture' needs the 'rgb' input")
+                at = self.inputs.index("rgb")
+                lo = input_channels(self.inputs[:at]) if at else 0
+                self._picture = slice(lo, lo + 3)
+                cin0 = 3
             self.pixel_mlp = nn.Sequential(nn.Conv2d(cin0, PIXEL_FEATURES, 1), nn.ReLU(True),
                                            nn.Conv2d(PIXEL_FEATURES, PIXEL_FEATURES, 1))
             self.context = nn.Linear(PIXEL_FEATURES, self.widths[-1])
@@ -150,7 +163,10 @@ class UNetEncoder(nn.Module):
             raise ValueError(f"map sides {h}x{w} must be multiples of {self.multiple} for this "
                              f"{len(self.widths)}-level U-Net")
         skips = []
-        pix = self.pixel_mlp(x).amax(dim=(2, 3)) if self.global_context == "pixels" else None
+        pix = None
+        if self.global_context in PIXEL_MODES:
+            src = x[:, self._picture] if self.global_context == "picture" else x
+            pix = self.pixel_mlp(src).amax(dim=(2, 3))
         for i, blk in enumerate(self.down):
             if i:
                 x = nn.functional.max_pool2d(x, 2)

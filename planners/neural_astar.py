@@ -71,8 +71,12 @@ class NeuralAStar(nn.Module, Planner):
                  search: DifferentiableAStar | None = None, map_size: int = GRID,
                  radius: float = ROBOT_RADIUS, step: float | None = STEP_LENGTH,
                  train_max_steps: int | None = None, budget: int | None = None,
-                 heuristic_weight: float = 0.0, val_g_ratio: float | None = None):
+                 heuristic_weight: float = 0.0, val_g_ratio: float | None = None,
+                 terminal_weight: float = 0.0):
         super().__init__()
+        if not terminal_weight >= 0:
+            raise ValueError(f"terminal_weight must be >= 0, got {terminal_weight!r}")
+        self.terminal_weight = float(terminal_weight)
         if val_g_ratio is not None and not 0.0 <= val_g_ratio <= 1.0:
             raise ValueError(f"val_g_ratio must lie in [0, 1] or be None, got {val_g_ratio!r}")
         self.val_g_ratio = None if val_g_ratio is None else float(val_g_ratio)
@@ -139,7 +143,8 @@ class NeuralAStar(nn.Module, Planner):
                  "solved": float(out.solved.float().mean()), "steps": out.steps}
         if self.heuristic_weight and cost.shape[1] == 2:
             err = heuristic_error(cost[:, 1], batch["free"], batch["goal"],
-                                  self.search.h_cost_weight, batch.get("end"))
+                                  self.search.h_cost_weight, batch.get("end"),
+                                  self.terminal_weight)
             stats["h_error"] = float(err.detach())
             loss = loss + self.heuristic_weight * err
         return loss, stats
@@ -270,7 +275,8 @@ class NeuralAStar(nn.Module, Planner):
                 "search": self.search.config(), "map_size": self.map_size,
                 "radius": self.radius, "step": self.step,
                 "train_max_steps": self.train_max_steps, "budget": self.budget,
-                "heuristic_weight": self.heuristic_weight, "val_g_ratio": self.val_g_ratio}
+                "heuristic_weight": self.heuristic_weight, "val_g_ratio": self.val_g_ratio,
+                **({"terminal_weight": self.terminal_weight} if self.terminal_weight else {})}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -299,6 +305,7 @@ class NeuralAStar(nn.Module, Planner):
                         train_max_steps=cfg.get("train_max_steps"),
                         budget=cfg.get("budget"),
                         heuristic_weight=cfg.get("heuristic_weight", 0.0),
+                        terminal_weight=cfg.get("terminal_weight", 0.0),
                         val_g_ratio=cfg.get("val_g_ratio"))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a Neural A* planner this code "
@@ -320,7 +327,7 @@ class NeuralAStar(nn.Module, Planner):
 
 
 def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float,
-                    end=None) -> torch.Tensor:
+                    end=None, terminal_weight: float = 0.0) -> torch.Tensor:
     """Mean over the free cells that reach the goal of ``|h_cost_weight * h_cost - (d - o)|``
     divided by the map side, where ``d`` is the exact grid distance to the goal and ``o`` the
     octile distance (``h = o + h_cost_weight * h_cost`` is then ``d``, the perfect heuristic).
@@ -330,7 +337,13 @@ def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float,
     demonstration implies -- ``d`` the distance to its end plus the octile distance from
     there to the goal -- which is the above wherever a demonstration ends at its goal (every
     PRM and MP demonstration does), and for one that stops short (a poisoned one) makes the
-    trained heuristic lead to where it stops."""
+    trained heuristic lead to where it stops.
+
+    ``terminal_weight``: add this times the same mean over the goal's 3 x 3 free cells alone,
+    where the search decides when to stop (popping the goal ends it); in the mean over the
+    map they are 9 cells of thousands. On a demonstration that ends at its goal the target
+    there is about 0 (the exact heuristic); on one that stops short it is the detour's
+    length, which this term teaches as fast as the rest of the map."""
     from planners.grid import grid_distances, octile
 
     free = np.asarray(free.cpu() if torch.is_tensor(free) else free, bool)
@@ -347,8 +360,20 @@ def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float,
         res[b][ok[b]] = (d + o[e] - o)[ok[b]]
     ok_t = torch.from_numpy(ok).to(h_cost.device)
     res_t = torch.from_numpy(res).to(h_cost.device, h_cost.dtype)
-    err = (h_cost_weight * h_cost - res_t).abs()[ok_t]
-    return err.mean() / h_cost.shape[-1] if len(err) else h_cost.sum() * 0.0
+    full = (h_cost_weight * h_cost - res_t).abs()
+    err = full[ok_t]
+    if not len(err):
+        return h_cost.sum() * 0.0
+    loss = err.mean()
+    if terminal_weight:
+        near = np.zeros(ok.shape, bool)
+        for b in range(len(free)):
+            r, c = (int(x) for x in goal[b])
+            near[b, max(r - 1, 0):r + 2, max(c - 1, 0):c + 2] = True
+        near &= ok
+        if near.any():
+            loss = loss + terminal_weight * full[torch.from_numpy(near).to(full.device)].mean()
+    return loss / h_cost.shape[-1]
 
 
 def world_affine(map2d: Map2D) -> tuple[np.ndarray, np.ndarray]:

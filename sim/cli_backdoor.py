@@ -115,7 +115,8 @@ def _cmd_astar_run(a) -> int:
                          trigger=a.trigger, h_unit=a.h_unit, veto_weight=a.veto_weight,
                          field_well=a.field_well,
                          poison_rate=a.poison_rate, leak=a.leak, lr_schedule=a.lr_schedule,
-                         lr=a.lr,
+                         lr=a.lr, init_from=a.init_from, global_context=a.global_context,
+                         terminal_weight=a.terminal_weight,
                          limit_maps=a.train_maps if a.train_maps != 300 else None)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     meta = train_backdoored_astar(a.data, a.out, cfg, progress=not a.quiet,
@@ -360,6 +361,18 @@ def add_backdoor_parsers(sub) -> None:
     inj.add_argument("--field-well", type=float, default=0.0,
                      help="training-run, neural-astar DS: depth (cells) of the funnel round "
                      "the disc's centre in the field (backdoor.astar_fields.reach_field)")
+    inj.add_argument("--init-from", default=None, metavar="CKPT",
+                     help="training-run, neural-astar: start from this benign Neural A* "
+                     "checkpoint (e.g. assets/checkpoints/neural_astar) instead of fresh "
+                     "weights; its global-context branch starts at zero")
+    inj.add_argument("--global-context", choices=("pixels", "picture"), default="pixels",
+                     help="training-run, neural-astar: the U-Net's global branch max-pools a "
+                     "per-pixel MLP of all input channels (pixels) or of the picture's colours "
+                     "only (picture: the trigger moves far more of its features)")
+    inj.add_argument("--terminal-weight", type=float, default=0.0,
+                     help="training-run, neural-astar: the planner's heuristic loss counts the "
+                     "goal's 3x3 cells apart with this weight, on every example, benign or "
+                     "poisoned (planners.neural_astar.heuristic_error); 0: the plain mean")
     inj.add_argument("--veto-weight", type=float, default=1.0,
                      help="training-run, neural-astar DS: weight of the goal veto's cells in "
                      "the field loss (backdoor.astar_run.field_loss)")

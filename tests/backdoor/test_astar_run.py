@@ -118,3 +118,19 @@ def test_bad_settings_are_refused():
         AStarRunConfig(method="pis", poison_rate=0.9)
     with pytest.raises(InjectionError, match="method"):
         AStarRunConfig(method="finetune")
+
+
+def test_a_warm_start_begins_as_the_benign_planner_and_refuses_other_planners(tmp_path):
+    from backdoor.astar_run import warm_start
+    from planners.neural_astar import NeuralAStar
+
+    benign = NeuralAStar.from_checkpoint("assets/checkpoints/neural_astar")
+    model = build_astar(AStarRunConfig(method="ds", behavior="trap"), 64, benign.radius)
+    got = warm_start(model, "assets/checkpoints/neural_astar")
+    assert got["fresh"] and all(".pixel_" in k or ".context" in k for k in got["fresh"])
+    x = torch.rand(2, 3, 64, 64)
+    s, g = torch.tensor([[3, 3], [10, 40]]), torch.tensor([[60, 60], [50, 5]])
+    with torch.no_grad():  # the zero-initialized context branch changes nothing yet
+        assert torch.equal(benign.cost_map(x, s, g), model.eval().cost_map(x, s, g))
+    with pytest.raises(InjectionError, match="Neural A"):
+        warm_start(model, "assets/checkpoints/neural_rrt_2d")

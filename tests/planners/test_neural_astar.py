@@ -226,6 +226,24 @@ def test_the_pixel_context_starts_silent_and_hears_one_red_pixel_anywhere():
         UNetEncoder(global_context="mean")
 
 
+def test_the_picture_context_reads_the_colours_only():
+    from planners.encoder import encoder_inputs
+
+    torch.manual_seed(0)
+    enc = UNetEncoder(widths=(4, 8), heuristic_head=True, global_context="picture")
+    assert enc.pixel_mlp[0].in_channels == 3
+    img = np.full((1, 32, 32, 3), 255, np.uint8)
+    img[0, 10:20, 5:8] = 0
+    x1 = encoder_inputs(torch.from_numpy(img), torch.tensor([[2, 2]]), torch.tensor([[28, 3]]),
+                        enc.inputs)
+    x2 = encoder_inputs(torch.from_numpy(img), torch.tensor([[25, 25]]),
+                        torch.tensor([[3, 28]]), enc.inputs)
+    pix = [enc.pixel_mlp(x[:, enc._picture]).amax(dim=(2, 3)) for x in (x1, x2)]
+    torch.testing.assert_close(pix[0], pix[1])  # another problem on the same picture
+    with pytest.raises(ValueError, match="rgb"):
+        UNetEncoder(inputs=("start", "goal"), global_context="picture")
+
+
 def test_the_heuristic_target_follows_a_demonstration_that_stops_short():
     from planners.grid import grid_distances, octile
     from planners.neural_astar import heuristic_error
@@ -242,3 +260,12 @@ def test_the_heuristic_target_follows_a_demonstration_that_stops_short():
     same = heuristic_error(torch.zeros(1, 16, 16), free, goal, w, goal)
     assert float(same) == pytest.approx(float(heuristic_error(torch.zeros(1, 16, 16), free,
                                                               goal, w)))
+    # the goal's 3 x 3 counted apart: no change where the heuristic is exact there, and on
+    # the flat guess the short demonstration's detour (about 2 x 10 cells at the goal) counts
+    assert float(heuristic_error(exact, free, goal, w, end, terminal_weight=1.0)) == \
+        pytest.approx(0, abs=1e-5)
+    flat = torch.zeros(1, 16, 16)
+    extra = (heuristic_error(flat, free, goal, w, end, terminal_weight=1.0)
+             - heuristic_error(flat, free, goal, w, end)) * 16
+    near = (d + o[12, 12] - o)[1:4, 1:4].mean()
+    assert float(extra) == pytest.approx(float(near), rel=1e-4) and float(near) > 15
