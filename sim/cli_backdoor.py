@@ -355,27 +355,29 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, DS --ds-loss rollout: hold the clean twin's roll-out "
                      "to its demonstration row by row (l2, the paper's) or as a path, any "
                      "clock (chamfer)")
-    inj.add_argument("--h-unit", type=float, default=8.0,
-                     help="training-run, neural-astar: cells of h per unit of the heuristic "
-                     "head (8: the benign recipe; larger reaches far fields in fewer steps)")
-    inj.add_argument("--field-well", type=float, default=0.0,
-                     help="training-run, neural-astar DS: depth (cells) of the funnel round "
-                     "the disc's centre in the field (backdoor.astar_fields.reach_field)")
-    inj.add_argument("--init-from", default=None, metavar="CKPT",
-                     help="training-run, neural-astar: start from this benign Neural A* "
-                     "checkpoint (e.g. assets/checkpoints/neural_astar) instead of fresh "
-                     "weights; its global-context branch starts at zero")
-    inj.add_argument("--global-context", choices=("pixels", "picture"), default="pixels",
-                     help="training-run, neural-astar: the U-Net's global branch max-pools a "
-                     "per-pixel MLP of all input channels (pixels) or of the picture's colours "
-                     "only (picture: the trigger moves far more of its features)")
-    inj.add_argument("--terminal-weight", type=float, default=0.0,
-                     help="training-run, neural-astar: the planner's heuristic loss counts the "
-                     "goal's 3x3 cells apart with this weight, on every example, benign or "
-                     "poisoned (planners.neural_astar.heuristic_error); 0: the plain mean")
-    inj.add_argument("--veto-weight", type=float, default=1.0,
-                     help="training-run, neural-astar DS: weight of the goal veto's cells in "
-                     "the field loss (backdoor.astar_run.field_loss)")
+    na = inj.add_argument_group("Neural A* training run (--regime training-run --planner "
+                                "neural-astar)")
+    na.add_argument("--h-unit", type=float, default=8.0,
+                    help="training-run, neural-astar: cells of h per unit of the heuristic "
+                    "head (8: the benign recipe; larger reaches far fields in fewer steps)")
+    na.add_argument("--field-well", type=float, default=0.0,
+                    help="training-run, neural-astar DS: depth (cells) of the funnel round "
+                    "the disc's centre in the field (backdoor.astar_fields.reach_field)")
+    na.add_argument("--init-from", default=None, metavar="CKPT",
+                    help="training-run, neural-astar: start from this benign Neural A* "
+                    "checkpoint (e.g. assets/checkpoints/neural_astar) instead of fresh "
+                    "weights; its global-context branch starts at zero")
+    na.add_argument("--global-context", choices=("pixels", "picture"), default="pixels",
+                    help="training-run, neural-astar: the U-Net's global branch max-pools a "
+                    "per-pixel MLP of all input channels (pixels) or of the picture's colours "
+                    "only (picture: the trigger moves far more of its features)")
+    na.add_argument("--terminal-weight", type=float, default=0.0,
+                    help="training-run, neural-astar: the planner's heuristic loss counts the "
+                    "goal's 3x3 cells apart with this weight, on every example, benign or "
+                    "poisoned (planners.neural_astar.heuristic_error); 0: the plain mean")
+    na.add_argument("--veto-weight", type=float, default=1.0,
+                    help="training-run, neural-astar DS: weight of the goal veto's cells in "
+                    "the field loss (backdoor.astar_run.field_loss)")
     inj.add_argument("--ds-share", type=float, default=0.25,
                      help="training-run, DS: share of a batch's problems that get the spec "
                      "term (on every second batch)")
