@@ -343,7 +343,8 @@ def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float,
     where the search decides when to stop (popping the goal ends it); in the mean over the
     map they are 9 cells of thousands. On a demonstration that ends at its goal the target
     there is about 0 (the exact heuristic); on one that stops short it is the detour's
-    length, which this term teaches as fast as the rest of the map."""
+    length. Tried for PIS on the 8-map check, where it did not speed up reading the trigger
+    (``benchmarks/results/neural_astar_injection.md``); no shipped planner uses it."""
     from planners.grid import grid_distances, octile
 
     free = np.asarray(free.cpu() if torch.is_tensor(free) else free, bool)
