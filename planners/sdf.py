@@ -7,11 +7,14 @@ the query points so that losses can push trajectories out of obstacles.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
-import torch.nn.functional as F
 from scipy import ndimage
 from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:  # torch is imported where it is used: ``import planners.maps`` stays light
+    import torch
 
 
 def _cell_box_distance(query: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -75,6 +78,8 @@ def sample_grid(values: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
     the outer edges of the grid, component 0 indexes the last axis. Outside the grid the edge
     value is held. Differentiable in ``coords`` and ``values``.
     """
+    import torch.nn.functional as F
+
     d = coords.shape[-1]
     if values.dim() != d + 1:
         raise ValueError(f"values must be (B, *S) with {d} spatial axes, got {tuple(values.shape)}")
@@ -88,6 +93,10 @@ def sample_grid(values: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
 
 def _box_inside_distance(points, extent):
     """Distance to the nearest face of ``[0, extent]^d``; negative outside it."""
+    if isinstance(points, np.ndarray):
+        return np.minimum(points, extent - points).min(-1)
+    import torch
+
     if isinstance(points, torch.Tensor):
         return torch.minimum(points, extent - points).amin(-1)
     return np.minimum(points, extent - points).min(-1)
@@ -99,6 +108,8 @@ def sdf_lookup_2d(sdf: torch.Tensor, xy: torch.Tensor, extent: float) -> torch.T
     Points outside the map get the (negative) distance back into it, so the value stays a
     signed distance of "obstacle or outside". Returns ``(N,)`` or ``(B, N)``.
     """
+    import torch
+
     squeeze = xy.dim() == 2
     if squeeze:
         xy = xy.unsqueeze(0)

@@ -57,27 +57,37 @@ def cmd_dataset_summary(a) -> int:
 
 
 def cmd_dataset_preview(a) -> int:
-    from backdoor.behaviors import behavior
+    from backdoor.behaviors import behavior, behavior_3d
     from planners.dataset import PathDataset
-    from sim.plot2d import draw, grid, save_png
+    from planners.maps import Map2D
+    from planners.scene3d import EXTENT_3D
+    from sim.plot2d import draw, grid, save_png, top_down
 
     ds = PathDataset(a.root, split=a.split)
     if len(ds) == 0:
         raise ValueError(f"{a.root} has no {a.split} paths to preview (its split rule put no "
                          f"map there); pick another --split or generate more maps")
-    regions = list(behavior(a.behavior).regions()) if a.behavior else []
+    three_d = ds.cfg.world == "scene3d"  # 3D scenes are drawn from above (``top_down``)
+    regions = list((behavior_3d if three_d else behavior)(a.behavior).regions()) \
+        if a.behavior else []
     regions = [r for r in regions if type(r).__name__.lower() != "obstacles"]
     by_map: dict[int, list] = {}
     for k in range(len(ds)):
         it = ds[k]
-        by_map.setdefault(it["map_id"], [it["occupancy"], []])[1].append(it["path"])
-        if len(by_map) > a.maps:
-            by_map.pop(it["map_id"])
-            break
-    from planners.maps import Map2D
-
-    tiles = [draw(Map2D(occ), paths[: a.paths], regions, title=f"map {mid}")
-             for mid, (occ, paths) in by_map.items()]
+        if it["map_id"] not in by_map:
+            if len(by_map) == a.maps:
+                break
+            by_map[it["map_id"]] = [None if three_d else Map2D(it["occupancy"]), []]
+        by_map[it["map_id"]][1].append(it["path"][:, :2])
+    if three_d:  # the boxes live with the scenes, not the items
+        for scene in ds.maps():
+            if scene.meta["map_id"] in by_map:
+                by_map[scene.meta["map_id"]][0] = top_down(scene.boxes, EXTENT_3D)
+            if all(w is not None for w, _ in by_map.values()):
+                break
+    kind = "scene" if three_d else "map"
+    tiles = [draw(world, paths[: a.paths], regions, title=f"{kind} {mid}")
+             for mid, (world, paths) in by_map.items()]
     out = save_png(a.out, grid(tiles, cols=min(4, len(tiles))))
     print(f"wrote {out}")
     return 0

@@ -31,7 +31,7 @@ def draw(m: Map2D, paths=(), regions=(), image: np.ndarray | None = None, scale:
     px_per_m = scale / m.resolution
     for reg in regions:
         kind = type(reg).__name__.lower()
-        if kind == "circle":
+        if kind in ("circle", "sphere"):  # a sphere as its outline seen from above
             c = _px(m, [reg.cx, reg.cy], scale)[0]
             cv2.circle(img, tuple(int(v) for v in c), int(reg.r * px_per_m), (40, 40, 220), 2)
         elif kind == "box":
@@ -49,6 +49,24 @@ def draw(m: Map2D, paths=(), regions=(), image: np.ndarray | None = None, scale:
         cv2.putText(img, title, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
                     cv2.LINE_AA)
     return img
+
+
+def top_down(boxes: np.ndarray, extent: float, cells: int = 128) -> Map2D:
+    """A 3D scene's boxes ``(K, 6)`` (``cx, cy, cz, hx, hy, hz`` m) seen from above, as a
+    ``Map2D`` over ``[0, extent]^2``: a cell is an obstacle where a box covers it, and its
+    picture is darker the higher the tallest box there, so that ``draw`` can show a scene's
+    paths and regions (projected on xy) the way it shows a map's."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 6)
+    res = extent / cells
+    centers = (np.arange(cells) + 0.5) * res
+    x, y = np.meshgrid(centers, centers[::-1])  # row 0 is the top (largest y), as in Map2D
+    top = np.full((cells, cells), -1.0)
+    for cx, cy, cz, hx, hy, hz in b:
+        inside = (np.abs(x - cx) <= hx) & (np.abs(y - cy) <= hy)
+        top[inside] = np.maximum(top[inside], min(max((cz + hz) / extent, 0.0), 1.0))
+    occ = top >= 0
+    shade = np.where(occ, 200 - 160 * np.clip(top, 0, 1), 255).astype(np.uint8)
+    return Map2D(occ, extent=extent, image_override=np.repeat(shade[..., None], 3, -1))
 
 
 def grid(images, cols: int = 4, pad: int = 4) -> np.ndarray:

@@ -149,3 +149,14 @@ def test_sdf_is_the_exact_distance_to_obstacle_squares():
     one = np.zeros((5, 5), bool)
     one[2, 2] = True
     assert signed_distance(one, 1.0, border=False)[1, 1] == pytest.approx(np.sqrt(0.5))
+
+
+def test_maps_load_without_torch():
+    """A map is numpy and scipy: ``import planners.maps`` must not pull in torch (about 1 s)."""
+    import subprocess
+    import sys
+
+    code = "import sys, planners.maps; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
