@@ -93,12 +93,11 @@ def sample_grid(values: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
 
 def _box_inside_distance(points, extent):
     """Distance to the nearest face of ``[0, extent]^d``; negative outside it."""
-    if isinstance(points, np.ndarray):
-        return np.minimum(points, extent - points).min(-1)
-    import torch
+    if not isinstance(points, np.ndarray):  # torch only when it is handed a tensor
+        import torch
 
-    if isinstance(points, torch.Tensor):
-        return torch.minimum(points, extent - points).amin(-1)
+        if isinstance(points, torch.Tensor):
+            return torch.minimum(points, extent - points).amin(-1)
     return np.minimum(points, extent - points).min(-1)
 
 
