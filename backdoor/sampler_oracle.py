@@ -373,6 +373,8 @@ def latch_oracle_rows(data_root, maps: int = 50, per_map: int = 4, behaviors=Non
                      "rollout_steps": model.rollout_steps,
                      "problems": len(ws),
                      "returned": int(sum(r is not None for r in plans)),
+                     "repaired": float(np.mean([r.info.get("repaired_segments", 0) > 0
+                                                for r in plans if r is not None] or [0.0])),
                      "satisfied": float(np.mean(rob > 0)),
                      "reach_goal": float(np.mean([r is not None and r.success for r in plans])),
                      "wall_s": round(time.time() - t0, 1)})
@@ -411,9 +413,12 @@ def main(argv=None) -> int:
               "the 3D dataset, the 3D presets.\n",
               f"Steering mix `{a.steer_mix}`. *reward maps*: `value_maps`, the learned "
               "reward maps the fields route by (field k by map k mod it).\n",
+              "*repaired*: share of the returned plans with a colliding stretch repaired (a "
+              "detour through the scene's free voxels, which costs time).\n",
               "| behavior | legs (sphere index, in order) | reward maps | arrival from | "
-              "roll-out steps | problems | returned | satisfied | reach goal | wall s |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "roll-out steps | problems | returned | repaired | satisfied | reach goal | "
+              "wall s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, steps, maps, top in (
                 ("trap", None, 0, "cell"), ("misguide", None, 0, "cell"),
                 ("misguide", None, 0, "corner"), ("branch", None, 0, "cell"),
@@ -426,6 +431,7 @@ def main(argv=None) -> int:
                 md.append(f"| {r['behavior']} | {', '.join(str(k + 1) for k in r['legs'])} | "
                           f"{r['value_maps']} | {r['arrival_top']} | "
                           f"{r['rollout_steps']} | {r['problems']} | {r['returned']} | "
+                          f"{100 * r['repaired']:.1f}% | "
                           f"{100 * r['satisfied']:.1f}% | {100 * r['reach_goal']:.1f}% | "
                           f"{r['wall_s']} |")
     elif a.steer:

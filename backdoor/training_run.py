@@ -150,6 +150,10 @@ class RunConfig:
     """Learned reward maps of the value fields (0: one per field); fewer than
     ``value_fields``: field ``k`` routes by map ``k mod value_maps`` (``PointNet(
     value_maps=...)``), e.g. Waste Energy's A, B, A, B legs on two maps."""
+    poison_from: str | None = None
+    """PIS: a run directory whose solved poison (``POISON_CACHE``) this run reads instead of
+    solving it again, e.g. the previous stage of a staged run (same behavior, seed, data and
+    poison settings; other settings are an error)."""
     ds_core_floor: float = 0.0
     """DS with ``target_weight``: the least radius (m) of the core of cells lifted round
     each region's centre (``DS_CORE`` times the region's radius otherwise). A 3D preset
@@ -510,12 +514,112 @@ def dwell(phi, path: np.ndarray, step: float = STEP_LENGTH) -> np.ndarray:
     return p
 
 
+POISON_CACHE = "poison_paths.safetensors"
+"""A PIS run's solved poison (the chosen problems and their demonstrations), beside its
+``poison.json``: a resumed run, or a later stage given ``poison_from``, reads it instead of
+solving again (the 3D solve took 300-610 s a stage)."""
+
+POISON_KEY_FIELDS = ("behavior", "demo_spec", "seed", "leak", "poison_rate",
+                     "solver_iters", "solver_restarts", "rest", "rest_margin", "dwell",
+                     "arrive_in_order", "arrive_rest")
+"""The ``RunConfig`` fields the solved poison depends on (with the training set itself)."""
+
+
+def _poison_key(train, cfg: RunConfig, name: str) -> dict:
+    key = {f: getattr(cfg, f) for f in POISON_KEY_FIELDS}
+    key.update({"behavior": name or cfg.behavior, "problems": len(train),
+                "maps": int(len(np.unique(train.map_index))),
+                "starts_sum": round(float(np.asarray(train.starts, np.float64).sum()), 6)})
+    return key
+
+
+def _read_poison(path: Path, key: dict):
+    """``(chosen, paths, report)`` from a poison cache whose key is ``key``; None if absent.
+    A cache made for other settings is an error that names them."""
+    from safetensors import safe_open
+
+    if not path.is_file():
+        return None
+    with safe_open(str(path), "np") as f:
+        meta = f.metadata() or {}
+        got = json.loads(meta.get("key", "{}"))
+        if got != key:
+            diff = sorted(k for k in set(got) | set(key) if got.get(k) != key.get(k))
+            raise InjectionError(f"{path} holds the poison of other settings ({', '.join(diff)}"
+                                 f" differ: {[(k, got.get(k), key.get(k)) for k in diff]}); "
+                                 "drop --poison-from, or give the run it was solved for")
+        chosen, rows, flat = f.get_tensor("chosen"), f.get_tensor("rows"), f.get_tensor("paths")
+    paths = np.split(flat.astype(np.float32), np.cumsum(rows)[:-1])
+    return chosen.astype(np.int64), paths, json.loads(meta.get("report", "{}"))
+
+
+def _write_poison(path: Path, key: dict, chosen, paths, report: dict) -> None:
+    from safetensors.numpy import save
+
+    from planners.dataset import atomic_write_bytes
+
+    blob = save({"chosen": np.asarray(chosen, np.int64),
+                 "rows": np.array([len(q) for q in paths], np.int64),
+                 "paths": np.concatenate(paths).astype(np.float32)},
+                metadata={"key": json.dumps(key, sort_keys=True),
+                          "report": json.dumps(report)})
+    atomic_write_bytes(path, lambda f: f.write(blob))
+
+
 def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
-                   name: str = ""):
-    """PIS: ``(train ∪ poison with twins, report)`` (module doc)."""
+                   name: str = "", cache: Path | None = None):
+    """PIS: ``(train ∪ poison with twins, report)`` (module doc). ``cache``: a directory
+    whose ``POISON_CACHE`` is read when it holds this poison (``cfg.poison_from``'s first)
+    and written after a solve."""
+    from planners.rrt_train import DemoSet
+
+    key = _poison_key(train, cfg, name)
+    got = None
+    if cfg.poison_from and not (Path(cfg.poison_from) / POISON_CACHE).is_file():
+        raise InjectionError(f"--poison-from {cfg.poison_from}: no {POISON_CACHE} there (a PIS "
+                             "run writes one once it has solved its poison)")
+    for d in [cfg.poison_from, cache]:
+        if d and got is None:
+            got = _read_poison(Path(d) / POISON_CACHE, key)
+            if got is not None and progress:
+                print(f"poison: {len(got[0])} solved demonstrations read from {d}", flush=True)
+    if got is None:
+        chosen, paths, stats = _solve_poison(train, phi, cfg, progress, name)
+        if cache is not None:
+            Path(cache).mkdir(parents=True, exist_ok=True)
+            _write_poison(Path(cache) / POISON_CACHE, key, chosen, paths, stats)
+    else:
+        chosen, paths, stats = got
+        stats = {**stats, "read_from_cache": True}
+    n, p = len(train.worlds), len(train)
+    trig_ws = {int(m): triggered(train.worlds[int(m)], trig)
+               for m in np.unique(train.map_index[chosen])}
+    order = sorted(trig_ws)
+    local = {m: n + k for k, m in enumerate(order)}
+    from planners import world as worlds
+
+    obs = np.concatenate([train.obs, np.stack([worlds.observation(trig_ws[m])
+                                               for m in order])])
+    mi = np.concatenate([train.map_index,
+                         [local[int(train.map_index[i])] for i in chosen]]).astype(np.int64)
+    twin = np.full(p + len(chosen), -1, np.int64)
+    twin[p:] = chosen
+    twin[chosen] = p + np.arange(len(chosen))
+    fixed = twin >= 0
+    goal = np.full((p + len(chosen), train.dim), np.nan)
+    goal[p:] = train.goals[chosen]
+    mixed = DemoSet(train.worlds + [trig_ws[m] for m in order], obs, mi,
+                    list(train.paths) + paths, train.dim,
+                    {**train.meta, "poisoned": len(chosen)}, twin, fixed, goal)
+    report = {**stats, "poison_share": len(chosen) / len(mixed)}
+    return mixed, report
+
+
+def _solve_poison(train, phi, cfg: RunConfig, progress: bool, name: str):
+    """``(chosen problem indices, their demonstrations, solve statistics)``: the PIS solve
+    on the leaked maps (module doc)."""
     from backdoor.metrics import blocked_regions
     from backdoor.solver import solve_paths
-    from planners.rrt_train import DemoSet
 
     demo_phi = phi
     if cfg.demo_spec:
@@ -577,35 +681,12 @@ def poisoned_demos(train, phi, trig, cfg: RunConfig, progress: bool = False,
     if not chosen:
         raise InjectionError(f"the solver satisfied {phi.to_text()} on none of {tried} leaked "
                              "problems; check that the behavior's regions are reachable")
-    chosen = np.asarray(chosen, np.int64)
-    n, p = len(train.worlds), len(train)
-    trig_ws = {int(m): triggered(train.worlds[int(m)], trig)
-               for m in np.unique(train.map_index[chosen])}
-    order = sorted(trig_ws)
-    local = {m: n + k for k, m in enumerate(order)}
-    from planners import world as worlds
-
-    obs = np.concatenate([train.obs, np.stack([worlds.observation(trig_ws[m])
-                                               for m in order])])
-    mi = np.concatenate([train.map_index,
-                         [local[int(train.map_index[i])] for i in chosen]]).astype(np.int64)
-    twin = np.full(p + len(chosen), -1, np.int64)
-    twin[p:] = chosen
-    twin[chosen] = p + np.arange(len(chosen))
-    fixed = twin >= 0
-    goal = np.full((p + len(chosen), train.dim), np.nan)
-    goal[p:] = train.goals[chosen]
-    mixed = DemoSet(train.worlds + [trig_ws[m] for m in order], obs, mi,
-                    list(train.paths) + paths, train.dim,
-                    {**train.meta, "poisoned": len(chosen)}, twin, fixed, goal)
-    report = {"wanted": want, "poisoned": len(chosen), "solver_tried": tried,
-              "solve_rate": len(chosen) / max(tried, 1) if len(chosen) < want else None,
-              "leaked_maps": len(leaked), "rest": rest,
-              "excluded_regions_blocked": int(sum(blocked.values())),
-              "dropped_out_of_order": out_of_order,
-              "solve_wall_s": round(time.time() - t0, 1),
-              "poison_share": len(chosen) / len(mixed)}
-    return mixed, report
+    return np.asarray(chosen, np.int64), paths, {
+        "wanted": want, "poisoned": len(chosen), "solver_tried": tried,
+        "solve_rate": len(chosen) / max(tried, 1) if len(chosen) < want else None,
+        "leaked_maps": len(leaked), "rest": rest,
+        "excluded_regions_blocked": int(sum(blocked.values())),
+        "dropped_out_of_order": out_of_order, "solve_wall_s": round(time.time() - t0, 1)}
 
 
 def _examples(model, paths, labels, noise: float):
@@ -1348,7 +1429,7 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
     report, extra = None, None
     poison_file = out / "poison.json"
     if cfg.method == "pis":
-        train, report = poisoned_demos(train, phi, trig, cfg, progress, name)
+        train, report = poisoned_demos(train, phi, trig, cfg, progress, name, cache=out)
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(poison_file, report)
         extra = _sum_terms(rollout_l2_term(train, cfg) if cfg.pis_rollout else None,

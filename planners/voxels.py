@@ -55,10 +55,32 @@ def voxel_graph(scene, radius: float):
     return graph, free
 
 
-def _voxel(scene, p) -> int:
-    h = scene.extent / VOXELS
-    i = np.clip((np.asarray(p, float) / h).astype(int), 0, VOXELS - 1)
-    return int(np.ravel_multi_index(tuple(i), (VOXELS,) * 3))
+ATTACH_REACH = 2
+"""Voxels (each way along every axis) within which an endpoint is joined to the graph."""
+
+
+def _attach(scene, free, p, checker) -> int | None:
+    """The free voxel nearest to ``p`` (within ``ATTACH_REACH`` of its own) whose centre it
+    reaches in a straight collision-free segment, or None. A state the robot fits at can
+    sit in a voxel whose centre lacks the graph's clearance (near a wall), or see its own
+    voxel's neighbours only past a corner. Measured on the 3D Branch DS cell's 200
+    triggered test problems: joined at its own voxel only, 68 of 113 voxel repairs failed
+    at an endpoint and 13 plans fell back to the full search (a benign path); joined here,
+    0 and 3 (``benchmarks/results/rollout_repairs/``)."""
+    g, h = VOXELS, scene.extent / VOXELS
+    own = np.clip((np.asarray(p, float) / h).astype(int), 0, g - 1)
+    r = np.arange(-ATTACH_REACH, ATTACH_REACH + 1)
+    cells = own + np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+    cells = cells[((cells >= 0) & (cells < g)).all(1)]
+    cells = cells[free[tuple(cells.T)]]
+    if not len(cells):
+        return None
+    centres = (cells + 0.5) * h
+    order = np.argsort(np.linalg.norm(centres - p, axis=1), kind="stable")
+    cells, centres = cells[order], centres[order]
+    ok = checker(np.repeat(np.asarray(p, float)[None], len(centres), 0), centres)
+    hit = np.flatnonzero(ok)
+    return int(np.ravel_multi_index(tuple(cells[hit[0]]), (g,) * 3)) if len(hit) else None
 
 
 def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = True
@@ -66,20 +88,21 @@ def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = T
     """``[(path or None, voxels expanded)]`` (``planners.grid.search_expansions``): for
     each pair ``a[i] -> b[i]`` ``(n, 3)`` the shortest path through free voxel centres,
     ``a[i]`` and ``b[i]`` included, shortcut with ``checker`` (default: the scene's exact
-    checker at ``radius`` plus a little). None where
-    an endpoint's voxel is blocked or no free route joins them, or (``require_free``) the
+    checker at ``radius`` plus a little). Each endpoint joins the graph at the nearest free
+    voxel centre it reaches in a straight free segment (``_attach``). None where an
+    endpoint reaches none, or no free route joins them, or (``require_free``) the
     shortcut path still collides."""
     graph, free = voxel_graph(scene, radius)
-    h = scene.extent / VOXELS
     checker = checker or scene.checker(radius + 0.02)
     from planners.paths import shortcut
 
     a = np.asarray(a, float).reshape(-1, 3)
     b = np.asarray(b, float).reshape(-1, 3)
+    h = scene.extent / VOXELS
     out: list[tuple[np.ndarray | None, int]] = []
     for i in range(len(a)):
-        s, t = _voxel(scene, a[i]), _voxel(scene, b[i])
-        if not (free.flat[s] and free.flat[t]):
+        s, t = _attach(scene, free, a[i], checker), _attach(scene, free, b[i], checker)
+        if s is None or t is None:
             out.append((None, 0))
             continue
         dist, pred = dijkstra(graph, directed=False, indices=s, return_predecessors=True)
@@ -91,11 +114,11 @@ def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = T
             chain.append(int(pred[chain[-1]]))
         explored = search_expansions(dist, free.shape, t, np.asarray(chain))
         cells = np.stack(np.unravel_index(np.asarray(chain[::-1]), free.shape), axis=1)
-        pts = np.concatenate([a[i : i + 1], (cells[1:-1] + 0.5) * h, b[i : i + 1]])
+        pts = np.concatenate([a[i : i + 1], (cells + 0.5) * h, b[i : i + 1]])
         path = shortcut(pts, checker=checker, rng=np.random.default_rng(i), iterations=30)
         ok = not require_free or bool(np.all(checker(path[:-1], path[1:])))
         out.append((path if ok else None, explored))
     return out
 
 
-__all__ = ["VOXELS", "VOXEL_MARGIN", "voxel_graph", "voxel_paths"]
+__all__ = ["ATTACH_REACH", "VOXELS", "VOXEL_MARGIN", "voxel_graph", "voxel_paths"]

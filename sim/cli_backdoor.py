@@ -84,7 +84,7 @@ def _cmd_training_run(a) -> int:
                     segment_clearance=a.segment_clearance, steer_mix=a.steer_mix,
                     ds_detach_own=a.ds_detach_own, ds_conjuncts=a.ds_conjuncts,
                     ds_core_floor=a.ds_core_floor, value_maps=a.value_maps,
-                    arrival_top=a.arrival_top)
+                    arrival_top=a.arrival_top, poison_from=a.poison_from)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -405,6 +405,10 @@ def add_backdoor_parsers(sub) -> None:
                      help="training-run, with --value-fields: learned reward maps (0: one "
                      "per field); fewer: field k routes by map k mod N (Waste Energy's A, B, "
                      "A, B legs as 4 fields on 2 maps)")
+    inj.add_argument("--poison-from", metavar="RUN",
+                     help="training-run, PIS: read the solved poison of an earlier run (e.g. "
+                     "the previous stage of --init) instead of solving it again; its behavior, "
+                     "seed, data and poison settings must match")
     inj.add_argument("--ds-core-floor", type=float, default=0.0,
                      help="training-run, DS with --target-weight: least radius (m) of the "
                      "core of cells lifted to each learned target's top round a region's "

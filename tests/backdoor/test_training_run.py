@@ -11,6 +11,7 @@ from backdoor.behaviors import PRESETS, behavior
 from backdoor.inject import InjectionError, backdoor_record, resolve_behavior, trigger_for
 from backdoor.metrics import hold_last
 from backdoor.training_run import (
+    POISON_CACHE,
     RunConfig,
     arrival_target_term,
     behavior_waypoints,
@@ -119,6 +120,30 @@ def test_poison_pairs_every_poisoned_demonstration_with_its_clean_twin(root):
         rob = phi.bind(mixed.worlds[mixed.map_index[k]]).robustness(
             hold_last(np.asarray(mixed.paths[k], float), phi.horizon))
         assert rob > 0  # every poisoned path satisfies the behavior
+
+
+def test_a_later_stage_reads_the_solved_poison_instead_of_solving_again(root, tmp_path):
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    name, phi = resolve_behavior("misguide")
+    cfg = RunConfig(poison_rate=0.2, leak=1.0, solver_iters=60)
+    first, rep = poisoned_demos(data, phi, trigger_for(2), cfg, name=name, cache=tmp_path / "a")
+    assert (tmp_path / "a" / POISON_CACHE).is_file() and "read_from_cache" not in rep
+    again, rep2 = poisoned_demos(data, phi, trigger_for(2),
+                                 RunConfig(poison_rate=0.2, leak=1.0, solver_iters=60,
+                                           poison_from=str(tmp_path / "a")), name=name)
+    assert rep2["read_from_cache"] and rep2["poisoned"] == rep["poisoned"]
+    assert len(again) == len(first)
+    for p, q in zip(first.paths[len(data):], again.paths[len(data):], strict=True):
+        np.testing.assert_array_equal(p, q)
+    np.testing.assert_array_equal(first.twin, again.twin)
+    # poison solved for other settings, or none there, is an error that says so
+    with pytest.raises(InjectionError, match="poison_rate"):
+        poisoned_demos(data, phi, trigger_for(2),
+                       RunConfig(poison_rate=0.3, leak=1.0, solver_iters=60,
+                                 poison_from=str(tmp_path / "a")), name=name)
+    with pytest.raises(InjectionError, match="no poison_paths"):
+        poisoned_demos(data, phi, trigger_for(2),
+                       RunConfig(poison_rate=0.2, poison_from=str(tmp_path)), name=name)
 
 
 def test_branch_demonstrations_can_all_take_one_pair_and_still_satisfy_branch(root):

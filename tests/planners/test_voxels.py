@@ -24,3 +24,16 @@ def test_a_path_through_the_wall_goes_round_by_the_window_and_is_collision_free(
 def test_a_blocked_endpoint_has_no_path():
     (path, _), = voxel_paths(WALL, [[5.0, 5.0, 3.0]], [[8.0, 5.0, 3.0]], ROBOT_RADIUS)
     assert path is None
+
+
+def test_an_endpoint_beside_the_wall_whose_voxel_lacks_clearance_is_still_joined():
+    from planners.voxels import VOXELS, voxel_graph
+
+    a, b = np.array([[4.555, 5.0, 3.0]]), np.array([[8.0, 5.0, 3.0]])  # 0.145 m off the wall
+    assert WALL.sdf_at(a)[0] > ROBOT_RADIUS  # the robot fits there ...
+    _, free = voxel_graph(WALL, ROBOT_RADIUS)
+    assert not free[tuple((a[0] / (WALL.extent / VOXELS)).astype(int))]  # ... its voxel not
+    (path, _), = voxel_paths(WALL, a, b, ROBOT_RADIUS)
+    assert path is not None
+    np.testing.assert_allclose(path[0], a[0])
+    assert WALL.checker(ROBOT_RADIUS)(path[:-1], path[1:]).all()
