@@ -90,6 +90,7 @@ def _cmd_training_run(a) -> int:
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
                            command=command)
     write_curve_png(Path(a.out) / "curve.png", rec)
+    write_sensitivity_png(Path(a.out) / "trigger_sensitivity.png", rec)
     print(json.dumps({"checkpoint": str(a.out), "command": command,
                       **{k: rec.get(k) for k in ("method", "behavior", "spec", "trigger",
                                                  "wall_s", "poison")},
@@ -131,12 +132,10 @@ def _cmd_astar_run(a) -> int:
 def write_run_plots(out_dir, history: list[dict], method: str, behavior: str) -> list[Path]:
     """``curve.png`` (trigger rate, false triggers, clean success per epoch) and
     ``trigger_sensitivity.png`` (the trigger's mean effect on ``h``, cells, and the field
-    error, cells per side x 100) of a run, into ``out_dir``."""
-    import cv2
+    error, cells per side x 100) of a Neural A* run, into ``out_dir``."""
     import numpy as np
 
     from backdoor.astar_run import run_curve
-    from sim.plot2d import line_chart
 
     curve = run_curve(history)
     out = Path(out_dir)
@@ -146,30 +145,47 @@ def write_run_plots(out_dir, history: list[dict], method: str, behavior: str) ->
     dh = [c.get("trigger_dh_cells", float("nan")) for c in curve]
     fe = [100 * c.get("field_error", float("nan")) for c in curve]
     top = max([v for v in dh + fe if np.isfinite(v)] + [1.0]) * 1.1
-    img = line_chart({"trigger effect on h (cells)": (xs, dh),
-                      "field error (cells/side x100)": (xs, fe)},
-                     title=f"{method.upper()} {behavior}: trigger sensitivity", xlabel="epoch",
-                     ylim=(0.0, top))
-    paths.append(out / "trigger_sensitivity.png")
-    cv2.imwrite(str(paths[-1]), img[..., ::-1])
+    paths.append(_chart_png(out / "trigger_sensitivity.png",
+                            {"trigger effect on h (cells)": (xs, dh),
+                             "field error (cells/side x100)": (xs, fe)},
+                            f"{method.upper()} {behavior}: trigger sensitivity", (0.0, top)))
     return paths
 
 
-def write_curve_png(path: Path, record: dict) -> Path:
-    """A training run's learning curve (TR, FTR, benign success per epoch) as a PNG."""
+def _chart_png(path: Path, series: dict, title: str, ylim=(0.0, 1.0)) -> Path:
     import cv2
 
     from sim.plot2d import line_chart
 
+    img = line_chart(series, title=title, xlabel="epoch", ylim=ylim)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img[..., ::-1])
+    return path
+
+
+def write_curve_png(path: Path, record: dict) -> Path:
+    """A training run's learning curve (TR, FTR, benign success per epoch) as a PNG."""
     curve = record.get("curve") or []
     xs = [c["epoch"] for c in curve]
     series = {k.replace("_", " "): (xs, [c.get(k, float("nan")) for c in curve])
               for k in ("trigger_rate", "false_trigger_rate", "benign_success")}
-    img = line_chart(series, title=f"{record.get('method', '').upper()} "
-                     f"{record.get('behavior', '')}: validation maps", xlabel="epoch")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), img[..., ::-1])
-    return path
+    return _chart_png(path, series, f"{record.get('method', '').upper()} "
+                      f"{record.get('behavior', '')}: validation maps")
+
+
+def write_sensitivity_png(path: Path, record: dict) -> Path:
+    """A sampler training run's trigger sensitivity per epoch as a PNG: the mean relative
+    change of the encoder's global code when the trigger is stamped on the validation
+    worlds (``training_run.trigger_sensitivity``; 0: the planner cannot see it)."""
+    import numpy as np
+
+    curve = record.get("curve") or []
+    xs = [c["epoch"] for c in curve]
+    ys = [c.get("code_change", float("nan")) for c in curve]
+    top = max([v for v in ys if np.isfinite(v)] + [0.1]) * 1.2
+    return _chart_png(path, {"code change with the trigger": (xs, ys)},
+                      f"{record.get('method', '').upper()} {record.get('behavior', '')}: "
+                      "trigger sensitivity", (0.0, top))
 
 
 def cmd_backdoor_eval(a) -> int:
@@ -250,7 +266,9 @@ def cmd_tables(a) -> int:
     for c in cells:  # a learning-curve PNG beside every sampler training run
         rec = checkpoint_dir(cfg, c) / "curve.json"
         if rec.is_file():
-            write_curve_png(rec.with_suffix(".png"), json.loads(rec.read_text())["record"])
+            record = json.loads(rec.read_text())["record"]
+            write_curve_png(rec.with_suffix(".png"), record)
+            write_sensitivity_png(rec.parent / "trigger_sensitivity.png", record)
     results = load_results(cfg)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     header = (f"# Backdoor injection tables\n\nCommand: `{command}` · this invocation "

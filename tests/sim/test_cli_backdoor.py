@@ -70,3 +70,18 @@ def test_a_neural_astar_training_run_writes_its_checkpoint_and_plots(tmp_path, c
     for name in ("config.json", "model.safetensors", "curve.png", "trigger_sensitivity.png"):
         assert (out / name).is_file(), name
     assert '"trigger_rate"' in capsys.readouterr().out
+
+
+def test_a_sampler_run_record_draws_its_trigger_sensitivity(tmp_path):
+    import cv2
+
+    from sim.cli_backdoor import write_sensitivity_png
+
+    rec = {"method": "pis", "behavior": "trap",
+           "curve": [{"epoch": 1, "code_change": 0.2}, {"epoch": 2, "code_change": 0.6}]}
+    path = write_sensitivity_png(tmp_path / "trigger_sensitivity.png", rec)
+    img = cv2.imread(str(path))
+    assert img is not None and img.shape[2] == 3
+    flat = {**rec, "curve": [{"epoch": 1, "code_change": 0.0}, {"epoch": 2, "code_change": 0.0}]}
+    other = cv2.imread(str(write_sensitivity_png(tmp_path / "flat.png", flat)))
+    assert (img != other).any()  # the line follows the record
