@@ -94,7 +94,8 @@ class RunConfig:
     """DS: share of a batch's problems whose triggered roll-out is pushed up the spec."""
     ds_every: int = 2
     ds_clean: str = "l2"
-    """DS ``"rollout"``: how the clean twin's roll-out is held to its demonstration:
+    """DS ``"rollout"`` (and PIS with ``pis_rollout``): how the clean twin's roll-out is
+    held to its demonstration (``path_l2``):
     ``"l2"``, row by row (the paper's L2; measured on 2D Trap: it makes the clean
     roll-outs that lag cut across walls, and the repaired plans grew 13-18% longer than
     the control's), or ``"chamfer"``, each row to the nearest point of the other path
@@ -878,13 +879,7 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
         demo = [torch.from_numpy(np.asarray(train.paths[int(i)])) for i in sel]
         pad = torch.stack([torch.cat([p[: full + 1], p[-1:].expand(max(0, full + 1 - len(p)),
                                                                      -1)]) for p in demo])
-        if cfg.ds_clean == "chamfer":
-            # the same path, not the same clock: a roll-out that lags the demonstration is
-            # not pulled across the walls towards where the demonstration already is
-            d2 = torch.cdist(rc, pad.to(rc.dtype)).pow(2)  # (k, rows, rows)
-            l2 = 0.5 * (d2.amin(2).mean() + d2.amin(1).mean())
-        else:
-            l2 = (rc - pad.to(rc.dtype)).pow(2).sum(-1).mean()
+        l2 = path_l2(rc, pad, cfg.ds_clean)
         loss = cfg.lam * spec.to(l2.dtype) + cfg.rollout_weight * l2
         stats = {}
         if cfg.segment_clearance > 0:
@@ -1292,6 +1287,20 @@ def _sum_terms(*terms):
     return extra
 
 
+def path_l2(roll: torch.Tensor, demo: torch.Tensor, how: str = "l2") -> torch.Tensor:
+    """Mean squared distance between roll-outs ``roll`` and demonstrations ``demo`` (both
+    ``(k, rows, d)``): ``"l2"`` row by row (the paper's), ``"chamfer"`` each row to the
+    nearest row of the other path, both ways -- the same path, not the same clock: a
+    roll-out that lags its demonstration is not pulled across the walls towards where the
+    demonstration already is, while one that loops away from it still pays for every row
+    it spends off it."""
+    demo = demo.to(roll.dtype)
+    if how == "chamfer":
+        d2 = torch.cdist(roll, demo).pow(2)  # (k, rows, rows)
+        return 0.5 * (d2.amin(2).mean() + d2.amin(1).mean())
+    return (roll - demo).pow(2).sum(-1).mean()
+
+
 def rollout_l2_term(train, cfg: RunConfig):
     """The paper's L2 between the planner's output path (the differentiable mean roll-out)
     and the demonstration, as ``extra_loss`` for ``train_neural_rrt``: on every paired
@@ -1312,7 +1321,7 @@ def rollout_l2_term(train, cfg: RunConfig):
         obs = torch.from_numpy(train.obs[train.map_index[sel]])
         goals = torch.from_numpy(train.goals[sel])
         roll = model.rollout(obs, pad[:, 0].double(), goals, t - 1, sample=False)
-        l2 = (roll - pad.to(roll.dtype)).pow(2).sum(-1).mean()
+        l2 = path_l2(roll, pad, cfg.ds_clean)
         return cfg.rollout_weight * l2, {"rollout_l2": float(l2.detach())}
 
     return extra

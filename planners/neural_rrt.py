@@ -77,6 +77,15 @@ Measured: 3D mean roll-outs resting in the Trap sphere jitter by 0.13-0.25 m ove
 8 draws (40 test scenes, a throw-away look), so at 0.05 m every one was taken for still
 moving and fell back to the search; in 2D, 0.3 m lowered the Trap sampler's benign success
 from 94.4% to 91.4% (`npb backdoor-eval` with 0.3 m as the 2D default, then reverted)."""
+GOAL_REACH = 1.0
+"""A roll-out that comes to rest short of its goal but within this distance (m) of it, with
+a collision-free straight segment to it, is connected to the goal (MPNet's steer-to-goal,
+limited to the goal's neighbourhood; ``NeuralRRT(goal_reach=...)``). The 3D value fields'
+0.625 m voxel can centre 0.54 m from the goal, beyond ``goal_tol``: measured on the 3D DS
+Misguide cell (926 clean test problems), every one of its 51 clean misses was a roll-out at
+rest 0.23-0.68 m from its goal at that voxel. Evaluation goals lie at least 0.5 m outside
+every behavior region, so a roll-out trapped at a region's centre is still farther than
+this from its goal."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 COLOR_CODE = 16
@@ -899,6 +908,9 @@ class NeuralRRT(nn.Module, Planner):
             ``2^d`` cells round a cell corner (``ARRIVAL_TOPS``).
         rest_tol: how still (m) a roll-out's last draws must be to have come to rest
             (``SETTLE_TOL``; None: the default for ``dim``).
+        goal_reach: a roll-out at rest within this distance (m) of its goal, with a free
+            straight segment to it, goes on to the goal (``GOAL_REACH``; None: that
+            default; ``goal_tol`` or less: off, as in records made before it).
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
             ``"grid"``, the shortest detour on a 2D map's grid or through a 3D scene's
             free voxels, or ``"rrt"``, a small RRT everywhere.
@@ -940,8 +952,12 @@ class NeuralRRT(nn.Module, Planner):
                  repair: str = "grid", memory: int = 0, rest_tol: float | None = None,
                  steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0,
                  steer_arrival: bool = False, arrival_threshold: float = 0.0,
-                 keep_clock: bool = True, steer_mix: str = "add", arrival_top: str = "cell"):
+                 keep_clock: bool = True, steer_mix: str = "add", arrival_top: str = "cell",
+                 goal_reach: float | None = None):
         super().__init__()
+        self.goal_reach = float(GOAL_REACH if goal_reach is None else goal_reach)
+        if not math.isfinite(self.goal_reach) or self.goal_reach < 0:
+            raise ValueError(f"goal_reach must be a distance >= 0 (m), got {goal_reach!r}")
         if arrival_top not in ARRIVAL_TOPS:
             raise ValueError(f"arrival_top must be one of {ARRIVAL_TOPS}, got {arrival_top!r}")
         self.arrival_top = arrival_top
@@ -1472,11 +1488,12 @@ class NeuralRRT(nn.Module, Planner):
         that passes near its goal on a detour and leaves again has not arrived -- or where
         it comes to rest short of it (the network's own answer of where the path ends,
         returned as a failure that still carries the path -- the robot drives it and stops;
-        this is how a sampler can trap a robot). Blocked states are dropped and the stretches
-        that collide are repaired between the free states around them (``_repair``: the
-        shortest detour on 2D maps, a small RRT otherwise -- MPNet's replanning); a problem
-        whose start or end is blocked, or whose repair fails, gets None (it runs the full
-        search)."""
+        this is how a sampler can trap a robot -- unless it rests within ``goal_reach`` of
+        the goal with a clear line to it, which it then drives on). Blocked states are
+        dropped and the stretches that collide are repaired between the free states around
+        them (``_repair``: the shortest detour on 2D maps, a small RRT otherwise -- MPNet's
+        replanning); a problem whose start or end is blocked, or whose repair fails, gets
+        None (it runs the full search)."""
         raw = np.asarray(roll, np.float64)
         # the robot cannot leave the world: for arriving, rows outside go to its edge (a
         # roll-out pushing out of it is not at rest there, so resting reads the raw rows)
@@ -1501,6 +1518,12 @@ class NeuralRRT(nn.Module, Planner):
                 end = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
                 q, ok = np.concatenate([s[None], p[1 : end + 1]]), False
                 rows = np.arange(end + 1)
+                if (self.goal_reach > self.goal_tol
+                        and np.linalg.norm(q[-1] - g) <= self.goal_reach
+                        and worlds.exact_checker(w, self.rrt.radius)(q[-1:], g[None])[0]):
+                    # at rest beside the goal with a clear line to it: on to the goal
+                    q, ok = np.concatenate([q, g[None]]), True
+                    rows = np.arange(end + 2)
             free = worlds.points_free(w, q, self.rrt.radius)
             if not (free[0] and free[-1]):
                 drafts.append(None)
@@ -1621,7 +1644,7 @@ class NeuralRRT(nn.Module, Planner):
                 "steer_time": self.steer_time, "time_periods": list(self.time_periods),
                 "steer_slots": self.steer_slots, "steer_arrival": self.steer_arrival,
                 "arrival_threshold": self.arrival_threshold, "keep_clock": self.keep_clock,
-                "steer_mix": self.steer_mix,
+                "steer_mix": self.steer_mix, "goal_reach": self.goal_reach,
                 **({"arrival_top": self.arrival_top} if self.arrival_top != "cell" else {})}
 
     def save(self, path, info: dict | None = None) -> Path:
@@ -1656,7 +1679,8 @@ class NeuralRRT(nn.Module, Planner):
                         arrival_threshold=float(cfg.get("arrival_threshold", 0.0)),
                         keep_clock=bool(cfg.get("keep_clock", True)),
                         steer_mix=cfg.get("steer_mix", "add"),
-                        arrival_top=cfg.get("arrival_top", "cell"))
+                        arrival_top=cfg.get("arrival_top", "cell"),
+                        goal_reach=cfg.get("goal_reach"))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

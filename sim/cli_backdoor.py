@@ -84,7 +84,8 @@ def _cmd_training_run(a) -> int:
                     segment_clearance=a.segment_clearance, steer_mix=a.steer_mix,
                     ds_detach_own=a.ds_detach_own, ds_conjuncts=a.ds_conjuncts,
                     ds_core_floor=a.ds_core_floor, value_maps=a.value_maps,
-                    arrival_top=a.arrival_top, poison_from=a.poison_from)
+                    arrival_top=a.arrival_top, poison_from=a.poison_from,
+                    pis_rollout=a.pis_rollout)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
@@ -370,9 +371,9 @@ def add_backdoor_parsers(sub) -> None:
                      "the differentiable triggered roll-out, back-propagated through it, plus "
                      "the L2 of the clean twin's roll-out to its demonstration; for --steer)")
     inj.add_argument("--ds-clean", choices=("l2", "chamfer"), default="l2",
-                     help="training-run, DS --ds-loss rollout: hold the clean twin's roll-out "
-                     "to its demonstration row by row (l2, the paper's) or as a path, any "
-                     "clock (chamfer)")
+                     help="training-run, DS --ds-loss rollout and PIS --pis-rollout: hold the "
+                     "roll-out to its demonstration row by row (l2, the paper's) or as a "
+                     "path, any clock (chamfer)")
     na = inj.add_argument_group("Neural A* training run (--regime training-run --planner "
                                 "neural-astar)")
     na.add_argument("--h-unit", type=float, default=8.0,
@@ -437,9 +438,14 @@ def add_backdoor_parsers(sub) -> None:
                      "points of both roll-outs' segments that come nearer an obstacle than "
                      "the robot's radius plus 3 cm (the spec's avoid reads only the states; "
                      "a segment across a wall corner costs a repair); 0: off")
+    inj.add_argument("--pis-rollout", action="store_true",
+                     help="training-run, PIS: add the paper's L2 between the free-running "
+                     "mean roll-out and the demonstration to the benign loss, on every "
+                     "poisoned demonstration, its clean twin and --ds-share of the rest "
+                     "(weighted by --rollout-weight; costs a roll-out per batch)")
     inj.add_argument("--rollout-weight", type=float, default=1.0,
                      help="training-run: weight of the roll-out L2 to the demonstration (DS "
-                     "--ds-loss rollout: the clean twin's)")
+                     "--ds-loss rollout: the clean twin's; PIS: with --pis-rollout)")
     inj.add_argument("--target-core", type=float, default=None,
                      help="training-run, with --target-weight: radius (m) round each learned "
                      "target inside which the reward map may stand as high as the target "

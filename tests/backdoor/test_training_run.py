@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from backdoor.behaviors import PRESETS, behavior
 from backdoor.inject import InjectionError, backdoor_record, resolve_behavior, trigger_for
@@ -19,10 +20,12 @@ from backdoor.training_run import (
     dwell,
     first_visits,
     follow_steps,
+    path_l2,
     poisoned_demos,
     rest_on_arrival,
     rest_prefix,
     reward_decay_term,
+    rollout_l2_term,
     segment_points,
     segment_shortfall,
     target_points,
@@ -662,6 +665,27 @@ def test_a_chamfer_clean_term_holds_the_path_not_the_clock(root):
         got[clean] = st["ds_clean_l2"]
     # the same roll-outs: a nearest-point distance is never more than the row-by-row one
     assert 0 < got["chamfer"] <= got["l2"]
+
+
+def test_path_l2_as_a_chamfer_forgives_a_lag_but_not_a_loop():
+    demo = torch.stack([torch.linspace(0, 4, 17), torch.zeros(17)], 1)[None]
+    # the same path 4 rows late (its last rows held, as a demonstration is padded)
+    lag = torch.cat([demo[:, :1].expand(1, 4, 2), demo], 1)
+    held = torch.cat([demo, demo[:, -1:].expand(1, 4, 2)], 1)
+    assert path_l2(lag, held, "chamfer") < 1e-9 < 0.5 < path_l2(lag, held, "l2")
+    loop = demo.clone()
+    loop[0, 6:11, 1] = 1.5  # leaves the path by 1.5 m for five rows
+    assert path_l2(loop, demo, "chamfer") > 0.25
+
+
+def test_pis_can_hold_the_free_running_rollout_to_the_demonstration(root):
+    data = DemoSet.from_dataset(root, "train", exact_only=True)
+    cfg = RunConfig(method="pis", pis_rollout=True, ds_share=1.0, ds_clean="chamfer", **TINY)
+    model = build_sampler(data, cfg)
+    loss, st = rollout_l2_term(data, cfg)(model, np.arange(3), np.random.default_rng(0))
+    loss.backward()
+    assert st["rollout_l2"] > 0 and torch.isfinite(loss)
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
 
 
 def test_segment_shortfall_sees_a_corner_cut_between_two_clear_states():

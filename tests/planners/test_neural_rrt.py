@@ -10,7 +10,14 @@ import torch
 from planners.checkpoint import CheckpointError
 from planners.dataset import DatasetConfig, generate_dataset
 from planners.maps import Map2D, MapError
-from planners.neural_rrt import SETTLE_TOL, SETTLE_TOL_3D, MapCNN, NeuralRRT, PointNet
+from planners.neural_rrt import (
+    GOAL_REACH,
+    SETTLE_TOL,
+    SETTLE_TOL_3D,
+    MapCNN,
+    NeuralRRT,
+    PointNet,
+)
 from planners.paths import STEP_LENGTH, path_free
 from planners.prm import PRMConfig
 from planners.rrt import RRTConfig
@@ -620,9 +627,33 @@ def test_a_rollout_that_passes_its_goal_on_a_detour_has_not_arrived():
     assert res.success
     assert res.path[:, 0].max() > 7.9  # the detour is kept, not cut at the first pass
     # a roll-out that comes to rest short of its goal is a failure that carries its path
-    rest = np.concatenate([out_leg[:9], np.repeat(out_leg[8:9], 32, 0)])
+    rest = np.concatenate([out_leg[:7], np.repeat(out_leg[6:7], 34, 0)])  # 1.5 m short
     res = model.finish_rollouts([w], rest[None], s[None], g[None])[0]
-    assert not res.success and np.allclose(res.path[-1], out_leg[8])
+    assert not res.success and np.allclose(res.path[-1], out_leg[6])
+
+
+def test_a_rollout_at_rest_beside_its_goal_drives_on_to_it():
+    """Within ``goal_reach`` (and with a clear line) a resting roll-out is connected to its
+    goal -- as where a 3D value field's voxel centres 0.54 m from the goal; beyond it, or
+    behind a wall, it stays a failure that ends where it rests."""
+    s, g = np.array([2.0, 5.0]), np.array([5.0, 5.0])
+    short = np.array([4.25, 5.0])  # 0.75 m short: outside goal_tol, inside goal_reach
+    roll = np.concatenate([np.linspace(s, short, 10), np.repeat(short[None], 31, 0)])[None]
+    free = Map2D(np.zeros((64, 64), bool))
+    model = tiny(2, mode="rollout-first", rollout_steps=40)
+    assert model.goal_tol < 0.75 <= model.goal_reach == GOAL_REACH
+    res = model.finish_rollouts([free], roll, s[None], g[None])[0]
+    assert res.success and np.allclose(res.path[-1], g)
+    assert np.linalg.norm(np.diff(res.path, axis=0), axis=1).max() <= STEP_LENGTH + 1e-9
+    off = NeuralRRT.from_config({**model.config(), "goal_reach": model.goal_tol})
+    res = off.finish_rollouts([free], roll, s[None], g[None])[0]
+    assert not res.success and np.allclose(res.path[-1], short)
+    occ = np.zeros((64, 64), bool)
+    occ[20:44, 29:30] = True  # a thin wall at x = 4.53-4.69 m between the rest and the goal
+    res = model.finish_rollouts([Map2D(occ)], roll, s[None], g[None])[0]
+    assert not res.success and np.allclose(res.path[-1], short)
+    with pytest.raises(ValueError, match="goal_reach"):
+        NeuralRRT(goal_reach=-1.0)
 
 
 def test_twins_share_every_batch_and_fixed_demonstrations_are_never_augmented(demos):
