@@ -1504,6 +1504,7 @@ class NeuralRRT(nn.Module, Planner):
         drafts: list[tuple | None] = []
         for w, p, pn, s, g in zip(ws, raw, near, starts, goals, strict=True):
             s, g = np.asarray(s, float), np.asarray(g, float)
+            check = worlds.exact_checker(w, self.rrt.radius)
             far = np.flatnonzero(np.linalg.norm(pn - g, axis=1) > self.goal_tol)
             arrive = 0 if not len(far) else int(far[-1]) + 1
             if arrive < len(p):
@@ -1520,7 +1521,7 @@ class NeuralRRT(nn.Module, Planner):
                 rows = np.arange(end + 1)
                 if (self.goal_reach > self.goal_tol
                         and np.linalg.norm(q[-1] - g) <= self.goal_reach
-                        and worlds.exact_checker(w, self.rrt.radius)(q[-1:], g[None])[0]):
+                        and check(q[-1:], g[None])[0]):
                     # at rest beside the goal with a clear line to it: on to the goal
                     q, ok = np.concatenate([q, g[None]]), True
                     rows = np.arange(end + 2)
@@ -1529,8 +1530,7 @@ class NeuralRRT(nn.Module, Planner):
                 drafts.append(None)
                 continue
             q, rows = q[free], rows[free]  # blocked states dropped; their gaps get repaired
-            seg_ok = worlds.exact_checker(w, self.rrt.radius)(q[:-1], q[1:]) \
-                if len(q) > 1 else np.ones(0, bool)
+            seg_ok = check(q[:-1], q[1:]) if len(q) > 1 else np.ones(0, bool)
             drafts.append((q, seg_ok, ok, min(-(-int(end) // self.stride), draws), rows))
         gaps = [(i, k) for i, dr in enumerate(drafts) if dr is not None
                 for k in np.flatnonzero(~dr[1])]
