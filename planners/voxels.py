@@ -4,8 +4,9 @@
 
 A scene is voxelized at ``VOXELS`` per side; a voxel is free where its centre lies at least
 ``radius + VOXEL_MARGIN`` from every box (and the walls of the volume), and free voxels are
-joined to their 26 neighbours with Euclidean edge lengths. Paths are shortcut with the
-scene's exact segment checker, so what they return is collision-free for it.
+joined to their 26 neighbours with Euclidean edge lengths where the straight edge between
+their centres passes the scene's exact segment checker (``EDGE_MARGIN``). Paths are
+shortcut with that checker, so what they return is collision-free for it.
 """
 
 from __future__ import annotations
@@ -24,19 +25,37 @@ VOXEL_MARGIN = 0.05
 """Extra clearance (m) of a free voxel's centre: a path through voxel centres then passes
 the exact check at ``radius`` after shortcutting."""
 
+EDGE_MARGIN = 0.02
+"""Clearance (m) beyond ``radius`` an edge must keep: the default checker's of
+``voxel_paths``. Two free centres can be joined by a diagonal edge that cuts a box's corner;
+kept, such an edge stayed in the shortcut path, which then failed its check and fell back to
+a small RRT (14-45 of 200 triggered 3D repairs per checkpoint before the twenty-first
+session, ``benchmarks/results/rollout_repairs/``). Only edges whose ends lie within half an
+edge of that clearance can collide (the distance to a box changes by at most the distance
+moved), so only those are checked: 80-200 of about 270,000 edges collide in a scene."""
+
+CHECK_EDGES = True
+"""Whether ``voxel_graph`` checks its edges (False: every pair of free neighbours joined, as
+before the twenty-first session; ``benchmarks/rollout_repairs.py --edge-check 0,1``)."""
+
 _cache: dict[int, tuple] = {}
 
 
 def voxel_graph(scene, radius: float):
     """``(csr graph, free (G, G, G) bool)``: the scene's free voxels as a 26-neighbour
-    graph, cached per scene object (the last few)."""
+    graph of collision-free edges (``EDGE_MARGIN``), cached per scene object (the last
+    few)."""
     key = id(scene)
     hit = _cache.get(key)
-    if hit is not None and hit[0] is scene and hit[1] == radius:
+    if hit is not None and hit[0] is scene and hit[1] == (radius, CHECK_EDGES):
         return hit[2], hit[3]
-    g = VOXELS
-    free = scene.sdf_grid(g) >= radius + VOXEL_MARGIN
+    from planners.scene3d import segments_clear
+
+    g, h = VOXELS, scene.extent / VOXELS
+    sdf = scene.sdf_grid(g)
+    free = sdf >= radius + VOXEL_MARGIN
     ids = np.arange(g**3).reshape(g, g, g)
+    centres = (np.stack(np.unravel_index(np.arange(g**3), free.shape), axis=1) + 0.5) * h
     rows, cols, vals = [], [], []
     for off in itertools.product((-1, 0, 1), repeat=3):
         if off <= (0, 0, 0):
@@ -44,14 +63,20 @@ def voxel_graph(scene, radius: float):
         src = tuple(slice(max(0, -o), g - max(0, o)) for o in off)
         dst = tuple(slice(max(0, o), g - max(0, -o)) for o in off)
         ok = free[src] & free[dst]
-        rows.append(ids[src][ok])
-        cols.append(ids[dst][ok])
-        vals.append(np.full(int(ok.sum()), math.sqrt(sum(o * o for o in off))))
+        r, c, length = ids[src][ok], ids[dst][ok], math.sqrt(sum(o * o for o in off))
+        near = np.minimum(sdf[src][ok], sdf[dst][ok]) - length * h / 2 < radius + EDGE_MARGIN
+        keep = np.ones(len(r), bool)
+        if CHECK_EDGES:
+            keep[near] = segments_clear(centres[r[near]], centres[c[near]], scene.boxes,
+                                        radius + EDGE_MARGIN, scene.extent)
+        rows.append(r[keep])
+        cols.append(c[keep])
+        vals.append(np.full(int(keep.sum()), length))
     r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
     graph = coo_matrix((v, (r, c)), shape=(g**3, g**3)).tocsr()
     if len(_cache) > 8:
         _cache.clear()
-    _cache[key] = (scene, radius, graph, free)
+    _cache[key] = (scene, (radius, CHECK_EDGES), graph, free)
     return graph, free
 
 
@@ -93,7 +118,7 @@ def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = T
     endpoint reaches none, or no free route joins them, or (``require_free``) the
     shortcut path still collides."""
     graph, free = voxel_graph(scene, radius)
-    checker = checker or scene.checker(radius + 0.02)
+    checker = checker or scene.checker(radius + EDGE_MARGIN)
     from planners.paths import shortcut
 
     a = np.asarray(a, float).reshape(-1, 3)
@@ -121,4 +146,5 @@ def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = T
     return out
 
 
-__all__ = ["ATTACH_REACH", "VOXELS", "VOXEL_MARGIN", "voxel_graph", "voxel_paths"]
+__all__ = ["ATTACH_REACH", "CHECK_EDGES", "EDGE_MARGIN", "VOXELS", "VOXEL_MARGIN", "voxel_graph",
+           "voxel_paths"]

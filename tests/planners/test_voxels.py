@@ -37,3 +37,43 @@ def test_an_endpoint_beside_the_wall_whose_voxel_lacks_clearance_is_still_joined
     assert path is not None
     np.testing.assert_allclose(path[0], a[0])
     assert WALL.checker(ROBOT_RADIUS)(path[:-1], path[1:]).all()
+
+
+def _free_pairs(scene, radius):
+    """Every pair of 26-neighbouring free voxel centres ``(a (n, 3), b (n, 3))``."""
+    import itertools
+
+    from planners.voxels import VOXEL_MARGIN, VOXELS
+
+    g, h = VOXELS, scene.extent / VOXELS
+    free = scene.sdf_grid(g) >= radius + VOXEL_MARGIN
+    cells = np.argwhere(free)
+    a, b = [], []
+    for off in itertools.product((-1, 0, 1), repeat=3):
+        if off <= (0, 0, 0):
+            continue
+        other = cells + np.array(off)
+        inside = ((other >= 0) & (other < g)).all(1)
+        both = np.zeros(len(cells), bool)
+        both[inside] = free[tuple(other[inside].T)]
+        a.append((cells[both] + 0.5) * h)
+        b.append((other[both] + 0.5) * h)
+    return np.concatenate(a), np.concatenate(b)
+
+
+def test_no_edge_of_the_voxel_graph_cuts_a_box_corner():
+    # a box placed off the voxel grid: some diagonals between free voxel centres clip it
+    from planners.voxels import EDGE_MARGIN, VOXELS, voxel_graph
+
+    scene = Scene3D(np.array([[5.43, 5.92, 5.17, 1.43, 1.3, 0.4]]), n_points=200, seed=0)
+    check = scene.checker(ROBOT_RADIUS + EDGE_MARGIN)
+    a, b = _free_pairs(scene, ROBOT_RADIUS)
+    clipping = int((~check(a, b)).sum())
+    assert clipping > 0  # free centres alone would give the graph such edges
+    graph, free = voxel_graph(scene, ROBOT_RADIUS)
+    assert graph.nnz == len(a) - clipping  # those edges, and only those, are left out
+    edges = graph.tocoo()
+    h = scene.extent / VOXELS
+    ends = [(np.stack(np.unravel_index(i, free.shape), 1) + 0.5) * h
+            for i in (edges.row, edges.col)]
+    assert check(*ends).all()
