@@ -1,0 +1,55 @@
+"""2D DS Waste Energy: trigger rate with the planner's slot length changed at planning time,
+on held-out training maps (not the test split), to choose a slot length without the test set.
+
+    python benchmarks/results/sampler_s21/diagnostics/slot_length.py CKPT 80,76,72 [--first 600]
+
+Problems: the first 8 clear problems of each training-split map with index >= ``--first``
+(the training runs use the first 500 maps), triggered as ``npb backdoor-eval`` triggers them.
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+torch.set_num_threads(1)
+from backdoor.behaviors import BEHAVIORS, behavior  # noqa: E402
+from backdoor.experiments import problem_points  # noqa: E402
+from backdoor.inject import (  # noqa: E402
+    backdoor_record,
+    record_formula,
+    record_trigger,
+    triggered,
+)
+from backdoor.metrics import endpoints_clear, robustness_of  # noqa: E402
+from planners import load_planner  # noqa: E402
+from planners.problems import first_per_map  # noqa: E402
+from planners.rrt_train import DemoSet  # noqa: E402
+
+p = argparse.ArgumentParser()
+p.add_argument("checkpoint")
+p.add_argument("slots")
+p.add_argument("--first", type=int, default=600)
+p.add_argument("--data", default="data/ds2d")
+a = p.parse_args()
+data = DemoSet.from_dataset(a.data, "train")
+data = data.subset(np.flatnonzero(data.map_index >= a.first))
+_, s0, g0 = problem_points(data)
+data = data.subset(np.flatnonzero(endpoints_clear([behavior(b) for b in BEHAVIORS], s0, g0)))
+data = data.subset(first_per_map(data.map_index, 8))
+ws, s, g = problem_points(data)
+rec = backdoor_record(a.checkpoint)
+phi, trig = record_formula(rec), record_trigger(rec)
+wt = [triggered(w, trig) for w in ws]
+rows = []
+for slot in (int(x) for x in a.slots.split(",")):
+    planner = load_planner(a.checkpoint)
+    planner.steer_slots = slot
+    t0 = time.time()
+    res = planner.plan_batch(wt, s, g)
+    rob = robustness_of(phi, wt, [r.path if len(r.path) else None for r in res])
+    rows.append({"steer_slots": slot, "problems": len(ws), "trigger_rate": float((rob > 0).mean()),
+                 "wall_s": round(time.time() - t0, 1)})
+    print(json.dumps(rows[-1]), flush=True)
