@@ -176,14 +176,15 @@ def main(argv=None) -> int:
     for ck in a.checkpoints:
         if not (Path(ck) / "config.json").is_file():
             p.error(f"{ck} is not a checkpoint directory (no config.json)")
+        benign = backdoor_record(ck) is None  # a control: clean problems only
+        kinds = (True,) if benign else (False, True) if a.clean else (False,)
         for r in reaches:
-            for lz in checks:
-                benign = backdoor_record(ck) is None
-                for clean in ((True,) if benign else (False, True) if a.clean else (False,)):
-                    print(f"{ck}: attach reach {r}, edge check {int(lz)}, "
+            for edges in checks:
+                for clean in kinds:
+                    print(f"{ck}: attach reach {r}, edge check {int(edges)}, "
                           f"{'clean' if clean else 'triggered'} ...", file=sys.stderr,
                           flush=True)
-                    rows.append(measure(ck, a.data3d, a.maps, a.per_map, r, lz, clean))
+                    rows.append(measure(ck, a.data3d, a.maps, a.per_map, r, edges, clean))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     hw = hardware()

@@ -32,7 +32,8 @@ kept, such an edge stayed in the shortcut path, which then failed its check and 
 a small RRT (14-45 of 200 triggered 3D repairs per checkpoint before the twenty-first
 session, ``benchmarks/results/rollout_repairs/``). Only edges whose ends lie within half an
 edge of that clearance can collide (the distance to a box changes by at most the distance
-moved), so only those are checked: 80-200 of about 270,000 edges collide in a scene."""
+moved), so only those are checked: 13-261 of 210,000-285,000 edges collide in a test scene
+(``benchmarks/results/sampler_s21/diagnostics/edge_clipping.py``)."""
 
 CHECK_EDGES = True
 """Whether ``voxel_graph`` checks its edges (False: every pair of free neighbours joined, as
@@ -55,7 +56,7 @@ def voxel_graph(scene, radius: float):
     sdf = scene.sdf_grid(g)
     free = sdf >= radius + VOXEL_MARGIN
     ids = np.arange(g**3).reshape(g, g, g)
-    centres = (np.stack(np.unravel_index(np.arange(g**3), free.shape), axis=1) + 0.5) * h
+    centres = scene.voxel_centers(g).reshape(-1, 3)  # row = flat voxel id
     rows, cols, vals = [], [], []
     for off in itertools.product((-1, 0, 1), repeat=3):
         if off <= (0, 0, 0):
