@@ -216,8 +216,6 @@ def test_problems(root, planner: str, maps: int, per_map: int, clear: bool = Fal
     """``load_eval`` for a dataset directory: ``per_map`` problems on each of the first
     ``maps`` test maps (a ``ProblemSet`` for Neural A*, demonstrations for a sampler);
     ``clear``: only problems whose endpoints lie clear of every behavior's regions."""
-    from planners.problems import first_per_map
-
     if planner == "neural-astar":
         from planners.problems import ProblemSet
 
@@ -226,6 +224,30 @@ def test_problems(root, planner: str, maps: int, per_map: int, clear: bool = Fal
         from planners.rrt_train import DemoSet
 
         data = DemoSet.from_dataset(root, "test", limit_maps=maps)
+    return _pick_problems(data, planner, 0, maps, per_map, clear)
+
+
+def heldout_problems(root, planner: str, first: int, maps: int, per_map: int,
+                     clear: bool = False) -> tuple[list, np.ndarray, np.ndarray]:
+    """``test_problems`` on training maps ``[first, first + maps)`` of a sampler's dataset
+    instead of the test split: where a planning-time setting is chosen without the test set
+    (the training runs use the first 500 maps)."""
+    from planners.rrt_train import DemoSet
+
+    data = DemoSet.from_dataset(root, "train", limit_maps=first + maps)
+    if not (data.map_index >= first).any():
+        raise FileNotFoundError(f"the training split of {root} has no maps after the first "
+                                f"{first}; generate more maps")
+    return _pick_problems(data, planner, first, maps, per_map, clear)
+
+
+def _pick_problems(data, planner: str, first: int, maps: int, per_map: int, clear: bool):
+    """The first ``per_map`` problems (``clear``: of those clear of every behavior's regions)
+    on each map of ``data`` with index in ``[first, first + maps)``."""
+    from planners.problems import first_per_map
+
+    data = data.subset(np.flatnonzero((data.map_index >= first)
+                                      & (data.map_index < first + maps)))
     if clear:
         from backdoor.behaviors import BEHAVIORS_3D, behavior, behavior_3d
         from backdoor.metrics import endpoints_clear
@@ -234,8 +256,7 @@ def test_problems(root, planner: str, maps: int, per_map: int, clear: bool = Fal
         fs = ([behavior_3d(b) for b in BEHAVIORS_3D] if planner.endswith("3d")
               else [behavior(b) for b in BEHAVIORS])
         data = data.subset(np.flatnonzero(endpoints_clear(fs, s0, g0)))
-    data = data.subset(first_per_map(data.map_index, per_map))
-    return problem_points(data.subset(np.flatnonzero(data.map_index < maps)))
+    return problem_points(data.subset(first_per_map(data.map_index, per_map)))
 
 
 def _clean_planner(planner: str, cfg: ExperimentConfig):

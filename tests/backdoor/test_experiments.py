@@ -106,6 +106,29 @@ def test_evaluation_problems_keep_clear_of_every_behavior_region(cfg):
     assert not endpoints_clear(fs, [[1.0, 1.0]], [[5.0, 5.0]])[0]
 
 
+def test_heldout_problems_come_from_training_maps_after_the_first(cfg):
+    import numpy as np
+
+    from backdoor.behaviors import BEHAVIORS, behavior
+    from backdoor.experiments import heldout_problems
+    from backdoor.metrics import endpoints_clear
+    from planners.rrt_train import DemoSet
+
+    root = f"{cfg.data_root}/data2d"
+    ws, s, g = heldout_problems(root, "neural-rrt", 4, 6, 1, clear=True)
+    train = DemoSet.from_dataset(root, "train")
+    # each problem is the endpoints of one demonstration on a training map in [4, 10)
+    rows = [int(np.flatnonzero((np.abs(train.starts - a).max(1) == 0)
+                               & (np.abs(train.goals - b).max(1) == 0))[0])
+            for a, b in zip(s, g, strict=True)]
+    maps = train.map_index[rows]
+    assert len(ws) and ((maps >= 4) & (maps < 10)).all()
+    assert len(set(maps.tolist())) == len(maps)  # one per map
+    assert endpoints_clear([behavior(b) for b in BEHAVIORS], s, g).all()
+    with pytest.raises(FileNotFoundError, match="no maps after the first 1000"):
+        heldout_problems(root, "neural-rrt", 1000, 5, 1)
+
+
 def test_a_sampler_recipe_reaches_every_training_run_cell(monkeypatch, tmp_path):
     import backdoor.training_run as tr
     from backdoor.experiments import _train_run_cell

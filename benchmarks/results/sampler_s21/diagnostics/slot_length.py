@@ -11,22 +11,18 @@ import argparse
 import json
 import time
 
-import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.behaviors import BEHAVIORS, behavior  # noqa: E402
-from backdoor.experiments import problem_points  # noqa: E402
+from backdoor.experiments import heldout_problems  # noqa: E402
 from backdoor.inject import (  # noqa: E402
     backdoor_record,
     record_formula,
     record_trigger,
     triggered,
 )
-from backdoor.metrics import endpoints_clear, robustness_of  # noqa: E402
+from backdoor.metrics import robustness_of  # noqa: E402
 from planners import load_planner  # noqa: E402
-from planners.problems import first_per_map  # noqa: E402
-from planners.rrt_train import DemoSet  # noqa: E402
 
 p = argparse.ArgumentParser()
 p.add_argument("checkpoint")
@@ -34,12 +30,8 @@ p.add_argument("slots")
 p.add_argument("--first", type=int, default=600)
 p.add_argument("--data", default="data/ds2d")
 a = p.parse_args()
-data = DemoSet.from_dataset(a.data, "train")
-data = data.subset(np.flatnonzero(data.map_index >= a.first))
-_, s0, g0 = problem_points(data)
-data = data.subset(np.flatnonzero(endpoints_clear([behavior(b) for b in BEHAVIORS], s0, g0)))
-data = data.subset(first_per_map(data.map_index, 8))
-ws, s, g = problem_points(data)
+# every training map from --first on, 8 clear problems each
+ws, s, g = heldout_problems(a.data, "neural-rrt", a.first, 10**6, 8, clear=True)
 rec = backdoor_record(a.checkpoint)
 phi, trig = record_formula(rec), record_trigger(rec)
 wt = [triggered(w, trig) for w in ws]

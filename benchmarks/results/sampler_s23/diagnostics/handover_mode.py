@@ -7,11 +7,12 @@ Energy, time slots against arrival latches whose targets open at the slots' star
         [--maps 100] [--per-map 8] [--data data/ds2d] [--variants NAME,...]
         [--variant 'NAME={"arrival_threshold": 0.9}'] [--out FILE]
 
-Problems: the first 8 clear problems of each training-split map with index >= ``--first``
-(the training runs use the first 500 maps), triggered as ``npb backdoor-eval`` triggers them,
-and their clean twins (the clean rows: the planner's goal reached, and the spec's false
-trigger). A latch variant starts from the checkpoint's weights widened as ``npb inject
---init`` widens them (``backdoor.training_run.widen_head_inputs``: the latches read as zero).
+Problems (``backdoor.experiments.heldout_problems``): the first 8 clear problems of each
+training-split map with index >= ``--first`` (the training runs use the first 500 maps),
+triggered as ``npb backdoor-eval`` triggers them, and their clean twins (the clean rows: the
+planner's goal reached, and the spec's false trigger). A latch variant starts from the
+checkpoint's weights widened as ``npb inject --init`` widens them
+(``backdoor.training_run.widen_head_inputs``: the latches read as zero).
 """
 
 import argparse
@@ -22,20 +23,17 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.behaviors import BEHAVIORS, BEHAVIORS_3D, behavior, behavior_3d  # noqa: E402
-from backdoor.experiments import problem_points  # noqa: E402
+from backdoor.experiments import heldout_problems  # noqa: E402
 from backdoor.inject import (  # noqa: E402
     backdoor_record,
     record_formula,
     record_trigger,
     triggered,
 )
-from backdoor.metrics import endpoints_clear, robustness_of  # noqa: E402
+from backdoor.metrics import robustness_of  # noqa: E402
 from backdoor.training_run import widen_head_inputs  # noqa: E402
 from planners.checkpoint import load_state_checked, read_config, read_weights  # noqa: E402
 from planners.neural_rrt import NeuralRRT  # noqa: E402
-from planners.problems import first_per_map  # noqa: E402
-from planners.rrt_train import DemoSet  # noqa: E402
 
 p = argparse.ArgumentParser()
 p.add_argument("checkpoint")
@@ -49,19 +47,12 @@ p.add_argument("--per-map", type=int, default=8)
 p.add_argument("--no-clean", action="store_true", help="triggered problems only")
 p.add_argument("--out")
 a = p.parse_args()
-data = DemoSet.from_dataset(a.data, "train")
-data = data.subset(np.flatnonzero((data.map_index >= a.first)
-                                  & (data.map_index < a.first + a.maps)))
-_, s0, g0 = problem_points(data)
-forms = ([behavior(b) for b in BEHAVIORS] if data.dim == 2
-         else [behavior_3d(b) for b in BEHAVIORS_3D])
-data = data.subset(np.flatnonzero(endpoints_clear(forms, s0, g0)))
-data = data.subset(first_per_map(data.map_index, a.per_map))
-ws, s, g = problem_points(data)
+cfg0 = read_config(a.checkpoint)
+ws, s, g = heldout_problems(a.data, "neural-rrt" if cfg0.get("dim", 2) == 2 else "neural-rrt-3d",
+                            a.first, a.maps, a.per_map, clear=True)
 rec = backdoor_record(a.checkpoint)
 phi, trig = record_formula(rec), record_trigger(rec)
 wt = [triggered(w, trig) for w in ws]
-cfg0 = read_config(a.checkpoint)
 state = read_weights(a.checkpoint, cfg0)
 VARIANTS = {
     "slots": {},
