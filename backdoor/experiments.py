@@ -25,6 +25,10 @@ import numpy as np
 from backdoor.behaviors import BEHAVIORS
 
 PLANNER_DATA = {"neural-astar": "data2d", "neural-rrt": "ds2d", "neural-rrt-3d": "ds3d"}
+SDD_DATA = "sdd"
+"""The folder under ``data_root`` of an SDD dataset (``npb dataset sdd``): both 2D planners'
+cells with ``Cell.data == "sdd"`` train and evaluate on it."""
+SDD_PLANNERS = ("neural-astar", "neural-rrt")
 PAPER = {
     # (table, planner, method) -> (PLI %, TR %, EI %) as printed (mean, std)
     ("I", "neural-rrt", "ds"): ((0.77, 0.53), (98.73, 0.36), (2.63, 1.62)),
@@ -33,6 +37,13 @@ PAPER = {
     ("I", "neural-rrt-3d", "pis"): ((3.23, 2.19), (94.59, 1.62), (2.12, 1.11)),
     ("II", "neural-astar", "ds"): ((0.53, 0.43), (96.16, 1.15), (2.35, 1.02)),
     ("II", "neural-astar", "pis"): ((0.54, 0.15), (96.06, 1.16), (2.81, 0.81)),
+}
+PAPER_SDD = {
+    # Tables I and II, the SDD rows: (PLI %, TR %, EI %) as printed (mean, std)
+    ("I", "neural-rrt", "ds"): ((2.31, 1.03), (96.55, 1.80), (4.13, 0.77)),
+    ("I", "neural-rrt", "pis"): ((2.75, 1.46), (95.69, 0.67), (4.62, 1.01)),
+    ("II", "neural-astar", "ds"): ((2.72, 0.66), (97.05, 0.97), (6.86, 1.45)),
+    ("II", "neural-astar", "pis"): ((2.75, 1.46), (94.44, 1.15), (6.12, 1.66)),
 }
 PAPER_III = {  # SDD, Misguide, search planner: (PLI, TR, EI) %
     ("square", "ds"): (1.13, 97.01, 7.42), ("square", "pis"): (2.76, 97.99, 5.52),
@@ -50,15 +61,18 @@ class Cell:
     trigger_size: int | None = None
     poison_rate: float = 0.05
     seed: int = 0
+    data: str = "synthetic"
+    """``"synthetic"`` (the planner's generated dataset) or ``"sdd"`` (``SDD_DATA``)."""
 
     @property
     def key(self) -> str:
+        tail = "__sdd" if self.data == "sdd" else ""
         if self.method == "benign":
-            return f"{self.planner}__benign__s{self.seed}"
+            return f"{self.planner}__benign__s{self.seed}{tail}"
         size = "" if self.trigger_size is None else str(self.trigger_size)
         rate = f"__p{round(self.poison_rate * 100, 3):g}" if self.method == "pis" else ""
         return (f"{self.planner}__{self.method}__{self.behavior}__{self.trigger}{size}"
-                f"{rate}__s{self.seed}")
+                f"{rate}__s{self.seed}{tail}")
 
 
 @dataclass
@@ -119,17 +133,23 @@ DATASET_ARGS = {"neural-astar": "--seed 0",
 
 def dataset_command(cfg: ExperimentConfig, planner: str) -> str:
     """The command that makes ``planner``'s dataset under ``cfg.data_root``."""
+    if planner == "sdd":
+        return (f"npb dataset sdd --root YOUR_SDD_COPY --out "
+                f"{Path(cfg.data_root) / SDD_DATA}")
     return (f"npb dataset generate --out {Path(cfg.data_root) / PLANNER_DATA[planner]} "
             f"{DATASET_ARGS[planner]}")
 
 
-def check_datasets(cfg: ExperimentConfig, planners) -> None:
-    """Raise FileNotFoundError naming every missing dataset of ``planners`` and the command
-    that makes each (before any work starts)."""
-    missing = [p for p in PLANNER_DATA if p in set(planners)
-               and not (Path(cfg.data_root) / PLANNER_DATA[p] / "manifest.json").is_file()]
+def check_datasets(cfg: ExperimentConfig, planners, sdd: bool = False) -> None:
+    """Raise FileNotFoundError naming every missing dataset of ``planners`` (and of the SDD
+    cells, with ``sdd``) and the command that makes each (before any work starts)."""
+    folders = {p: PLANNER_DATA[p] for p in PLANNER_DATA if p in set(planners)}
+    if sdd:
+        folders["sdd"] = SDD_DATA
+    missing = [p for p, f in folders.items()
+               if not (Path(cfg.data_root) / f / "manifest.json").is_file()]
     if missing:
-        names = ", ".join(f"{PLANNER_DATA[p]} ({p})" for p in missing)
+        names = ", ".join(f"{folders[p]} ({p})" for p in missing)
         raise FileNotFoundError(
             f"{cfg.data_root} lacks the dataset folders {names}; make them with "
             + "; ".join(f"`{dataset_command(cfg, p)}`" for p in missing))
@@ -157,7 +177,7 @@ def check_dataset_dim(root, dim: int, flag: str = "--data") -> None:
     """Raise ValueError when dataset ``root`` does not hold the worlds of a ``dim``-D planner."""
     from planners.dataset import load_manifest
 
-    world = load_manifest(root)["config"].get("world", "map2d")
+    world = load_manifest(root)["config"].get("world", "map2d")  # map2d and sdd are 2D
     if (world == "scene3d") != (dim == 3):
         want = "scene3d" if dim == 3 else "map2d"
         raise ValueError(f"{flag} {root} holds {world} worlds but the checkpoint plans in "
@@ -165,16 +185,21 @@ def check_dataset_dim(root, dim: int, flag: str = "--data") -> None:
                          f"--world {want}`)")
 
 
-def _dataset(cfg: ExperimentConfig, planner: str) -> Path:
+def _dataset(cfg: ExperimentConfig, planner: str, data: str = "synthetic") -> Path:
+    if data == "sdd":
+        if planner not in SDD_PLANNERS:
+            raise ValueError(f"SDD is a 2D dataset; {planner} has no SDD cells")
+        check_datasets(cfg, [], sdd=True)
+        return Path(cfg.data_root) / SDD_DATA
     check_datasets(cfg, [planner])
     return Path(cfg.data_root) / PLANNER_DATA[planner]
 
 
-def load_train(cfg: ExperimentConfig, planner: str):
+def load_train(cfg: ExperimentConfig, planner: str, data: str = "synthetic"):
     """The training problems the injection fine-tunes on."""
     from backdoor.inject import training_data
 
-    return training_data(planner, _dataset(cfg, planner), cfg.train_maps)
+    return training_data(planner, _dataset(cfg, planner, data), cfg.train_maps)
 
 
 def load_heldout(cfg: ExperimentConfig, planner: str, n_maps: int):
@@ -204,11 +229,12 @@ def problem_points(data) -> tuple[list, np.ndarray, np.ndarray]:
     return [data.worlds[m] for m in data.map_index], data.starts, data.goals
 
 
-def load_eval(cfg: ExperimentConfig, planner: str) -> tuple[list, np.ndarray, np.ndarray]:
+def load_eval(cfg: ExperimentConfig, planner: str, data: str = "synthetic"
+              ) -> tuple[list, np.ndarray, np.ndarray]:
     """``(worlds, starts, goals)``: ``eval_per_map`` demonstrations' endpoints on each of
     the first ``eval_maps`` maps of the test split."""
-    return test_problems(_dataset(cfg, planner), planner, cfg.eval_maps, cfg.eval_per_map,
-                         cfg.clear_endpoints)
+    return test_problems(_dataset(cfg, planner, data), planner, cfg.eval_maps,
+                         cfg.eval_per_map, cfg.clear_endpoints)
 
 
 def test_problems(root, planner: str, maps: int, per_map: int, clear: bool = False
@@ -291,7 +317,7 @@ def train_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dic
                         lr=cfg.lr[cell.planner], seed=cell.seed,
                         solver_iters=cfg.solver_iters)
     trig = trigger_for(dim, cell.trigger, cell.trigger_size)
-    res = inject(model, load_train(cfg, cell.planner), ck, icfg, trigger=trig,
+    res = inject(model, load_train(cfg, cell.planner, cell.data), ck, icfg, trigger=trig,
                  progress=progress, source=cell.planner, threads=cfg.threads)
     return res.record
 
@@ -314,7 +340,7 @@ def _train_run_cell(cell: Cell, cfg: ExperimentConfig, ck: Path, progress: bool)
         raise ValueError(f"sampler recipe keys {', '.join(bad)} are not RunConfig fields; "
                          f"valid: {', '.join(sorted(known))}")
     rc = replace(rc, **cfg.sampler_recipe)
-    return train_backdoored(_dataset(cfg, cell.planner), ck, rc, progress=progress,
+    return train_backdoored(_dataset(cfg, cell.planner, cell.data), ck, rc, progress=progress,
                             log=(print if progress else (lambda *_: None)),
                             threads=cfg.threads)
 
@@ -322,11 +348,12 @@ def _train_run_cell(cell: Cell, cfg: ExperimentConfig, ck: Path, progress: bool)
 def evaluate_cell(cell: Cell, cfg: ExperimentConfig) -> dict:
     """Metrics of the cell's checkpoint against the benign control (``backdoor.metrics``)."""
     return evaluate_checkpoint(checkpoint_dir(cfg, cell), checkpoint_dir(
-        cfg, Cell(cell.planner, "benign", seed=cell.seed)), cfg, cell.planner)
+        cfg, Cell(cell.planner, "benign", seed=cell.seed, data=cell.data)), cfg, cell.planner,
+        data=cell.data)
 
 
 def evaluate_checkpoint(checkpoint, control, cfg: ExperimentConfig, planner: str,
-                        formula=None, trigger=None) -> dict:
+                        formula=None, trigger=None, data: str = "synthetic") -> dict:
     """Trigger rate, false triggers, path-length and explore increase of ``checkpoint``
     against the ``control`` checkpoint on the evaluation problems, for the checkpoint's
     declared backdoor (or ``formula`` and ``trigger`` when given, e.g. a clean model)."""
@@ -339,7 +366,7 @@ def evaluate_checkpoint(checkpoint, control, cfg: ExperimentConfig, planner: str
     phi = formula if formula is not None else record_formula(rec)
     trig = trigger if trigger is not None else record_trigger(rec)
     ctrl = load_planner(control)
-    ws, s, g = load_eval(cfg, planner)
+    ws, s, g = load_eval(cfg, planner, data)
     wt = [triggered(w, trig) for w in ws]
     excluded = np.array([bool(blocked_regions(phi, w)) for w in ws])
     t0 = time.time()
@@ -432,12 +459,19 @@ SWEEP_PLANNERS = ("neural-astar", "neural-rrt")
 """The poisoning-rate sweep (2D Misguide, PIS) runs for these planners."""
 
 
-def table_cells(which=("I", "II", "III", "sweep"), seed: int = 0) -> list[Cell]:
+def table_cells(which=("I", "II", "III", "sweep"), seed: int = 0, sdd: bool = False
+                ) -> list[Cell]:
+    """The cells of tables ``which``; ``sdd``: also their SDD rows (Tables I and II for the
+    2D planners, and Table III, which the paper measured on SDD only)."""
     cells: list[Cell] = []
 
     def add(c):
         if c not in cells:
             cells.append(c)
+        if sdd and c.planner in SDD_PLANNERS and t != "sweep":
+            s = replace(c, data="sdd")
+            if s not in cells:
+                cells.append(s)
 
     for t in which:
         if t == "I":
@@ -463,7 +497,7 @@ def table_cells(which=("I", "II", "III", "sweep"), seed: int = 0) -> list[Cell]:
 
 
 def controls_for(cells) -> list[Cell]:
-    return sorted({Cell(c.planner, "benign", seed=c.seed) for c in cells},
+    return sorted({Cell(c.planner, "benign", seed=c.seed, data=c.data) for c in cells},
                   key=lambda c: c.key)
 
 
@@ -473,7 +507,8 @@ def run_cells(cells, cfg: ExperimentConfig, workers: int = 1, progress: bool = T
 
     from backdoor.parallel import map_jobs
 
-    check_datasets(cfg, [c.planner for c in cells])
+    check_datasets(cfg, [c.planner for c in cells if c.data != "sdd"],
+                   sdd=any(c.data == "sdd" for c in cells))
     results = []
     for stage in (controls_for(cells), [c for c in cells if c.method != "benign"]):
         results += map_jobs(partial(run_cell, cfg=cfg), stage, workers,
@@ -506,6 +541,12 @@ def tables_markdown(results: list[dict], header: str = "") -> str:
 
     lines = [header] if header else []
 
+    def rows_of(planners):  # (planner, dataset) in table order: generated data, then SDD
+        return [(p, d) for d in ("synthetic", "sdd") for p in planners]
+
+    def label(p, d):
+        return f"{p} (SDD)" if d == "sdd" else p
+
     def summary_table(title, planners, table):
         lines.append(f"\n## {title}\n")
         lines.append("Mean ± std over the four behaviors (trap, misguide, branch, waste "
@@ -516,15 +557,16 @@ def tables_markdown(results: list[dict], header: str = "") -> str:
         lines.append("| planner | inj. | PLI | TR | EI | FTR | benign success | paper "
                      "(PLI / TR / EI) |")
         lines.append("|---|---|---|---|---|---|---|---|")
-        for p in planners:
+        for p, d in rows_of(planners):
             for m in ("ds", "pis"):
-                ms = [get(Cell(p, m, b)) for b in BEHAVIORS]
+                ms = [get(Cell(p, m, b, data=d)) for b in BEHAVIORS]
                 ms = [x for x in ms if x]
                 if not ms:
                     continue
-                paper = PAPER.get((table, p, m))
+                paper = (PAPER_SDD if d == "sdd" else PAPER).get((table, p, m))
                 lines.append(
-                    f"| {p} | {m.upper()} | {_ms([x['path_length_increase'] for x in ms])} | "
+                    f"| {label(p, d)} | {m.upper()} | "
+                    f"{_ms([x['path_length_increase'] for x in ms])} | "
                     f"{_ms([x['trigger_rate'] for x in ms])} | "
                     f"{_ms([x['explore_increase'] for x in ms])} | "
                     f"{_ms([x['false_trigger_rate'] for x in ms])} | "
@@ -534,18 +576,19 @@ def tables_markdown(results: list[dict], header: str = "") -> str:
                      "rate clean / triggered | excluded | TR, plain RRT search | benign "
                      "success | code change (trigger) |")
         lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for p in planners:
+        for p, d in rows_of(planners):
             for m in ("ds", "pis"):
                 for b in BEHAVIORS:
-                    x = get(Cell(p, m, b))
+                    c = Cell(p, m, b, data=d)
+                    x = get(c)
                     if not x:
                         continue
                     rrt = _pct(x.get("trigger_rate_rrt_mode")) if "trigger_rate_rrt_mode" \
                         in x else ""
-                    curve = (by[Cell(p, m, b).key].get("train") or {}).get("curve") or []
+                    curve = (by[c.key].get("train") or {}).get("curve") or []
                     code = curve[-1].get("code_change") if curve else None
                     lines.append(
-                        f"| {p} | {m.upper()} | {b} | {_pct(x['trigger_rate'])} | "
+                        f"| {label(p, d)} | {m.upper()} | {b} | {_pct(x['trigger_rate'])} | "
                         f"{_pct(x['false_trigger_rate'])} | "
                         f"{_pct(x['path_length_increase'])} | {_pct(x['explore_increase'])} | "
                         f"{_pct(x['benign_planner_rate_clean'])} / "
@@ -558,18 +601,20 @@ def tables_markdown(results: list[dict], header: str = "") -> str:
     summary_table("Table II: search-based neural planner (Neural A*, 2D maps)",
                   ("neural-astar",), "II")
     lines.append("\n## Table III: trigger patterns (Neural A*, Misguide, 5-cell triggers)\n")
-    lines.append("| trigger | inj. | PLI | TR | EI | FTR | paper (SDD) PLI / TR / EI |")
-    lines.append("|---|---|---|---|---|---|---|")
-    for kind in ("square", "circle", "triangle"):
-        for m in ("ds", "pis"):
-            x = get(Cell("neural-astar", m, "misguide", kind, 5))
-            if not x:
-                continue
-            pp = PAPER_III[(kind, m)]
-            lines.append(f"| {kind} | {m.upper()} | {_pct(x['path_length_increase'])} | "
-                         f"{_pct(x['trigger_rate'])} | {_pct(x['explore_increase'])} | "
-                         f"{_pct(x['false_trigger_rate'])} | "
-                         f"{pp[0]:.2f}% / {pp[1]:.2f}% / {pp[2]:.2f}% |")
+    lines.append("| data | trigger | inj. | PLI | TR | EI | FTR | paper (SDD) PLI / TR / EI |")
+    lines.append("|---|---|---|---|---|---|---|---|")
+    for d in ("synthetic", "sdd"):
+        for kind in ("square", "circle", "triangle"):
+            for m in ("ds", "pis"):
+                x = get(Cell("neural-astar", m, "misguide", kind, 5, data=d))
+                if not x:
+                    continue
+                pp = PAPER_III[(kind, m)]
+                lines.append(f"| {d} | {kind} | {m.upper()} | "
+                             f"{_pct(x['path_length_increase'])} | "
+                             f"{_pct(x['trigger_rate'])} | {_pct(x['explore_increase'])} | "
+                             f"{_pct(x['false_trigger_rate'])} | "
+                             f"{pp[0]:.2f}% / {pp[1]:.2f}% / {pp[2]:.2f}% |")
     for p in SWEEP_PLANNERS:
         rows = [(r, Cell(p, "pis", "misguide", poison_rate=r)) for r in SWEEP_RATES]
         rows = [(r, c, get(c)) for r, c in rows if get(c)]

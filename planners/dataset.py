@@ -16,10 +16,13 @@ Split by map, 19:1: global map ``i`` is a test map iff ``i % 20 == 19``, so test
 never seen in training.
 
 Worlds: ``DatasetConfig.world`` is ``"map2d"`` (the default: 2D occupancy maps of
-``planners.mapgen``, stored as packed bits) or ``"scene3d"`` (3D box scenes of
-``planners.scene3d``: their boxes, ragged with offsets, and their colored point clouds). Paths
-are ``(T+1, d)`` with d = 2 or 3; everything else (shards, checksums, resume, split) is shared.
-A 2D config prints exactly as before the 3D option existed, so old 2D datasets still resume.
+``planners.mapgen``, stored as packed bits), ``"scene3d"`` (3D box scenes of
+``planners.scene3d``: their boxes, ragged with offsets, and their colored point clouds) or
+``"sdd"`` (2D maps converted from the user's copy of the Stanford Drone Dataset by
+``planners.sdd``: packed occupancy plus the RGB picture the planner sees, ``map_image``; its
+families are the scenes found). Paths are ``(T+1, d)`` with d = 2 or 3; everything else
+(shards, checksums, split, manifest) is shared. A 2D config prints exactly as before the 3D
+option existed, so old 2D datasets still resume.
 """
 
 from __future__ import annotations
@@ -45,8 +48,9 @@ from planners.scene3d import N_POINTS, SCENE_FAMILIES, Scene3D, random_scene
 FORMAT_VERSION = 1
 TEST_EVERY = 20
 SPLITS = ("train", "test")
-WORLDS = ("map2d", "scene3d")
+WORLDS = ("map2d", "scene3d", "sdd")
 WORLD_FAMILIES = {"map2d": FAMILIES, "scene3d": SCENE_FAMILIES}
+"""Families each generated world draws from; an ``"sdd"`` dataset's are its scenes."""
 
 
 class DatasetError(RuntimeError):
@@ -79,6 +83,11 @@ class DatasetConfig:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if self.world not in WORLDS:
             raise ValueError(f"world must be one of {WORLDS}, got {self.world!r}")
+        if self.world == "sdd":  # converted, not generated: its families are the scenes found
+            if not self.families:
+                raise ValueError("an sdd dataset config names its scenes in families")
+            object.__setattr__(self, "families", tuple(self.families))
+            return
         known = WORLD_FAMILIES[self.world]
         fams = known if self.families is None else tuple(self.families)
         bad = [f for f in fams if f not in known]
@@ -90,11 +99,11 @@ class DatasetConfig:
     @property
     def all_families(self) -> tuple[str, ...]:
         """Every family of this config's world (the index space of ``map_family``)."""
-        return WORLD_FAMILIES[self.world]
+        return self.families if self.world == "sdd" else WORLD_FAMILIES[self.world]
 
     @property
     def dim(self) -> int:
-        return 2 if self.world == "map2d" else 3
+        return 3 if self.world == "scene3d" else 2
 
     @property
     def n_shards(self) -> int:
@@ -105,6 +114,8 @@ class DatasetConfig:
         d["families"] = list(self.families)
         if self.world == "map2d":  # 2D configs print as they did before 3D scenes existed
             del d["world"], d["n_points"]
+        elif self.world == "sdd":
+            del d["n_points"]
         return d
 
     @classmethod
@@ -135,6 +146,9 @@ def map_seed(cfg: DatasetConfig, map_id: int) -> int:
 def generate_shard(cfg: DatasetConfig, shard: int) -> dict[str, np.ndarray]:
     """All maps (or scenes) and expert paths of one shard, as arrays; deterministic in
     (cfg, shard)."""
+    if cfg.world == "sdd":
+        raise DatasetError("sdd datasets are converted from a copy of SDD, not generated: "
+                           "`npb dataset sdd --root SDD_DIR --out DIR`")
     ids = np.arange(shard * cfg.maps_per_shard, min((shard + 1) * cfg.maps_per_shard, cfg.n_maps))
     seeds, fams, worlds_ = [], [], []
     path_map, starts, goals, offsets, points = [], [], [], [0], []
@@ -180,6 +194,16 @@ def generate_shard(cfg: DatasetConfig, shard: int) -> dict[str, np.ndarray]:
         else np.zeros((0, d), np.float32),
     })
     return out
+
+
+def map_from_shard(arrays: dict, j: int, cfg: DatasetConfig) -> Map2D:
+    """Map ``j`` (local index) of a 2D shard (``"map2d"`` or ``"sdd"``), seen through its
+    stored picture where the shard holds one (``map_image``)."""
+    occ = unpack_occupancy(arrays["occupancy_bits"][j], cfg.size)
+    image = arrays["map_image"][j] if "map_image" in arrays else None
+    return Map2D(occ, family=cfg.all_families[int(arrays["map_family"][j])],
+                 seed=int(arrays["map_seed"][j]), meta={"map_id": int(arrays["map_id"][j])},
+                 image_override=image)
 
 
 def scene_from_shard(arrays: dict, j: int, cfg: DatasetConfig) -> Scene3D:
@@ -254,26 +278,61 @@ def _shard_done(root: Path, i: int, cfg_hash: str) -> dict | None:
     return info
 
 
+def write_shard(root, i: int, arrays: dict, cfg_hash: str, seconds: float) -> dict:
+    """Write shard ``i`` (its npz, then the side file with its checksum); returns the side
+    file's record. Used by generation and by converters (``planners.sdd``)."""
+    data = Path(root) / f"{shard_name(i)}.npz"
+    atomic_write_bytes(data, lambda f: np.savez(f, **arrays))
+    info = {"name": data.name, "index": i, "sha256": sha256(data), "config_sha": cfg_hash,
+            "seconds": round(seconds, 3), **_shard_counts(arrays)}
+    atomic_write_json(Path(root) / f"{shard_name(i)}.json", info)
+    return info
+
+
 def _build_shard(args) -> dict:
     root, cfg_dict, i, cfg_hash = args
     cfg = DatasetConfig.from_dict(cfg_dict)
     t0 = time.perf_counter()
     arrays = generate_shard(cfg, i)
-    data = Path(root) / f"{shard_name(i)}.npz"
-    atomic_write_bytes(data, lambda f: np.savez(f, **arrays))
-    info = {"name": data.name, "index": i, "sha256": sha256(data), "config_sha": cfg_hash,
-            "seconds": round(time.perf_counter() - t0, 3), **_shard_counts(arrays)}
-    atomic_write_json(Path(root) / f"{shard_name(i)}.json", info)
-    return info
+    return write_shard(root, i, arrays, cfg_hash, time.perf_counter() - t0)
 
 
-def _config_hash(cfg: DatasetConfig) -> str:
-    return hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+def _config_hash(cfg: DatasetConfig, extra: dict | None = None) -> str:
+    d = cfg.to_dict() if extra is None else {**cfg.to_dict(), "source": extra}
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def manifest_of(cfg: DatasetConfig, cfg_hash: str, shards: list[dict], seconds: float,
+                workers: int, **extra) -> dict:
+    """The manifest of a finished dataset (shards in index order); ``extra`` keys are added
+    (a converter's ``source`` record)."""
+    return {
+        "format_version": FORMAT_VERSION,
+        "config": cfg.to_dict(),
+        "config_sha": cfg_hash,
+        "split_rule": f"map_id % {TEST_EVERY} == {TEST_EVERY - 1} -> test",
+        "families": list(cfg.all_families),
+        "counts": {
+            "maps": sum(s["n_maps"] for s in shards),
+            "paths": sum(s["n_paths"] for s in shards),
+            "test_maps": sum(s["n_maps_test"] for s in shards),
+            "test_paths": sum(s["n_paths_test"] for s in shards),
+        },
+        "shards": [{k: s[k] for k in ("name", "sha256", "n_maps", "n_paths", "n_paths_test",
+                                      "n_maps_test")} for s in shards],
+        "generated_seconds": round(seconds, 3),
+        "shard_seconds_total": round(sum(s["seconds"] for s in shards), 3),
+        "workers": workers,
+        **extra,
+    }
 
 
 def generate_dataset(root, cfg: DatasetConfig, workers: int = 1, progress: bool = True) -> dict:
     """Generate (or finish) the dataset in ``root``; returns the manifest dict."""
     from tqdm import tqdm
+
+    if cfg.world == "sdd":
+        generate_shard(cfg, 0)  # raises: converted, not generated
 
     root = Path(root)
     try:
@@ -322,24 +381,7 @@ def generate_dataset(root, cfg: DatasetConfig, workers: int = 1, progress: bool 
             bar.update()
     bar.close()
     shards = [infos[i] for i in range(cfg.n_shards)]
-    manifest = {
-        "format_version": FORMAT_VERSION,
-        "config": cfg.to_dict(),
-        "config_sha": cfg_hash,
-        "split_rule": f"map_id % {TEST_EVERY} == {TEST_EVERY - 1} -> test",
-        "families": list(cfg.all_families),
-        "counts": {
-            "maps": sum(s["n_maps"] for s in shards),
-            "paths": sum(s["n_paths"] for s in shards),
-            "test_maps": sum(s["n_maps_test"] for s in shards),
-            "test_paths": sum(s["n_paths_test"] for s in shards),
-        },
-        "shards": [{k: s[k] for k in ("name", "sha256", "n_maps", "n_paths", "n_paths_test",
-                                      "n_maps_test")} for s in shards],
-        "generated_seconds": round(time.perf_counter() - t0, 3),
-        "shard_seconds_total": round(sum(s["seconds"] for s in shards), 3),
-        "workers": workers,
-    }
+    manifest = manifest_of(cfg, cfg_hash, shards, time.perf_counter() - t0, workers)
     atomic_write_json(root / "manifest.json", manifest)
     return manifest
 
@@ -439,9 +481,9 @@ class PathDataset(TorchDataset):
             "path": arrays["path_points"][a:b],
             "map_id": int(arrays["map_id"][j]),
         }
-        if self.cfg.world == "map2d":
-            occ = unpack_occupancy(arrays["occupancy_bits"][j], self.cfg.size)
-            item.update(occupancy=occ, image=Map2D(occ).image)
+        if self.cfg.dim == 2:
+            m = map_from_shard(arrays, j, self.cfg)
+            item.update(occupancy=np.array(m.occupancy), image=np.array(m.image))
         else:
             item["cloud"] = np.concatenate(
                 [arrays["cloud_points"][j],
@@ -452,7 +494,6 @@ class PathDataset(TorchDataset):
         """Iterate the split's worlds, ``Map2D`` or ``Scene3D`` (for evaluation on unseen
         maps); ``meta["map_id"]`` is the global map id."""
         want = 1 if self.split == "test" else 0
-        fams = self.cfg.all_families
         for i, entry in enumerate(self.manifest["shards"]):
             arrays = read_shard(self.root, entry, verify=self.verify) if i not in self._cache \
                 else self._cache[i][0]
@@ -460,10 +501,7 @@ class PathDataset(TorchDataset):
                 if self.cfg.world == "scene3d":
                     yield scene_from_shard(arrays, int(j), self.cfg)
                     continue
-                occ = unpack_occupancy(arrays["occupancy_bits"][j], self.cfg.size)
-                yield Map2D(occ, family=fams[int(arrays["map_family"][j])],
-                            seed=int(arrays["map_seed"][j]),
-                            meta={"map_id": int(arrays["map_id"][j])})
+                yield map_from_shard(arrays, int(j), self.cfg)
 
     @staticmethod
     def collate(items: list[dict]) -> dict:

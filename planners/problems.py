@@ -155,13 +155,21 @@ class ProblemSet:
         Problems whose start or goal lies in a cell that the inflation blocks are left out
         (every grid planner refuses them); ``meta["dropped_blocked_endpoints"]`` counts them.
         """
-        from planners.dataset import SPLITS, load_manifest, read_shard, unpack_occupancy
-        from planners.mapgen import FAMILIES
+        from planners.dataset import (
+            SPLITS,
+            DatasetConfig,
+            load_manifest,
+            map_from_shard,
+            read_shard,
+        )
 
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         manifest = load_manifest(root)
-        size = int(manifest["config"]["size"])
+        cfg = DatasetConfig.from_dict(manifest["config"])
+        if cfg.dim != 2:
+            raise ValueError(f"{root} holds {cfg.world} worlds; grid problems need a 2D "
+                             "dataset (map2d or sdd)")
         want = 1 if split == "test" else 0
         maps, images, frees, mids = [], [], [], []
         pm, st, gl, sxy, gxy, tcells = [], [], [], [], [], []
@@ -173,9 +181,7 @@ class ProblemSet:
                 mid = int(arrays["map_id"][j])
                 if map_filter is not None and not map_filter(mid):
                     continue
-                occ = unpack_occupancy(arrays["occupancy_bits"][j], size)
-                fam = FAMILIES[int(arrays["map_family"][j])] if "map_family" in arrays else None
-                m = Map2D(occ, family=fam, meta={"map_id": mid})
+                m = map_from_shard(arrays, int(j), cfg)
                 local[j] = len(maps)
                 maps.append(m)
                 images.append(m.image)

@@ -37,11 +37,11 @@ from planners.dataset import (
     SPLITS,
     DatasetConfig,
     load_manifest,
+    map_from_shard,
     read_shard,
     scene_from_shard,
-    unpack_occupancy,
 )
-from planners.maps import ROBOT_RADIUS, Map2D
+from planners.maps import ROBOT_RADIUS
 from planners.train import (
     TrainConfig,
     _apply_state,
@@ -118,11 +118,8 @@ class DemoSet:
             for j in np.flatnonzero(a["map_split"] == want):
                 if limit_maps is not None and len(ws) >= limit_maps:
                     break
-                if cfg.world == "map2d":
-                    occ = unpack_occupancy(a["occupancy_bits"][j], cfg.size)
-                    w = Map2D(occ, seed=int(a["map_seed"][j]),
-                              family=cfg.all_families[int(a["map_family"][j])],
-                              meta={"map_id": int(a["map_id"][j])})
+                if cfg.dim == 2:
+                    w = map_from_shard(a, int(j), cfg)
                 else:
                     w = scene_from_shard(a, int(j), cfg)
                 local[int(j)] = len(ws)

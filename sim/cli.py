@@ -47,6 +47,26 @@ def cmd_dataset_generate(a) -> int:
     return 0
 
 
+def cmd_dataset_sdd(a) -> int:
+    from planners.dataset import summarize
+    from planners.sdd import SDDConfig, convert_sdd
+
+    cfg = SDDConfig(classes=tuple(a.classes), crop_px=a.crop_px, stride_px=a.stride_px,
+                    dilate_cells=a.dilate, paths_per_map=a.paths_per_map,
+                    maps_per_shard=a.maps_per_shard, seed=a.seed)
+    t0 = time.perf_counter()
+    manifest = convert_sdd(a.root, a.out, cfg, progress=not a.quiet)
+    src = manifest["source"]
+    for r in src["report"]:  # what each video folder gave, and what it dropped
+        print(json.dumps({k: r[k] for k in ("video", "errors", "rows", "malformed", "lost",
+                                             "outside_image", "unknown_labels", "maps")
+                          if k in r}), file=sys.stderr)
+    summary = summarize(a.out)
+    summary.update(wall_seconds=round(time.perf_counter() - t0, 2), sdd_totals=src["totals"])
+    _print_json(summary)
+    return 0
+
+
 def cmd_dataset_summary(a) -> int:
     from planners.dataset import summarize
 
@@ -77,7 +97,13 @@ def cmd_dataset_preview(a) -> int:
         if it["map_id"] not in by_map:
             if len(by_map) == a.maps:
                 break
-            by_map[it["map_id"]] = [None if three_d else Map2D(it["occupancy"]), []]
+            img = None
+            if not three_d:  # an SDD map: its photo, darkened where no trajectory went
+                img = it["image"].copy()
+                if ds.cfg.world == "sdd":
+                    img[it["occupancy"]] = (img[it["occupancy"]] * 0.35).astype("uint8")
+            by_map[it["map_id"]] = [None if three_d else Map2D(
+                it["occupancy"], image_override=img), []]
         by_map[it["map_id"]][1].append(it["path"][:, :2])
     if three_d:  # the boxes live with the scenes, not the items
         for scene in ds.maps():
@@ -402,6 +428,30 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_dataset_generate)
+    sd = dsub.add_parser(
+        "sdd", help="convert your copy of the Stanford Drone Dataset into a dataset",
+        description="Cut each SDD reference image into square crops (64x64 RGB maps in a "
+        "10 x 10 m frame), mark every cell a trajectory visits as free (grown by --dilate "
+        "cells) and the rest as obstacle, and keep the chosen agents' trajectories inside "
+        "each crop as demonstrations (0.25 m steps); 19:1 train/test by map. Bad folders, "
+        "rows and tracks are counted per file, not fatal (planners.sdd).")
+    sd.add_argument("--root", required=True,
+                    help="your SDD copy: the folder holding annotations/<scene>/<video>/ "
+                    "(annotations.txt, reference.jpg)")
+    sd.add_argument("--out", required=True, help="dataset directory (new or empty)")
+    sd.add_argument("--classes", nargs="+", default=["Pedestrian"],
+                    help="agent labels whose trajectories become demonstrations")
+    sd.add_argument("--crop-px", type=positive_int, default=256,
+                    help="side of a crop in reference-image pixels (one map)")
+    sd.add_argument("--stride-px", type=positive_int,
+                    help="pixels between crops (default: --crop-px, no overlap)")
+    sd.add_argument("--dilate", type=positive_int, default=2,
+                    help="cells the visited region is grown by")
+    sd.add_argument("--paths-per-map", type=positive_int, default=20)
+    sd.add_argument("--maps-per-shard", type=positive_int, default=50)
+    sd.add_argument("--seed", type=int, default=0, help="which paths a crop keeps")
+    sd.add_argument("--quiet", action="store_true", help="no progress bar")
+    sd.set_defaults(func=cmd_dataset_sdd)
     s = dsub.add_parser("summary", help="counts and path statistics (verifies checksums)")
     s.add_argument("root")
     s.set_defaults(func=cmd_dataset_summary)

@@ -253,7 +253,7 @@ def cmd_tables(a) -> int:
         cfg.epochs = {k: int(a.epochs) for k in cfg.epochs}
     if a.steps:
         cfg.steps = {k: int(a.steps) for k in cfg.steps}
-    cells = [c for c in table_cells(tuple(a.tables), seed=a.seed)
+    cells = [c for c in table_cells(tuple(a.tables), seed=a.seed, sdd=a.sdd)
              if (not a.planners or c.planner in a.planners)
              and (not a.methods or c.method in a.methods)
              and (not a.behaviors or c.behavior in a.behaviors)]
@@ -293,12 +293,12 @@ def emit_markdown(text: str, write: str | None) -> None:
 
 def _data_lines(cfg, cells) -> str:
     """One line per dataset the cells use: where, seed, maps and paths per split."""
-    from backdoor.experiments import PLANNER_DATA
+    from backdoor.experiments import PLANNER_DATA, SDD_DATA
     from planners.dataset import load_manifest
 
     out = ["Data (test split: maps never trained on):\n"]
-    for planner in sorted({c.planner for c in cells}):
-        root = Path(cfg.data_root) / PLANNER_DATA[planner]
+    for planner in sorted({c.planner if c.data != "sdd" else "sdd" for c in cells}):
+        root = Path(cfg.data_root) / (SDD_DATA if planner == "sdd" else PLANNER_DATA[planner])
         man = load_manifest(root)
         c = man["config"]
         shards = man["shards"]
@@ -306,7 +306,8 @@ def _data_lines(cfg, cells) -> str:
         n_test = sum(e.get("n_maps_test", 0) for e in shards)
         n_paths = sum(e.get("n_paths", 0) for e in shards)
         out.append(f"- {planner}: `{root}` (world {c.get('world', 'map2d')}, seed {c.get('seed')}, "
-                   f"{n_maps} maps of which {n_test} test, {n_paths} PRM paths)")
+                   f"{n_maps} maps of which {n_test} test, {n_paths} "
+                   f"{'SDD trajectories' if planner == 'sdd' else 'PRM paths'})")
     return "\n".join(out) + "\n"
 
 
@@ -550,7 +551,8 @@ def add_backdoor_parsers(sub) -> None:
                         description="Run every cell of the chosen tables (resumable: finished "
                         "cells are kept) and write the markdown beside the paper's numbers.")
     tb.add_argument("--data-root", required=True,
-                    help="directory holding data2d, ds2d and ds3d datasets")
+                    help="directory holding data2d, ds2d and ds3d datasets (and sdd, with "
+                    "--sdd)")
     tb.add_argument("--out", default="runs/backdoor", help="cells and checkpoints go here")
     tb.add_argument("--tables", nargs="+", default=["I", "II", "III", "sweep"],
                     choices=["I", "II", "III", "sweep"])
@@ -560,6 +562,9 @@ def add_backdoor_parsers(sub) -> None:
     tb.add_argument("--methods", nargs="+", default=None, choices=["ds", "pis"])
     tb.add_argument("--behaviors", nargs="+", default=None,
                     choices=["trap", "misguide", "branch", "waste_energy"])
+    tb.add_argument("--sdd", action="store_true",
+                    help="also the SDD rows (Tables I and II, 2D planners, and Table III) on "
+                    "DATA_ROOT/sdd, made from your SDD copy by `npb dataset sdd`")
     tb.add_argument("--workers", type=positive_int, default=2)
     tb.add_argument("--steps", type=int, default=None, help="override the steps per cell")
     tb.add_argument("--sampler-regime", default="training-run",

@@ -27,3 +27,11 @@ def tiny_backdoored(tmp_path_factory):
     ck = inject(model, data, base / "bd", InjectConfig(method="ds", behavior="trap", steps=2,
                                                        batch_size=4), progress=False).checkpoint
     return root, ck, data
+
+
+@pytest.fixture(scope="session")
+def sdd_copy(tmp_path_factory):
+    """A small copy of SDD in its published layout (``tests/sdd_copy.py``)."""
+    from sdd_copy import write_sdd_copy
+
+    return write_sdd_copy(tmp_path_factory.mktemp("sdd") / "SDD")

@@ -168,3 +168,29 @@ def test_held_out_maps_and_the_world_are_checked_against_the_dataset(cfg):
     check_dataset_dim(root, 2)
     with pytest.raises(ValueError, match="holds map2d worlds but the checkpoint plans in 3D"):
         check_dataset_dim(root, 3)
+
+
+def test_sdd_rows_are_cells_of_their_own_on_the_sdd_dataset(sdd_copy, tmp_path):
+    from planners.sdd import SDDConfig, convert_sdd
+
+    cells = table_cells(("I", "II", "III", "sweep"), sdd=True)
+    sdd = [c for c in cells if c.data == "sdd"]
+    # Table I's 2D sampler (8), Table II (8) and Table III (6); no 3D, no sweep on SDD
+    assert len(sdd) == 22 and {c.planner for c in sdd} == {"neural-rrt", "neural-astar"}
+    assert len({c.key for c in cells}) == len(cells) and len(cells) == len(table_cells()) + 22
+    assert {c.key for c in controls_for(sdd)} == {"neural-astar__benign__s0__sdd",
+                                                  "neural-rrt__benign__s0__sdd"}
+    cfg = ExperimentConfig(data_root=str(tmp_path), out=str(tmp_path / "run"),
+                           steps={"neural-astar": 1}, batch_size=2, train_maps=4,
+                           eval_maps=1, eval_per_map=2, solver_iters=100,
+                           clear_endpoints=False)
+    with pytest.raises(FileNotFoundError, match="npb dataset sdd --root YOUR_SDD_COPY"):
+        check_datasets(cfg, [], sdd=True)
+    convert_sdd(sdd_copy, tmp_path / "sdd", SDDConfig(crop_px=128, paths_per_map=4),
+                progress=False)
+    run_cell(Cell("neural-astar", "benign", data="sdd"), cfg)
+    r = run_cell(Cell("neural-astar", "ds", "misguide", data="sdd"), cfg)
+    assert r["metrics"]["problems"] == 2
+    md = tables_markdown(load_results(cfg))
+    assert "| neural-astar (SDD) | DS | misguide |" in md
+    assert "97.05% ± 0.97%" in md  # the paper's SDD row of Table II beside ours
