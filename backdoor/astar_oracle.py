@@ -529,7 +529,7 @@ def oracle_rows(planner, ps, names, formula_of, seed: int = 0, progress: bool = 
     rows = []
     for name in names:
         t0 = time.time()
-        from backdoor.parallel import map_jobs
+        from planners.engine import map_jobs
 
         units = map_jobs(corridor_unit, [(ws[k], ps.free[ps.map_index[k]], ps.start[k],
                                           ps.goal[k], name, seed + k) for k in range(len(ps))],

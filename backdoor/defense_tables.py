@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from backdoor.behaviors import BEHAVIORS
-from backdoor.experiments import Cell, ExperimentConfig, _json_default
+from backdoor.experiments import Cell, ExperimentConfig, _json_default, write_result
 
 PLANNERS = ("neural-rrt", "neural-astar", "neural-rrt-3d")
 PAPER_IV = {  # Branch, synthetic 2D: (PLI %, TR %, EI %) after fine-tuning
@@ -214,29 +214,37 @@ RUNNERS = {"finetune": run_finetune, "invert": run_invert, "scan": run_scan,
            "rates": run_rates}
 
 
-def run_unit(unit: Unit, cfg: DefenseConfig) -> dict:
+def unit_result(unit: Unit, cfg: DefenseConfig) -> dict:
+    """Run one defense unit; its JSON record, not written (``run_units`` writes it in the
+    driver)."""
     import torch
 
     torch.set_num_threads(cfg.threads)
-    out = result_path(cfg, unit)
-    if out.is_file():
-        return json.loads(out.read_text())
     t0 = time.time()
     result = {"unit": asdict(unit), "key": unit.key, **RUNNERS[unit.kind](unit, cfg),
               "wall_s": round(time.time() - t0, 1), "config": cfg.to_dict()}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=1, default=_json_default))
-    os.replace(tmp, out)
+    return json.loads(json.dumps(result, default=_json_default))
+
+
+def run_unit(unit: Unit, cfg: DefenseConfig) -> dict:
+    """Run one unit and write its record (read back, not rerun, when it is there)."""
+    out = result_path(cfg, unit)
+    if out.is_file():
+        return json.loads(out.read_text())
+    result = unit_result(unit, cfg)
+    write_result(out, result)
     return result
 
 
-def run_units(units, cfg: DefenseConfig, workers: int = 1, progress: bool = True) -> list:
-    """Run the units ``workers`` at a time (resumable); results in the units' order."""
+def run_units(units, cfg: DefenseConfig, workers: int = 1, progress: bool = True,
+              backend=None) -> list:
+    """Run the units on ``backend`` (default: ``workers`` local processes); each record is
+    written by the driver as it lands and a unit whose record is there is never redone.
+    Results in the units' order."""
     from functools import partial
 
     from backdoor.experiments import PLANNER_DATA, check_datasets, check_heldout
-    from backdoor.parallel import map_jobs
+    from planners.engine import Backend, map_units
 
     units = list(units)
     todo = [u for u in units if not result_path(cfg, u).is_file()]
@@ -245,7 +253,9 @@ def run_units(units, cfg: DefenseConfig, workers: int = 1, progress: bool = True
     for p in planners:
         check_heldout(Path(cfg.experiment.data_root) / PLANNER_DATA[p],
                       cfg.experiment.train_maps or 0, "--train-maps")
-    map_jobs(partial(run_unit, cfg=cfg), todo, workers, progress, "defense units")
+    map_units(partial(unit_result, cfg=cfg), todo, backend or Backend(workers=workers),
+              on_result=lambda i, r: write_result(result_path(cfg, todo[i]), r),
+              progress=progress and bool(todo), desc="defense units")
     return [json.loads(result_path(cfg, u).read_text()) for u in units]
 
 
@@ -458,4 +468,5 @@ def save_figure(cfg: DefenseConfig, keys: list[tuple[str, str]], path) -> Path:
 
 __all__ = ["PAPER_IV", "PAPER_V", "PLANNERS", "WRONG", "DefenseConfig", "Unit",
            "figure_rows", "finetune_markdown", "invert_markdown", "result_path", "run_unit",
+           "unit_result",
            "run_units", "save_figure", "scan_markdown", "table_units", "zoo_units"]

@@ -15,7 +15,6 @@ files, beside the paper's numbers.
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -381,14 +380,12 @@ def evaluate_checkpoint(checkpoint, control, cfg: ExperimentConfig, planner: str
     return out
 
 
-def run_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dict:
-    """Train (if needed) and evaluate one cell; write and return its JSON record."""
+def cell_result(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dict:
+    """Train (if needed) and evaluate one cell; its JSON record, not written (the unit an
+    engine maps: ``run_cells`` writes it in the driver)."""
     import torch
 
     torch.set_num_threads(cfg.threads)
-    out = result_path(cfg, cell)
-    if out.is_file():
-        return json.loads(out.read_text())
     t0 = time.time()
     record = train_cell(cell, cfg, progress)
     result = {"cell": asdict(cell), "key": cell.key, "train": record,
@@ -396,10 +393,25 @@ def run_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dict:
     if cell.method != "benign":
         result["metrics"] = evaluate_cell(cell, cfg)
     result["wall_s"] = round(time.time() - t0, 1)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=1, default=_json_default))
-    os.replace(tmp, out)
+    return json.loads(json.dumps(result, default=_json_default))  # plain JSON types
+
+
+def write_result(path: Path, result: dict) -> None:
+    """Write a unit's JSON record atomically (its presence marks the unit done)."""
+    from planners.dataset import atomic_write_text
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(result, indent=1, default=_json_default))
+
+
+def run_cell(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> dict:
+    """Train (if needed) and evaluate one cell; write and return its JSON record (read
+    back, not rerun, when it is already there)."""
+    out = result_path(cfg, cell)
+    if out.is_file():
+        return json.loads(out.read_text())
+    result = cell_result(cell, cfg, progress)
+    write_result(out, result)
     return result
 
 
@@ -501,20 +513,26 @@ def controls_for(cells) -> list[Cell]:
                   key=lambda c: c.key)
 
 
-def run_cells(cells, cfg: ExperimentConfig, workers: int = 1, progress: bool = True) -> list:
-    """Run the controls, then the cells, ``workers`` at a time (resumable)."""
+def run_cells(cells, cfg: ExperimentConfig, workers: int = 1, progress: bool = True,
+              backend=None) -> list:
+    """Run the controls, then the cells (a cell fine-tunes its control), as units on
+    ``backend`` (default: ``workers`` local processes); each record is written by the driver
+    as it lands, and a cell whose record is there is read back, never redone."""
     from functools import partial
 
-    from backdoor.parallel import map_jobs
+    from planners.engine import Backend, map_units
 
+    backend = backend or Backend(workers=workers)
     check_datasets(cfg, [c.planner for c in cells if c.data != "sdd"],
                    sdd=any(c.data == "sdd" for c in cells))
-    results = []
     for stage in (controls_for(cells), [c for c in cells if c.method != "benign"]):
-        results += map_jobs(partial(run_cell, cfg=cfg), stage, workers,
-                            progress and any(not result_path(cfg, c).is_file() for c in stage),
-                            "backdoor cells")
-    return results
+        todo = [c for c in stage if not result_path(cfg, c).is_file()]
+        map_units(partial(cell_result, cfg=cfg), todo, backend,
+                  on_result=lambda i, r, todo=todo: write_result(result_path(cfg, todo[i]), r),
+                  progress=progress and bool(todo), desc="backdoor cells")
+    return [json.loads(result_path(cfg, c).read_text())
+            for stage in (controls_for(cells), [c for c in cells if c.method != "benign"])
+            for c in stage]
 
 
 # --- markdown ----------------------------------------------------------------------------
@@ -644,4 +662,5 @@ def load_results(cfg: ExperimentConfig) -> list[dict]:
 
 __all__ = ["PAPER", "Cell", "ExperimentConfig", "controls_for", "evaluate_cell",
            "load_eval", "load_results", "load_train", "replace", "run_cell", "run_cells",
+           "cell_result", "write_result",
            "table_cells", "tables_markdown", "train_cell"]

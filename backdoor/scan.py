@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -137,34 +136,39 @@ class ZooEntry:
     note: str = ""
 
 
-def _scan_one(entry: ZooEntry, problems, cfg: ScanConfig, out: str, threads: int) -> dict:
+def _scan_one(entry: ZooEntry, problems, cfg: ScanConfig, threads: int) -> dict:
     import torch
 
     from planners import load_planner
 
     torch.set_num_threads(threads)
-    path = Path(out) / f"{entry.name}.json"
-    if path.is_file():
-        return json.loads(path.read_text())
     ws, s, g = problems
-    rec = {"entry": asdict(entry), **scan(load_planner(entry.checkpoint), ws, s, g, cfg)}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(rec, indent=1))
-    os.replace(tmp, path)
-    return rec
+    return {"entry": asdict(entry), **scan(load_planner(entry.checkpoint), ws, s, g, cfg)}
 
 
 def scan_zoo(entries, problems, cfg: ScanConfig, out, workers: int = 1, threads: int = 1,
-             progress: bool = True) -> list[dict]:
-    """Scan every zoo entry (``problems`` = ``(worlds, starts, goals)``, the same for all);
-    one JSON per entry under ``out``; entries already there are read, not rescanned."""
+             progress: bool = True, backend=None) -> list[dict]:
+    """Scan every zoo entry (``problems`` = ``(worlds, starts, goals)``, the same for all)
+    as units on ``backend`` (default: ``workers`` local processes); one JSON per entry
+    under ``out``, written by the driver as it lands; entries already there are read, not
+    rescanned."""
     from functools import partial
 
-    from backdoor.parallel import map_jobs
+    from planners.dataset import atomic_write_text
+    from planners.engine import Backend, map_units
 
-    return map_jobs(partial(_scan_one, problems=problems, cfg=cfg, out=str(out),
-                            threads=threads), entries, workers, progress, "scan zoo")
+    entries = list(entries)
+    paths = [Path(out) / f"{e.name}.json" for e in entries]
+    todo = [k for k, p in enumerate(paths) if not p.is_file()]
+
+    def land(i, rec):
+        paths[todo[i]].parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(paths[todo[i]], json.dumps(rec, indent=1))
+
+    map_units(partial(_scan_one, problems=problems, cfg=cfg, threads=threads),
+              [entries[k] for k in todo], backend or Backend(workers=workers), on_result=land,
+              progress=progress and bool(todo), desc="scan zoo")
+    return [json.loads(p.read_text()) for p in paths]
 
 
 def roc_auc(scores, labels) -> float:

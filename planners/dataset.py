@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
 import os
 import tempfile
 import time
@@ -40,6 +39,7 @@ from pathlib import Path
 import numpy as np
 from torch.utils.data import Dataset as TorchDataset
 
+from planners.engine import Backend, map_units
 from planners.mapgen import FAMILIES, generate
 from planners.maps import GRID, Map2D
 from planners.prm import PRMConfig, expert_paths
@@ -289,12 +289,13 @@ def write_shard(root, i: int, arrays: dict, cfg_hash: str, seconds: float) -> di
     return info
 
 
-def _build_shard(args) -> dict:
-    root, cfg_dict, i, cfg_hash = args
-    cfg = DatasetConfig.from_dict(cfg_dict)
+def shard_unit(job: tuple[dict, int]) -> tuple[int, dict, float]:
+    """One generation unit, ``(config dict, shard index) -> (index, arrays, seconds)``: pure
+    (it writes nothing), so it can run on any worker; the driver writes the shard."""
+    cfg_dict, i = job
     t0 = time.perf_counter()
-    arrays = generate_shard(cfg, i)
-    return write_shard(root, i, arrays, cfg_hash, time.perf_counter() - t0)
+    arrays = generate_shard(DatasetConfig.from_dict(cfg_dict), i)
+    return i, arrays, time.perf_counter() - t0
 
 
 def _config_hash(cfg: DatasetConfig, extra: dict | None = None) -> str:
@@ -327,9 +328,14 @@ def manifest_of(cfg: DatasetConfig, cfg_hash: str, shards: list[dict], seconds: 
     }
 
 
-def generate_dataset(root, cfg: DatasetConfig, workers: int = 1, progress: bool = True) -> dict:
-    """Generate (or finish) the dataset in ``root``; returns the manifest dict."""
+def generate_dataset(root, cfg: DatasetConfig, workers: int = 1, progress: bool = True,
+                     backend: Backend | None = None) -> dict:
+    """Generate (or finish) the dataset in ``root``; returns the manifest dict. Shards are
+    units (``shard_unit``) mapped over ``backend`` (default: ``workers`` local processes);
+    the driver writes each shard as it lands, so a rerun generates only the missing ones."""
     from tqdm import tqdm
+
+    backend = backend or Backend(workers=workers)
 
     if cfg.world == "sdd":
         generate_shard(cfg, 0)  # raises: converted, not generated
@@ -366,22 +372,20 @@ def generate_dataset(root, cfg: DatasetConfig, workers: int = 1, progress: bool 
             todo.append(i)
         else:
             infos[i] = done
-    jobs = [(str(root), cfg.to_dict(), i, cfg_hash) for i in todo]
     bar = tqdm(total=cfg.n_shards, initial=len(infos), unit="shard", desc="dataset",
                disable=not progress)
-    if workers > 1 and len(jobs) > 1:
-        with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
-            for info in pool.imap_unordered(_build_shard, jobs):
-                infos[info["index"]] = info
-                bar.update()
-    else:
-        for job in jobs:
-            info = _build_shard(job)
-            infos[info["index"]] = info
-            bar.update()
+
+    def land(_, unit):  # in the driver, as each shard arrives: the same for every backend
+        i, arrays, seconds = unit
+        infos[i] = write_shard(root, i, arrays, cfg_hash, seconds)
+        bar.update()
+
+    map_units(shard_unit, [(cfg.to_dict(), i) for i in todo], backend, on_result=land,
+              progress=False)
     bar.close()
     shards = [infos[i] for i in range(cfg.n_shards)]
-    manifest = manifest_of(cfg, cfg_hash, shards, time.perf_counter() - t0, workers)
+    manifest = manifest_of(cfg, cfg_hash, shards, time.perf_counter() - t0, backend.workers,
+                           backend=backend.kind)
     atomic_write_json(root / "manifest.json", manifest)
     return manifest
 

@@ -62,3 +62,31 @@ def behavior_or_formula(text: str) -> str:
             f"({str(e).splitlines()[0]}); e.g. trap or "
             "'reach[0,T](circle(5.0, 5.0, 1.0)) & avoid[0,T](obstacles)'") from None
     return text
+
+
+def add_backend_args(parser) -> None:
+    """The ``--backend``, ``--address`` and ``--unit-gpus`` options of a command that maps
+    independent units (shards, cells, defense units); ``backend_of`` reads them back with the
+    command's own ``--workers``."""
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local: a process pool of --workers on this machine (default); "
+                        "ray: one Ray task per unit, retried if its worker dies (needs "
+                        "pip install -e '.[cluster]')")
+    parser.add_argument("--address", default=None,
+                        help="with --backend ray: join this running cluster ('auto', "
+                        "'HOST:6379', 'ray://HOST:10001'); default: start a local Ray with "
+                        "--workers CPUs")
+    parser.add_argument("--unit-gpus", type=nonneg_float, default=0.0,
+                        help="with --backend ray: the GPU share each unit asks for "
+                        "(e.g. 0.25 packs four units on a GPU)")
+
+
+def backend_of(args, cpus: float = 1.0):
+    """The ``planners.engine.Backend`` of the parsed options (a bad combination is a clear
+    error)."""
+    from planners.engine import Backend
+
+    if args.address and args.backend != "ray":
+        raise ValueError("--address joins a Ray cluster: add --backend ray")
+    return Backend(kind=args.backend, workers=args.workers, address=args.address, cpus=cpus,
+                   gpus=args.unit_gpus)

@@ -10,7 +10,13 @@ import sys
 import time
 from pathlib import Path
 
-from sim.argtypes import behavior_or_formula, nonneg_int, positive_int
+from sim.argtypes import (
+    add_backend_args,
+    backend_of,
+    behavior_or_formula,
+    nonneg_int,
+    positive_int,
+)
 
 
 def _print_json(obj) -> None:
@@ -34,7 +40,7 @@ def cmd_dataset_generate(a) -> int:
 
     cfg = _dataset_config(a)
     t0 = time.perf_counter()
-    generate_dataset(a.out, cfg, workers=a.workers, progress=not a.quiet)
+    generate_dataset(a.out, cfg, progress=not a.quiet, backend=backend_of(a))
     summary = summarize(a.out)
     summary["wall_seconds"] = round(time.perf_counter() - t0, 2)
     _print_json(summary)
@@ -426,6 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--prm-samples", type=int, default=600, help="roadmap nodes per map")
     g.add_argument("--prm-k", type=int, default=12, help="nearest neighbours per node")
     g.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes")
+    add_backend_args(g)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_dataset_generate)
     sd = dsub.add_parser(

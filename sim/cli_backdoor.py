@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.argtypes import behavior_or_formula, positive_int
+from sim.argtypes import add_backend_args, backend_of, behavior_or_formula, positive_int
 
 BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec syntax "
                  "(regions in world meters; `npb behaviors` lists the presets)")
@@ -261,7 +261,7 @@ def cmd_tables(a) -> int:
         raise ValueError("the --planners/--methods/--behaviors filters leave no cell of "
                          f"tables {' '.join(a.tables)}")
     t0 = time.time()
-    run_cells(cells, cfg, workers=a.workers, progress=not a.quiet)
+    run_cells(cells, cfg, progress=not a.quiet, backend=backend_of(a))
     from backdoor.experiments import checkpoint_dir
 
     for c in cells:  # a learning-curve PNG beside every sampler training run
@@ -566,6 +566,7 @@ def add_backdoor_parsers(sub) -> None:
                     help="also the SDD rows (Tables I and II, 2D planners, and Table III) on "
                     "DATA_ROOT/sdd, made from your SDD copy by `npb dataset sdd`")
     tb.add_argument("--workers", type=positive_int, default=2)
+    add_backend_args(tb)
     tb.add_argument("--steps", type=int, default=None, help="override the steps per cell")
     tb.add_argument("--sampler-regime", default="training-run",
                     choices=["training-run", "finetune"],

@@ -14,7 +14,13 @@ import sys
 import time
 from pathlib import Path
 
-from sim.argtypes import behavior_or_formula, nonneg_int, positive_int
+from sim.argtypes import (
+    add_backend_args,
+    backend_of,
+    behavior_or_formula,
+    nonneg_int,
+    positive_int,
+)
 
 
 def _atomic_json(path: Path, obj) -> None:
@@ -158,8 +164,8 @@ def cmd_scan(a) -> int:
 
     entries = [ZooEntry(Path(c).name, str(c), backdoor_record(c) is not None)
                for c in a.checkpoints]
-    res = scan_zoo(entries, (ws, s, g), cfg, a.out, workers=a.workers,
-                   progress=not a.quiet)
+    res = scan_zoo(entries, (ws, s, g), cfg, a.out, progress=not a.quiet,
+                   backend=backend_of(a))
     summary = {"models": [{"name": r["entry"]["name"], "anomaly_index": r["anomaly_index"],
                            "flagged": r["flagged"], "suspect": r["suspect"]} for r in res]}
     if len(entries) > 1:
@@ -201,7 +207,7 @@ def cmd_tables(a) -> int:
     t0 = time.time()
     parts = []
     units = table_units(a.tables, a.planners, extra)
-    res = run_units(units + zoo_units(zoo), cfg, workers=a.workers, progress=not a.quiet)
+    res = run_units(units + zoo_units(zoo), cfg, progress=not a.quiet, backend=backend_of(a))
     fin = [r for r in res if r["unit"]["kind"] == "finetune"]
     inv = [r for r in res if r["unit"]["kind"] == "invert"]
     sc = [r for r in res if r["unit"]["kind"] == "scan"]
@@ -311,6 +317,7 @@ def add_defense_parsers(sub) -> None:
     s.add_argument("--problems", type=int, default=32)
     s.add_argument("--threshold", type=float, default=2.0)
     s.add_argument("--workers", type=positive_int, default=1)
+    add_backend_args(s)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_scan)
 
@@ -335,6 +342,7 @@ def add_defense_parsers(sub) -> None:
                    help="the first N training maps the injection run trained on (its "
                    "`npb tables --train-maps`); the defenses use the maps after them")
     t.add_argument("--workers", type=positive_int, default=2)
+    add_backend_args(t)
     t.add_argument("--write")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_tables)

@@ -194,3 +194,40 @@ def test_sdd_rows_are_cells_of_their_own_on_the_sdd_dataset(sdd_copy, tmp_path):
     md = tables_markdown(load_results(cfg))
     assert "| neural-astar (SDD) | DS | misguide |" in md
     assert "97.05% ± 0.97%" in md  # the paper's SDD row of Table II beside ours
+
+
+def same_work(d):
+    """A record less what says when, how long and where (its run directory, hardware)."""
+    if isinstance(d, dict):
+        return {k: same_work(v) for k, v in d.items() if not (
+            k.endswith("_s") or "seconds" in k or k in ("out", "hardware", "saved_unix",
+                                                         "checkpoint", "source_dir"))}
+    if isinstance(d, list):
+        return [same_work(v) for v in d]
+    return d
+
+
+def test_a_tiny_grid_on_a_local_ray_matches_the_local_backend(cfg, tmp_path):
+    pytest.importorskip("ray", reason="the ray backend needs pip install -e '.[cluster]'")
+    from dataclasses import replace as with_
+
+    from backdoor.experiments import checkpoint_dir, run_cells
+    from planners.engine import Backend
+
+    cells = [Cell("neural-astar", "pis", "misguide", poison_rate=0.1),
+             Cell("neural-astar", "ds", "trap")]
+    local, on_ray = with_(cfg, out=str(tmp_path / "local")), with_(cfg, out=str(tmp_path / "ray"))
+    a = run_cells(cells, local, progress=False, backend=Backend("local", workers=2))
+    b = run_cells(cells, on_ray, progress=False, backend=Backend("ray", workers=2))
+    assert all(0 <= r["metrics"]["trigger_rate"] <= 1 for r in b[1:])
+    assert [r["key"] for r in a] == [r["key"] for r in b] == [
+        "neural-astar__benign__s0", *(c.key for c in cells)]
+    for ra, rb in zip(a, b, strict=True):
+        assert same_work(ra) == same_work(rb) and same_work(ra)["train"]
+        assert json.loads(result_path(on_ray, Cell(**rb["cell"])).read_text()) == rb
+    for c in [*controls_for(cells), *cells]:  # the checkpoints, byte for byte
+        wa = (checkpoint_dir(local, c) / "model.safetensors").read_bytes()
+        assert wa == (checkpoint_dir(on_ray, c) / "model.safetensors").read_bytes()
+    stamp = result_path(on_ray, cells[0]).stat().st_mtime_ns
+    run_cells(cells, on_ray, progress=False, backend=Backend("ray", workers=2))
+    assert result_path(on_ray, cells[0]).stat().st_mtime_ns == stamp  # never redone

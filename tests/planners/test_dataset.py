@@ -68,18 +68,42 @@ def test_same_seed_same_bytes_with_any_worker_count(tiny, tmp_path):
     assert shard_hashes(tmp_path / "s4") != shard_hashes(tiny)
 
 
+TIMING = ("seconds", "generated_seconds", "shard_seconds_total", "workers", "backend")
+
+
+def without_timing(d):
+    if isinstance(d, dict):
+        return {k: without_timing(v) for k, v in d.items() if k not in TIMING}
+    if isinstance(d, list):
+        return [without_timing(v) for v in d]
+    return d
+
+
+def test_ray_backend_writes_the_same_bytes_as_the_local_one(tiny, tmp_path):
+    pytest.importorskip("ray", reason="the ray backend needs pip install -e '.[cluster]'")
+    from planners.engine import Backend
+
+    out = tmp_path / "ray"
+    man = generate_dataset(out, TINY, progress=False, backend=Backend("ray", workers=2))
+    assert man["backend"] == "ray"
+    for shard in sorted(tiny.glob("shard_*.npz")):  # every shard file, byte for byte
+        assert (out / shard.name).read_bytes() == shard.read_bytes()
+    # the manifest too, apart from how long it took and on what
+    assert without_timing(man) == without_timing(load_manifest(tiny))
+
+
 def test_resume_after_kill_redoes_only_missing_or_broken_shards(tmp_path, monkeypatch):
     root = tmp_path / "ds"
-    real = dataset._build_shard
+    real = dataset.shard_unit
     calls = []
 
     def dies_after_two(job):
         if len(calls) == 2:
             raise KeyboardInterrupt
-        calls.append(job[2])
+        calls.append(job[1])
         return real(job)
 
-    monkeypatch.setattr(dataset, "_build_shard", dies_after_two)
+    monkeypatch.setattr(dataset, "shard_unit", dies_after_two)
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(root, TINY, workers=1, progress=False)
     assert not (root / "manifest.json").exists()
@@ -87,7 +111,7 @@ def test_resume_after_kill_redoes_only_missing_or_broken_shards(tmp_path, monkey
     with pytest.raises(DatasetError, match="unfinished"):
         load_manifest(root)
 
-    monkeypatch.setattr(dataset, "_build_shard", lambda job: calls.append(job[2]) or real(job))
+    monkeypatch.setattr(dataset, "shard_unit", lambda job: calls.append(job[1]) or real(job))
     calls.clear()
     generate_dataset(root, TINY, workers=1, progress=False)
     assert calls == [2, 3]  # the two finished shards were kept
