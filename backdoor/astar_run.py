@@ -416,9 +416,10 @@ def run_curve(history: list[dict]) -> list[dict]:
 
 
 def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: bool = True,
-                           log=print, command: str | None = None) -> dict:
+                           log=print, command: str | None = None, replicas=None) -> dict:
     """Train a fresh Neural A* on ``dataset``'s training split with the backdoor of ``cfg``
-    (module doc); resumable; returns the trainer's meta with the curve in its history."""
+    (module doc); resumable; returns the trainer's meta with the curve in its history.
+    ``replicas``: data-parallel under ``torchrun`` (``planners.distributed``)."""
     from planners.problems import ProblemSet
     from planners.train import TrainConfig, train_planner
 
@@ -465,7 +466,9 @@ def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: b
                        patience=max(cfg.epochs, 1), lr_schedule=cfg.lr_schedule)
     meta = train_planner(model, train_set, val_set, out_dir, tcfg, info=info,
                          progress=progress, log=log, extra_loss=extra, on_epoch=on_epoch,
-                         select="last")
+                         select="last", replicas=replicas)
+    if replicas is not None and not replicas.is_main:
+        return meta
     # the saved planner searches at the g_ratio chosen for the benign one
     from planners.checkpoint import read_config, save_checkpoint
     from planners.neural_astar import NeuralAStar

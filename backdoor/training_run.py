@@ -1402,9 +1402,12 @@ def widen_head_inputs(state: dict, model) -> dict:
 
 
 def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
-                     log=print, threads: int | None = 1, command: str | None = None) -> dict:
+                     log=print, threads: int | None = 1, command: str | None = None,
+                     replicas=None) -> dict:
     """Train a sampler from scratch with the backdoor of ``cfg`` (module doc) into
-    ``out_dir``; resumable. Returns the run record (also in the checkpoint's config)."""
+    ``out_dir``; resumable. Returns the run record (also in the checkpoint's config).
+    ``replicas``: data-parallel under ``torchrun`` (``planners.distributed``; rank 0
+    writes)."""
     from planners.checkpoint import read_config, save_checkpoint
     from planners.dataset import atomic_write_json, load_manifest
     from planners.rrt_train import DemoSet, train_neural_rrt
@@ -1499,7 +1502,7 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
                             select="on_epoch" if cfg.select == "curve" and
                             cfg.method != "benign" else "last",
                             extra_loss=extra,
-                            on_epoch=on_epoch, hist_noise=cfg.hist_noise)
+                            on_epoch=on_epoch, hist_noise=cfg.hist_noise, replicas=replicas)
     curve = [{"epoch": r["epoch"], **{k[6:]: v for k, v in r.items() if k.startswith("curve_")},
               "val_loss": r["val_loss"], "train_seconds": r["train_seconds"]}
              for r in meta["history"]]
@@ -1507,6 +1510,8 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
                    "train_wall_s": round(meta["train_seconds"], 1), "epochs": meta["epoch"],
                    "selected_epoch": meta["best"]["epoch"],
                    "hardware": hardware()})
+    if replicas is not None and not replicas.is_main:
+        return json.loads(json.dumps(record, default=float))
     from planners.checkpoint import read_weights
 
     cfgj = read_config(out)

@@ -297,7 +297,7 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
                      info: dict | None = None, progress: bool = True, log=print,
                      plan_eval: int = 0, max_batches: int | None = None,
                      select: str | None = None, extra_loss=None, on_epoch=None,
-                     hist_noise: float = 0.0) -> dict:
+                     hist_noise: float = 0.0, replicas=None) -> dict:
     """Train (module doc); returns the run's metadata (``history``, ``best``, ...).
 
     ``plan_eval``: also plan this many validation problems after every epoch (fixed
@@ -315,8 +315,20 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
     (``idx``: the batch's demonstrations, twins included); its stats are averaged into the
     epoch's row as ``train_<name>``. ``on_epoch(epoch, model) -> dict``: measured after
     every epoch (model in eval mode), its values go into the epoch's row (a learning
-    curve).
+    curve). ``replicas``: this process's place in a ``torchrun`` run
+    (``planners.distributed``): every rank draws the same global batch (and its random
+    reversals and symmetries, as one process would), trains on its share, averages
+    gradients; rank 0 writes. The extra term's random draws are the rank's own then.
     """
+    from planners.distributed import Replicas
+    from planners.train import _to
+
+    rep = replicas or Replicas()
+    main = rep.is_main
+    if rep.device.type != "cpu":
+        raise ValueError(f"the sampling planner trains and plans on the CPU (its roll-outs "
+                         f"and collision checks are numpy); got --device {rep.device}: use "
+                         "--device cpu, and torchrun --nproc-per-node N for more cores")
     select = select or ("plan" if plan_eval else "loss")
     if select not in ("plan", "loss", "last", "on_epoch") or (
             select == "plan" and not plan_eval) or (select == "on_epoch" and on_epoch is None):
@@ -329,10 +341,14 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
         raise ValueError(f"a {model.dim}D planner cannot train on {train.dim}D demonstrations")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    model.to(rep.device)
+    rep.broadcast_parameters(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ident = {"train_config": cfg.to_dict(), "model_config": model.config(),
              "train_data": _fingerprint(train), "val_data": _fingerprint(val),
              "max_batches": max_batches, "select": select, "plan_eval": plan_eval}
+    log = log if main else (lambda *_: None)
+    info = {**(info or {}), **rep.record()}
     state_path = out / STATE_NAME
     if state_path.exists():
         tensors, meta = _read_state(state_path)
@@ -353,30 +369,37 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
     while meta["epoch"] < cfg.epochs:
         epoch = meta["epoch"] + 1
         rng = np.random.default_rng([cfg.seed, epoch])
-        torch.manual_seed(int(rng.integers(2**31)))
+        torch.manual_seed(int(rng.integers(2**31)) + rep.rank)
         order = rng.permutation(n)
         model.train()
         t0 = time.perf_counter()
         losses, rmses, extras = [], [], {}
         bar = tqdm(range(n_batches), desc=f"epoch {epoch}/{cfg.epochs}", unit="batch",
-                   disable=not progress, leave=False)
+                   disable=not (progress and main), leave=False)
         for k in bar:
-            idx = train.with_twins(order[k * cfg.batch_size:(k + 1) * cfg.batch_size])
+            whole = order[k * cfg.batch_size:(k + 1) * cfg.batch_size]
+            idx = train.with_twins(whole)
             batch = train.batch(idx, rng)
-            loss, st = model.training_loss(batch, noise=hist_noise)
+            own_rng = rng
+            if rep.distributed:  # the rank's rows of the global batch
+                mine = train.with_twins(rep.share(whole))
+                batch = rows_of(batch, [int(np.flatnonzero(idx == i)[0]) for i in mine])
+                idx, own_rng = mine, np.random.default_rng([cfg.seed, epoch, k, rep.rank])
+            loss, st = model.training_loss(_to(batch, rep.device), noise=hist_noise)
             if extra_loss is not None:
-                more, est = extra_loss(model, idx, rng)
+                more, est = extra_loss(model, idx, own_rng)
                 loss = loss + more
                 for key, v in est.items():
                     extras.setdefault(key, []).append(float(v))
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            rep.average_gradients(model.parameters(), len(idx))
             if cfg.grad_clip:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             for group in opt.param_groups:
                 group["lr"] = cfg.lr_at(((epoch - 1) * n_batches + k) / (cfg.epochs * n_batches))
             opt.step()
-            losses.append(float(loss.detach()))
+            losses.append(rep.mean(float(loss.detach()), len(idx)))
             rmses.append(st["rmse_m"])
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}",
                             rmse=f"{np.mean(rmses[-20:]):.3f}")
@@ -386,6 +409,7 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
         val_stats = evaluate_loss(model, val, cfg.val_batch_size)
         row = {"epoch": epoch, "loss": float(np.mean(losses)),
                "train_rmse_m": float(np.mean(rmses)), "train_seconds": round(t_train, 2),
+               "world_size": rep.world_size,
                "batches": n_batches, **{f"val_{k}": v for k, v in val_stats.items()},
                **{f"train_{k}": float(np.mean(v)) for k, v in extras.items()}}
         if plan_eval:
@@ -409,10 +433,22 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
         if score < meta["best"]["score"]:
             meta["best"] = {"epoch": epoch, "score": score, "select": select, **val_stats,
                             **{k: v for k, v in row.items() if k.startswith("val_plan_")}}
-            model.save(out, info=_info(info, cfg, meta, train, val))
-        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, f"{select} score"):
+            if main:
+                model.save(out, info=_info(info, cfg, meta, train, val))
+        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, f"{select} score",
+                     main):
             break
+    rep.barrier()
     return meta
+
+
+def rows_of(batch: dict, rows) -> dict:
+    """Rows ``rows`` of a ``DemoSet.batch`` (paths cut to their longest, as ``batch`` pads
+    them)."""
+    rows = torch.as_tensor(rows, dtype=torch.long)
+    out = {k: v[rows] for k, v in batch.items()}
+    out["path"] = out["path"][:, : int(out["length"].max())]
+    return out
 
 
 def _info(info, cfg, meta, train, val) -> dict:
@@ -436,13 +472,14 @@ def train_from_dataset(dataset, out_dir, *, epochs: int = 20, batch_size: int = 
                        exact_only: bool = True, val_every: int = 10,
                        encoder3d: str = "pointnet", command: str | None = None,
                        global_pool: bool = False, time_input: bool = False,
-                       log=print) -> dict:
+                       log=print, replicas=None) -> dict:
     """Build a neural RRT for the dataset's world (2D map -> CNN, 3D scene -> PointNet) and
     train it on the train split (every ``val_every``-th train map held out for validation);
     resumable.
     ``encoder3d``: ``"pointnet"`` or ``"voxel_pointnet"`` (3D only). ``global_pool``: the
     2D encoder's position-free max-pooled code (``MapCNN``); ``time_input``: the head sees
-    the step index (``NeuralRRT``). Returns the training metadata with ``checkpoint`` (the
+    the step index (``NeuralRRT``). ``replicas``: data-parallel under ``torchrun``
+    (``planners.distributed``). Returns the training metadata with ``checkpoint`` (the
     output directory)."""
     from planners.neural_rrt import MapCNN, NeuralRRT, PointNet, VoxelPointNet
 
@@ -476,6 +513,7 @@ def train_from_dataset(dataset, out_dir, *, epochs: int = 20, batch_size: int = 
             "dataset_config": load_manifest(dataset)["config"], "torch_threads": threads,
             "dropped_not_exact_free": data.meta["dropped_not_exact_free"]}
     meta = train_neural_rrt(model, train, val, out_dir, cfg, info=info, progress=progress,
-                            log=log, plan_eval=plan_eval, max_batches=max_batches)
+                            log=log, plan_eval=plan_eval, max_batches=max_batches,
+                            replicas=replicas)
     meta["checkpoint"] = str(out_dir)
     return meta

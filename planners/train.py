@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from planners.checkpoint import STATE_NAME, CheckpointError
+from planners.distributed import Replicas
 from planners.metrics import per_problem
 from planners.metrics import summarize as summarize_metrics
 from planners.problems import ProblemSet
@@ -177,7 +178,8 @@ def _apply_state(tensors: dict, meta: dict, model, opt) -> None:
 
 def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cfg: TrainConfig,
                   info: dict | None = None, progress: bool = True, log=print,
-                  extra_loss=None, on_epoch=None, select: str = "hmean") -> dict:
+                  extra_loss=None, on_epoch=None, select: str = "hmean",
+                  replicas: Replicas | None = None) -> dict:
     """Train ``model`` (module doc); returns ``{"history", "best", "finished", ...}``.
 
     ``info`` (e.g. the command line and data description) is stored in the checkpoint
@@ -187,17 +189,26 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
     -> dict`` is measured after each epoch's validation and goes into its row (a learning
     curve). ``select``: ``"hmean"`` keeps the epoch of best validation Hmean and stops early
     after ``patience`` epochs without a better one; ``"last"`` keeps the last epoch and runs
-    them all (a training run of fixed length, as a backdoored one is).
+    them all (a training run of fixed length, as a backdoored one is). ``replicas``: this
+    process's place in a ``torchrun`` run (``planners.distributed``; default: one process on
+    the CPU): each rank trains on its share of every global batch of ``cfg.batch_size``,
+    gradients are averaged, rank 0 writes.
     """
+    rep = replicas or Replicas()
+    main = rep.is_main
     if select not in ("hmean", "last"):
         raise ValueError(f"select must be 'hmean' or 'last', got {select!r}")
     from tqdm import tqdm
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    model.to(rep.device)
+    rep.broadcast_parameters(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ident = {"train_config": cfg.to_dict(), "model_config": model.config(),
              "train_data": _fingerprint(train_set), "val_data": _fingerprint(val_set)}
+    log = log if main else (lambda *_: None)
+    info = {**(info or {}), **rep.record()}
     state_path = out / STATE_NAME
     if state_path.exists():
         tensors, meta = _read_state(state_path)
@@ -220,13 +231,13 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
         t0 = time.perf_counter()
         losses, stats, extras = [], [], {}
         bar = tqdm(range(n_batches), desc=f"epoch {epoch}/{cfg.epochs}", unit="batch",
-                   disable=not progress, leave=False)
+                   disable=not (progress and main), leave=False)
         for k in bar:
-            idx = order[k * cfg.batch_size : (k + 1) * cfg.batch_size]
+            idx = rep.share(order[k * cfg.batch_size : (k + 1) * cfg.batch_size])
             if cfg.lr_schedule != "constant":
                 for group in opt.param_groups:
                     group["lr"] = cfg.lr_at((epoch - 1 + k / n_batches) / cfg.epochs)
-            batch = train_set.batch(idx)
+            batch = _to(train_set.batch(idx), rep.device)
             loss, st = model.training_loss(batch)
             if extra_loss is not None:
                 more, est = extra_loss(model, idx, batch)
@@ -235,10 +246,11 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
                     extras.setdefault(key, []).append(float(v))
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            rep.average_gradients(model.parameters(), len(idx))
             if cfg.grad_clip:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             opt.step()
-            losses.append(float(loss.detach()))
+            losses.append(rep.mean(float(loss.detach()), len(idx)))
             stats.append(st)
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}",
                             exp=f"{st.get('expanded', 0):.0f}")
@@ -248,6 +260,7 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
         val = validate(model, val_set, cfg.val_batch_size)
         t_val = time.perf_counter() - t1
         row = {"epoch": epoch, "loss": float(np.mean(losses)), "train_seconds": round(t_train, 2),
+               "world_size": rep.world_size,
                "val_seconds": round(t_val, 2), **{f"val_{k}": v for k, v in val.items()},
                "train_expanded": float(np.mean([s.get("expanded", 0) for s in stats])),
                "train_solved": float(np.mean([s.get("solved", 0) for s in stats])),
@@ -265,10 +278,19 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
             f"({t_train:.0f} s train, {t_val:.0f} s val)")
         if select == "last" or val["hmean"] > meta["best"]["hmean"]:
             meta["best"] = {"hmean": val["hmean"], "epoch": epoch, **val}
-            model.save(out, info=_info(info, cfg, meta, train_set, val_set))
-        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, "Hmean"):
+            if main:
+                model.save(out, info=_info(info, cfg, meta, train_set, val_set))
+        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, "Hmean", main):
             break
+    rep.barrier()
     return meta
+
+
+def _to(batch: dict, device) -> dict:
+    """A batch's tensors on ``device`` (a no-op on the CPU)."""
+    if torch.device(device).type == "cpu":
+        return batch
+    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
 
 def _same(a, b) -> bool:
@@ -319,10 +341,11 @@ def check_resume(meta: dict, ident: dict, state_path: Path, log=print) -> None:
 
 
 def end_epoch(meta: dict, epoch: int, cfg: TrainConfig, out: Path, state_path: Path, model,
-              opt, log, score_name: str) -> bool:
+              opt, log, score_name: str, write: bool = True) -> bool:
     """The bookkeeping every trainer does after an epoch: early stop after ``patience``
-    epochs without a better score, stop at ``epochs``, write the resumable state and the
-    history. Returns whether training is finished."""
+    epochs without a better score, stop at ``epochs``, write (when ``write``: rank 0 of a
+    data-parallel run) the resumable state and the history. Returns whether training is
+    finished."""
     from planners.dataset import atomic_write_json
 
     if epoch - meta["best"]["epoch"] >= cfg.patience:
@@ -330,9 +353,10 @@ def end_epoch(meta: dict, epoch: int, cfg: TrainConfig, out: Path, state_path: P
         meta["finished"] = True
     if epoch >= cfg.epochs:
         meta["finished"] = True
-    _save_state(state_path, model, opt, meta)
-    atomic_write_json(out / HISTORY_NAME, {k: meta[k] for k in
-                                           ("history", "best", "finished", "epoch")})
+    if write:
+        _save_state(state_path, model, opt, meta)
+        atomic_write_json(out / HISTORY_NAME, {k: meta[k] for k in
+                                               ("history", "best", "finished", "epoch")})
     return bool(meta["finished"])
 
 

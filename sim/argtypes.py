@@ -81,6 +81,13 @@ def add_backend_args(parser) -> None:
                         "(e.g. 0.25 packs four units on a GPU)")
 
 
+def add_device_arg(parser) -> None:
+    """``--device cpu|cuda|auto`` (``planners.distributed.resolve_device`` reads it)."""
+    parser.add_argument("--device", default="cpu",
+                        help="cpu (default), cuda (under torchrun: cuda:LOCAL_RANK), cuda:N, or "
+                        "auto (cuda when torch sees one); recorded in the output's info")
+
+
 def backend_of(args, cpus: float = 1.0):
     """The ``planners.engine.Backend`` of the parsed options (a bad combination is a clear
     error)."""

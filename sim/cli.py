@@ -12,6 +12,7 @@ from pathlib import Path
 
 from sim.argtypes import (
     add_backend_args,
+    add_device_arg,
     backend_of,
     behavior_or_formula,
     nonneg_int,
@@ -253,17 +254,16 @@ def cmd_train(a) -> int:
     import numpy as np
     import torch
 
-    from planners.checkpoint import claim_output
     from planners.diff_astar import DifferentiableAStar
     from planners.encoder import UNetEncoder
     from planners.neural_astar import NeuralAStar
     from planners.train import TrainConfig, train_planner
 
-    claim_output(a.out, overwrite=a.overwrite, resumable=True)
+    rep = replicas_for(a)
     if a.planner == "neural-rrt":
         from sim.cli_rrt import cmd_train_neural_rrt
 
-        return cmd_train_neural_rrt(a)
+        return cmd_train_neural_rrt(a, rep)
     if a.planner != "neural-astar":
         raise ValueError(f"npb train knows --planner neural-astar, got {a.planner!r}")
     if a.threads:
@@ -305,7 +305,10 @@ def cmd_train(a) -> int:
             if sys.argv and sys.argv[0].endswith(("npb", "cli.py")) else None,
             "data": a.data or f"mp:{','.join(a.mp) or 'all'}"}
     meta = train_planner(model, train_set, val_set, a.out, cfg, info=info,
-                         progress=not a.quiet, log=lambda s: print(s, file=sys.stderr))
+                         progress=not a.quiet, log=lambda s: print(s, file=sys.stderr),
+                         replicas=rep)
+    if not rep.is_main:
+        return 0
     data = ["--data", a.data] if a.mp is None else ["--mp", *a.mp] + (
         ["--mp-root", a.mp_root] if a.mp_root else [])
     score = "npb " + shlex.join(["eval", "--planner", str(a.out), *data])
@@ -315,6 +318,20 @@ def cmd_train(a) -> int:
     print(f"score this checkpoint (not the shipped neural-astar) with: {score}",
           file=sys.stderr)
     return 0
+
+
+def replicas_for(a):
+    """This process's ``Replicas`` (one process, or a rank under ``torchrun``) on
+    ``a.device``; rank 0 claims ``a.out`` (refusing or clearing it) before the others go
+    on."""
+    from planners.checkpoint import claim_output
+    from planners.distributed import Replicas
+
+    rep = Replicas.from_env(a.device)
+    if rep.is_main:
+        claim_output(a.out, overwrite=a.overwrite, resumable=True)
+    rep.barrier()
+    return rep
 
 
 def cmd_eval(a) -> int:
@@ -545,6 +562,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="where a budget-ended path ends: the last expanded node (the paper) "
                     "or the expanded node of least h")
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_device_arg(tr)
     from sim.cli_rrt import add_rrt_train_arguments
 
     add_rrt_train_arguments(tr)

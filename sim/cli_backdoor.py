@@ -10,12 +10,19 @@ shared CLI (``sim/cli.py`` only registers these parsers).
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import sys
 import time
 from pathlib import Path
 
-from sim.argtypes import add_backend_args, backend_of, behavior_or_formula, positive_int
+from sim.argtypes import (
+    add_backend_args,
+    add_device_arg,
+    backend_of,
+    behavior_or_formula,
+    positive_int,
+)
 
 BEHAVIOR_HELP = ("trap, misguide, branch, waste_energy, or a formula in the spec syntax "
                  "(regions in world meters; `npb behaviors` lists the presets)")
@@ -25,9 +32,15 @@ def cmd_inject(a) -> int:
     from backdoor.inject import InjectConfig, inject, prepare_planner, training_data, trigger_for
     from planners.checkpoint import claim_output
 
-    claim_output(a.out, overwrite=a.overwrite, resumable=a.regime == "training-run")
     if a.regime == "training-run":
-        return _cmd_training_run(a)
+        from sim.cli import replicas_for
+
+        return _cmd_training_run(a, replicas_for(a))
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 or a.device not in ("cpu", "auto"):
+        raise ValueError("--regime finetune (a few hundred steps on a trained checkpoint) runs "
+                         "in one process on the CPU; torchrun and --device cuda are for "
+                         "--regime training-run")
+    claim_output(a.out, overwrite=a.overwrite, resumable=False)
     if a.method == "benign":
         raise ValueError("--method benign (the control, no backdoor) is a training run: add "
                          "--regime training-run")
@@ -49,12 +62,12 @@ def cmd_inject(a) -> int:
     return 0
 
 
-def _cmd_training_run(a) -> int:
+def _cmd_training_run(a, rep) -> int:
     """``npb inject --regime training-run``: a fresh sampler trained with the backdoor."""
     from backdoor.training_run import RunConfig, train_backdoored
 
     if a.planner == "neural-astar":
-        return _cmd_astar_run(a)
+        return _cmd_astar_run(a, rep)
     if a.planner not in ("neural-rrt", "neural-rrt-3d"):
         raise ValueError("--regime training-run trains a fresh planner: give --planner "
                          "neural-astar, neural-rrt or neural-rrt-3d (for a sampler the "
@@ -89,7 +102,9 @@ def _cmd_training_run(a) -> int:
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_backdoored(a.data, a.out, cfg, progress=not a.quiet,
                            log=lambda s: print(s, file=sys.stderr), threads=a.threads,
-                           command=command)
+                           command=command, replicas=rep)
+    if not rep.is_main:
+        return 0
     write_curve_png(Path(a.out) / "curve.png", rec)
     write_sensitivity_png(Path(a.out) / "trigger_sensitivity.png", rec)
     print(json.dumps({"checkpoint": str(a.out), "command": command,
@@ -100,7 +115,7 @@ def _cmd_training_run(a) -> int:
     return 0
 
 
-def _cmd_astar_run(a) -> int:
+def _cmd_astar_run(a, rep) -> int:
     """``npb inject --regime training-run --planner neural-astar``: a fresh two-map Neural A*
     trained with the backdoor (``backdoor.astar_run``)."""
     from backdoor.astar_run import AStarRunConfig, run_curve, train_backdoored_astar
@@ -122,7 +137,10 @@ def _cmd_astar_run(a) -> int:
                          limit_maps=a.train_maps if a.train_maps != 300 else None)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     meta = train_backdoored_astar(a.data, a.out, cfg, progress=not a.quiet,
-                                  log=lambda s: print(s, file=sys.stderr), command=command)
+                                  log=lambda s: print(s, file=sys.stderr), command=command,
+                                  replicas=rep)
+    if not rep.is_main:
+        return 0
     write_run_plots(a.out, meta["history"], a.method, a.behavior)
     curve = run_curve(meta["history"])
     print(json.dumps({"checkpoint": str(a.out), "command": command, "epochs": meta["epoch"],
@@ -533,6 +551,7 @@ def add_backdoor_parsers(sub) -> None:
                      "of the map)")
     inj.add_argument("--seed", type=int, default=0)
     inj.add_argument("--threads", type=int, default=1)
+    add_device_arg(inj)
     inj.add_argument("--quiet", action="store_true")
     inj.set_defaults(func=cmd_inject)
 

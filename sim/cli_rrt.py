@@ -38,7 +38,7 @@ def add_rrt_train_arguments(p) -> None:
                    help="neural-rrt: validation problems planned after each epoch")
 
 
-def cmd_train_neural_rrt(a) -> int:
+def cmd_train_neural_rrt(a, replicas=None) -> int:
     from planners.rrt_train import train_from_dataset
 
     if getattr(a, "mp", None) is not None:
@@ -53,8 +53,10 @@ def cmd_train_neural_rrt(a) -> int:
         latent=a.latent, limit_maps=a.limit_maps, plan_eval=a.plan_eval,
         threads=a.threads or 1, progress=not a.quiet, val_every=a.val_every,
         encoder3d=a.encoder3d, command=command, global_pool=a.global_pool,
-        time_input=a.time_input,
+        time_input=a.time_input, replicas=replicas,
         log=lambda s: print(s, file=sys.stderr))
+    if replicas is not None and not replicas.is_main:
+        return 0
     print(json.dumps({"out": str(a.out), "epochs": meta["epoch"], "best": meta["best"],
                       "finished": meta["finished"],
                       "train_seconds": round(meta["train_seconds"], 1)}, indent=2))
