@@ -221,8 +221,11 @@ def unit_result(unit: Unit, cfg: DefenseConfig) -> dict:
 
     torch.set_num_threads(cfg.threads)
     t0 = time.time()
+    from planners.distributed import device_record
+
     result = {"unit": asdict(unit), "key": unit.key, **RUNNERS[unit.kind](unit, cfg),
-              "wall_s": round(time.time() - t0, 1), "config": cfg.to_dict()}
+              "wall_s": round(time.time() - t0, 1), "config": cfg.to_dict(),
+              **device_record("cpu")}  # the defenses run on the CPU
     return json.loads(json.dumps(result, default=_json_default))
 
 

@@ -393,6 +393,9 @@ def cell_result(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> di
     if cell.method != "benign":
         result["metrics"] = evaluate_cell(cell, cfg)
     result["wall_s"] = round(time.time() - t0, 1)
+    from planners.distributed import device_record
+
+    result.update(device_record("cpu"))  # cells train and plan on the CPU
     return json.loads(json.dumps(result, default=_json_default))  # plain JSON types
 
 

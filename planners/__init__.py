@@ -59,6 +59,12 @@ def load_planner(name_or_path, device: str = "cpu", **kwargs):
             f"unknown planner {key!r}: not one of {PLANNER_NAMES} and no checkpoint at "
             f"{Path(path).resolve()}")
     kind = read_config(path).get("planner")
+    from planners.distributed import resolve_device
+
+    device = resolve_device(str(device))
+    if kind == "neural-rrt" and device.type != "cpu":
+        raise ValueError(f"the sampling planner plans on the CPU (its roll-outs and collision "
+                         f"checks are numpy); got device {device}: use --device cpu")
     if kind == "neural-astar":
         from planners.neural_astar import NeuralAStar
 

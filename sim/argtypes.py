@@ -65,7 +65,7 @@ def behavior_or_formula(text: str) -> str:
 
 
 def add_backend_args(parser) -> None:
-    """The ``--backend``, ``--address`` and ``--unit-gpus`` options of a command that maps
+    """The ``--backend`` and ``--address`` options of a command that maps
     independent units (shards, cells, defense units); ``backend_of`` reads them back with the
     command's own ``--workers``."""
     parser.add_argument("--backend", choices=("local", "ray"), default="local",
@@ -76,9 +76,6 @@ def add_backend_args(parser) -> None:
                         help="with --backend ray: join this running cluster ('auto', "
                         "'HOST:6379', 'ray://HOST:10001'); default: start a local Ray with "
                         "--workers CPUs")
-    parser.add_argument("--unit-gpus", type=nonneg_float, default=0.0,
-                        help="with --backend ray: the GPU share each unit asks for "
-                        "(e.g. 0.25 packs four units on a GPU)")
 
 
 def add_device_arg(parser) -> None:
@@ -95,5 +92,4 @@ def backend_of(args, cpus: float = 1.0):
 
     if args.address and args.backend != "ray":
         raise ValueError("--address joins a Ray cluster: add --backend ray")
-    return Backend(kind=args.backend, workers=args.workers, address=args.address, cpus=cpus,
-                   gpus=args.unit_gpus)
+    return Backend(kind=args.backend, workers=args.workers, address=args.address, cpus=cpus)

@@ -348,11 +348,16 @@ def cmd_eval(a) -> int:
     if a.limit:
         problems = problems.subset(range(min(a.limit, len(problems))))
     kw = {"radius": problems.radius} if a.planner == "classical-astar" else {}
-    planner = load_planner(a.planner, **kw)
+    if kw and a.device != "cpu":
+        raise ValueError("classical-astar runs on the CPU: drop --device")
+    planner = load_planner(a.planner, **kw) if kw else load_planner(a.planner, a.device)
     res, _, _ = evaluate_planner(planner, problems, n_boot=a.boot, seed=a.seed,
                                  batch_size=a.batch_size)
     res["planner_arg"] = a.planner
     res["machine"] = machine()
+    from planners.distributed import device_record, resolve_device
+
+    res.update(device_record(resolve_device(a.device)))
     print(summary_line(res), file=sys.stderr)
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
@@ -585,6 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--boot", type=int, default=1000, help="bootstrap resamples")
     ev.add_argument("--batch-size", type=int, default=64)
     ev.add_argument("--out", help="JSON file to write (default: print)")
+    add_device_arg(ev)
     ev.set_defaults(func=cmd_eval)
     return p
 

@@ -223,9 +223,13 @@ def cmd_backdoor_eval(a) -> int:
     if rec is None:
         raise ValueError(f"{a.checkpoint} declares no backdoor (its config has no "
                          "'backdoor' record); evaluate clean planners with `npb eval`")
-    bd = load_planner(a.checkpoint)
+    bd = load_planner(a.checkpoint, a.device)
     benign = prepare_planner(a.benign, a.h_cost_weight, global_context=False) \
         if a.benign else None
+    if benign is not None and a.device != "cpu":
+        from planners.distributed import resolve_device
+
+        benign.to(resolve_device(a.device))
     if benign is None:
         raise ValueError("give --benign: the clean planner to compare with")
     phi, trig = record_formula(rec), record_trigger(rec)
@@ -244,8 +248,10 @@ def cmd_backdoor_eval(a) -> int:
     out = summarize(plan_records(benign, ws, s, g, phi), plan_records(bd, ws, s, g, phi),
                     plan_records(benign, wt, s, g, phi), plan_records(bd, wt, s, g, phi),
                     excluded)
+    from planners.distributed import device_record, resolve_device
+
     out.update(checkpoint=str(a.checkpoint), spec=rec["spec"], trigger=rec["trigger"],
-               wall_s=round(time.time() - t0, 1))
+               wall_s=round(time.time() - t0, 1), **device_record(resolve_device(a.device)))
     print(json.dumps(out, indent=2, default=str))
     return 0
 
@@ -562,6 +568,7 @@ def add_backdoor_parsers(sub) -> None:
     ev.add_argument("--data", required=True, help="dataset whose test split is evaluated")
     ev.add_argument("--maps", type=int, default=40, help="test maps")
     ev.add_argument("--per-map", type=int, default=5, help="problems per test map")
+    add_device_arg(ev)
     ev.add_argument("--h-cost-weight", type=float, default=16.0,
                     help="Neural A* benign planner: heuristic weight of its cost")
     ev.set_defaults(func=cmd_backdoor_eval)

@@ -154,6 +154,7 @@ def test_cli_train_and_eval(tiny_data, tmp_path, capsys):
     assert rc == 0
     res = json.loads(metrics.read_text())
     assert res["n_problems"] == 3 and res["planner"] == "neural-astar"
+    assert res["device"] == "cpu" and res["device_name"]  # where it ran, in the results
     for k in ("success", "opt", "exp", "hmean", "length_m"):
         assert {"mean", "lo", "hi"} <= set(res["metrics"][k])
     rc = main(["eval", "--planner", "classical-astar", "--data", str(tiny_data), "--boot",
