@@ -101,7 +101,13 @@ def main(argv=None) -> int:
         lines.append(f"| {r['backend']} | {r['workers']} | {r['wall_s']} | "
                      f"{r['units_per_s']:.3f} | {r.get('ratio_to_1_worker', 1.0):.2f} | "
                      f"{r['ray_start_s'] if r['backend'] == 'ray' else '-'} |")
-    lines += ["", f"All four runs wrote the same shard bytes: {same}."]
+    by = {(r["backend"], r["workers"]): r for r in rows}
+    over = (by["ray", 1]["wall_s"] - by["local", 1]["wall_s"]) / a.shards
+    lines += ["", f"All four runs wrote the same shard bytes: {same}. With one worker Ray "
+              f"costs {over:.2f} s per unit more than the local pool (task dispatch, the "
+              "shard's arrays returned through the object store), which is what the gap "
+              "at this unit size is; units of minutes (table cells, defense units) do not "
+              "notice it. Ray's own start is timed apart."]
     atomic_write_text(Path(f"{a.out}.md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
