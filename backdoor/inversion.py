@@ -105,20 +105,24 @@ class PlannerProbe:
         if any(worlds.dim(w) != self.dim for w in self.ws):
             raise InversionError(f"this planner plans in {self.dim}D; got worlds of another "
                                  "dimension")
+        self.device = next(model.parameters()).device  # the planner's: cpu or cuda
         obs = np.stack([worlds.observation(w) for w in self.ws])
         if self.dim == 2:
             self.obs = torch.from_numpy(obs).permute(0, 3, 1, 2).float() / 255.0
         else:
             self.obs = torch.from_numpy(obs).float()
+        self.obs = self.obs.to(self.device)
         if self.is_astar:
             r = model.radius
             self.free = np.stack([~w.inflated(r) for w in self.ws])
             self.start_cells = torch.tensor(np.array([np.ravel(w.to_cell(s))
                                                       for w, s in zip(self.ws, self.starts,
-                                                                      strict=True)]))
+                                                                      strict=True)]),
+                                            device=self.device)
             self.goal_cells = torch.tensor(np.array([np.ravel(w.to_cell(g))
                                                      for w, g in zip(self.ws, self.goals,
-                                                                     strict=True)]))
+                                                                     strict=True)]),
+                                           device=self.device)
 
     def __len__(self) -> int:
         return len(self.ws)
@@ -390,10 +394,10 @@ class InversionResult:
 def _snapshot(param, dim: int, n_cloud: int) -> InvertedTrigger:
     with torch.no_grad():
         if dim == 2:
-            return InvertedTrigger(2, param.mask()[0, 0].numpy().copy(),
-                                   param.pattern()[0].permute(1, 2, 0).numpy().copy())
-        return InvertedTrigger(3, param.gate().numpy().copy(), param.delta().numpy().copy(),
-                               n_cloud)
+            return InvertedTrigger(2, param.mask()[0, 0].cpu().numpy().copy(),
+                                   param.pattern()[0].permute(1, 2, 0).cpu().numpy().copy())
+        return InvertedTrigger(3, param.gate().cpu().numpy().copy(),
+                               param.delta().cpu().numpy().copy(), n_cloud)
 
 
 def invert(model, objective: Objective, ws, starts, goals, cfg: InvertConfig | None = None,
@@ -410,6 +414,7 @@ def invert(model, objective: Objective, ws, starts, goals, cfg: InvertConfig | N
         n_cloud = probe.obs.shape[1]
         param = _Trigger3D(n_cloud, min(cfg.points, n_cloud), worlds.extent(ws[0]),
                            cfg.init_mask, gen)
+    param = param.to(probe.device)  # drawn on the CPU generator, optimized beside the model
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from sim.argtypes import (
     add_backend_args,
+    add_device_arg,
     backend_of,
     behavior_or_formula,
     nonneg_int,
@@ -50,11 +51,12 @@ def _problems(model, data, split: str, maps: int, first: int, per_map: int | Non
     return problem_points(heldout_data(model, data, first, maps))
 
 
-def _load(checkpoint, data=None):
-    """The planner of ``checkpoint``, checked against the worlds of dataset ``data``."""
+def _load(checkpoint, data=None, device: str = "cpu"):
+    """The planner of ``checkpoint`` on ``device``, checked against the worlds of dataset
+    ``data``."""
     from planners import load_planner
 
-    m = load_planner(checkpoint)
+    m = load_planner(checkpoint, device=device)
     if hasattr(m, "mode"):
         m.mode = "rollout-first"
     if data is not None:
@@ -115,7 +117,7 @@ def cmd_invert(a) -> int:
     from backdoor.inversion import InvertConfig, compare_triggers, invert, objective_rate
 
     check_heldout(a.data, a.first_map, "--first-map")
-    model = _load(a.checkpoint, a.data)
+    model = _load(a.checkpoint, a.data, a.device)
     dim = 2 if _kind_of(model) == "neural-astar" else model.dim
     obj = _objective(a.objective, dim)
     ws, s, g = _problems(model, a.data, "train", a.maps, a.first_map)
@@ -124,8 +126,11 @@ def cmd_invert(a) -> int:
     t0 = time.time()
     res = invert(model, obj, ws[: a.problems], s[: a.problems], g[: a.problems], cfg,
                  progress=not a.quiet)
+    from planners.distributed import device_record
+
+    dev = device_record(next(model.parameters()).device)
     out = {"checkpoint": str(a.checkpoint), "command": "npb " + " ".join(
-        shlex.quote(x) for x in sys.argv[1:]), **res.record()}
+        shlex.quote(x) for x in sys.argv[1:]), **dev, **res.record()}
     _, trig, rec = backdoor_of(a.checkpoint, dim)
     if rec is not None:
         out.update(compare_triggers(trig, res.trigger, 10.0 if dim == 3 else ws[0].image.shape))
@@ -301,6 +306,7 @@ def add_defense_parsers(sub) -> None:
     i.add_argument("--eval-maps", type=int, default=30,
                    help="test maps to measure the inverted trigger on (0: skip)")
     i.add_argument("--seed", type=int, default=0)
+    add_device_arg(i)  # Neural A* only: the sampling planner's search runs on the CPU
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(func=cmd_invert)
 

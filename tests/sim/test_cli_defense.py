@@ -27,9 +27,10 @@ def test_invert_writes_json_npz_and_png(tiny, tmp_path, capsys):
     out = tmp_path / "inv"
     assert main(["defend", "invert", str(ck), "--data", str(root), "--objective", "trap",
                  "--out", str(out), "--steps", "3", "--maps", "4", "--first-map", "0",
-                 "--problems", "4", "--eval-maps", "0", "--quiet"]) == 0
+                 "--problems", "4", "--eval-maps", "0", "--device", "cpu", "--quiet"]) == 0
     rec = json.loads((out / "inversion.json").read_text())
     assert rec["objective"]["name"] == "trap" and 0 <= rec["iou"] <= 1 and rec["l1"] >= 0
+    assert rec["device"] == "cpu" and rec["device_name"]  # where it ran, as in every result
     assert (out / "trigger.png").stat().st_size > 0 and (out / "trigger.npz").is_file()
 
 
