@@ -30,6 +30,20 @@ def tiny_backdoored(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory):
+    """A 20-map 32x32 2D dataset with 3 PRM paths per map: what the training tests train on
+    (read-only)."""
+    from planners.dataset import DatasetConfig, generate_dataset
+    from planners.prm import PRMConfig
+
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    generate_dataset(root, DatasetConfig(seed=5, n_maps=20, paths_per_map=3, maps_per_shard=10,
+                                         size=32, prm=PRMConfig(n_samples=150)),
+                     progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
 def sdd_copy(tmp_path_factory):
     """A small copy of SDD in its published layout (``tests/sdd_copy.py``)."""
     from sdd_copy import write_sdd_copy

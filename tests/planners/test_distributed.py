@@ -12,24 +12,13 @@ import pytest
 import torch
 
 from planners import load_planner
-from planners.dataset import DatasetConfig, generate_dataset
 from planners.distributed import Replicas, device_record, resolve_device
-from planners.prm import PRMConfig
 
 LOSS_RTOL = 1e-3
 """Measured on these runs (2026-12-23): Neural A*'s epoch loss is the same to the last
 printed digit; the sampler's differs by 1.0e-4 relative, because its loss is a mean over
 the valid steps of the whole batch (ranks are weighted by rows, not steps) and each rank
 seeds torch on its own. Two processes also sum gradients in another order."""
-
-
-@pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    cfg = DatasetConfig(seed=5, n_maps=20, paths_per_map=3, maps_per_shard=10, size=32,
-                        prm=PRMConfig(n_samples=150))
-    generate_dataset(root, cfg, progress=False)
-    return root
 
 
 def npb_train(out, data, nproc: int, *args) -> subprocess.CompletedProcess:

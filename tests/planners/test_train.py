@@ -8,22 +8,11 @@ import pytest
 import torch
 
 from planners.checkpoint import CheckpointError
-from planners.dataset import DatasetConfig, generate_dataset
 from planners.encoder import UNetEncoder
 from planners.grid import cells_cost
 from planners.neural_astar import NeuralAStar
-from planners.prm import PRMConfig
 from planners.problems import ProblemSet, rasterize_path
 from planners.train import STATE_NAME, TrainConfig, train_planner, validate
-
-
-@pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    cfg = DatasetConfig(seed=5, n_maps=20, paths_per_map=3, maps_per_shard=10, size=32,
-                        prm=PRMConfig(n_samples=150))
-    generate_dataset(root, cfg, progress=False)
-    return root
 
 
 def tiny_model(seed=0):
