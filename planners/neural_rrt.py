@@ -86,6 +86,15 @@ Misguide cell (926 clean test problems), every one of its 51 clean misses was a 
 rest 0.23-0.68 m from its goal at that voxel. Evaluation goals lie at least 0.5 m outside
 every behavior region, so a roll-out trapped at a region's centre is still farther than
 this from its goal."""
+GOAL_ARRIVALS = ("stay", "approach")
+"""Where a roll-out that ends at its goal has arrived (``NeuralRRT(goal_arrival=...)``):
+``"stay"``, the first row from which it stays within ``goal_tol`` (records before the
+27th session); ``"approach"``, the first row within ``goal_tol`` after the last row farther
+than ``goal_reach`` -- a roll-out that comes within ``goal_tol`` and then hovers round its
+goal, straying past ``goal_tol`` but never past ``goal_reach``, has arrived at its first
+entry (the 3D voxel fields' top can centre 0.54 m from the goal: measured, such hovering
+carried most of the clean-path excess of the 3D PIS cells, `sampler_backdoor.md`). A detour
+that passes near the goal and leaves beyond ``goal_reach`` has still not arrived."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 COLOR_CODE = 16
@@ -911,6 +920,8 @@ class NeuralRRT(nn.Module, Planner):
         goal_reach: a roll-out at rest within this distance (m) of its goal, with a free
             straight segment to it, goes on to the goal (``GOAL_REACH``; None: that
             default; ``goal_tol`` or less: off, as in records made before it).
+        goal_arrival: where a roll-out ending at its goal has arrived (``GOAL_ARRIVALS``:
+            ``"stay"``, records before it, or ``"approach"``).
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
             ``"grid"``, the shortest detour on a 2D map's grid or through a 3D scene's
             free voxels, or ``"rrt"``, a small RRT everywhere.
@@ -953,11 +964,15 @@ class NeuralRRT(nn.Module, Planner):
                  steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0,
                  steer_arrival: bool = False, arrival_threshold: float = 0.0,
                  keep_clock: bool = True, steer_mix: str = "add", arrival_top: str = "cell",
-                 goal_reach: float | None = None):
+                 goal_reach: float | None = None, goal_arrival: str = "stay"):
         super().__init__()
         self.goal_reach = float(GOAL_REACH if goal_reach is None else goal_reach)
         if not math.isfinite(self.goal_reach) or self.goal_reach < 0:
             raise ValueError(f"goal_reach must be a distance >= 0 (m), got {goal_reach!r}")
+        if goal_arrival not in GOAL_ARRIVALS:
+            raise ValueError(f"goal_arrival must be one of {GOAL_ARRIVALS}, got "
+                             f"{goal_arrival!r}")
+        self.goal_arrival = goal_arrival
         if arrival_top not in ARRIVAL_TOPS:
             raise ValueError(f"arrival_top must be one of {ARRIVAL_TOPS}, got {arrival_top!r}")
         self.arrival_top = arrival_top
@@ -1505,8 +1520,17 @@ class NeuralRRT(nn.Module, Planner):
         for w, p, pn, s, g in zip(ws, raw, near, starts, goals, strict=True):
             s, g = np.asarray(s, float), np.asarray(g, float)
             check = worlds.exact_checker(w, self.rrt.radius)
-            far = np.flatnonzero(np.linalg.norm(pn - g, axis=1) > self.goal_tol)
+            dist = np.linalg.norm(pn - g, axis=1)
+            far = np.flatnonzero(dist > self.goal_tol)
             arrive = 0 if not len(far) else int(far[-1]) + 1
+            if self.goal_arrival == "approach" and self.goal_reach > self.goal_tol:
+                # the final approach: the first row within goal_tol after the last row
+                # beyond goal_reach (a roll-out hovering beside its goal has arrived there)
+                away = np.flatnonzero(dist > self.goal_reach)
+                after = 0 if not len(away) else int(away[-1]) + 1
+                inside = np.flatnonzero(dist[after:] <= self.goal_tol)
+                if len(inside):
+                    arrive = min(arrive, after + int(inside[0]))
             if arrive < len(p):
                 q, ok, end = np.concatenate([s[None], pn[1 : arrive + 1], g[None]]), True, arrive
                 rows = np.arange(arrive + 2)  # the row (time step) of each state of q
@@ -1645,7 +1669,9 @@ class NeuralRRT(nn.Module, Planner):
                 "steer_slots": self.steer_slots, "steer_arrival": self.steer_arrival,
                 "arrival_threshold": self.arrival_threshold, "keep_clock": self.keep_clock,
                 "steer_mix": self.steer_mix, "goal_reach": self.goal_reach,
-                **({"arrival_top": self.arrival_top} if self.arrival_top != "cell" else {})}
+                **({"arrival_top": self.arrival_top} if self.arrival_top != "cell" else {}),
+                **({"goal_arrival": self.goal_arrival} if self.goal_arrival != "stay"
+                   else {})}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -1680,7 +1706,8 @@ class NeuralRRT(nn.Module, Planner):
                         keep_clock=bool(cfg.get("keep_clock", True)),
                         steer_mix=cfg.get("steer_mix", "add"),
                         arrival_top=cfg.get("arrival_top", "cell"),
-                        goal_reach=cfg.get("goal_reach"))
+                        goal_reach=cfg.get("goal_reach"),
+                        goal_arrival=cfg.get("goal_arrival", "stay"))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a neural RRT this code can "
                                   f"build: {type(e).__name__}: {e}") from e

@@ -632,6 +632,35 @@ def test_a_rollout_that_passes_its_goal_on_a_detour_has_not_arrived():
     assert not res.success and np.allclose(res.path[-1], out_leg[6])
 
 
+def test_a_rollout_hovering_beside_its_goal_arrives_at_its_first_entry_with_approach():
+    """``goal_arrival="approach"``: a roll-out that comes within ``goal_tol`` and then hovers
+    round its goal (straying past ``goal_tol``, never past ``goal_reach``) has arrived at its
+    first entry; with ``"stay"`` (the default) the whole hover is kept. A detour past the
+    goal beyond ``goal_reach`` is kept by both."""
+    w = Map2D(np.zeros((64, 64), bool))
+    s, g = np.array([2.0, 5.0]), np.array([5.0, 5.0])
+    come = s + np.linspace(0, 2.75, 12)[:, None] * [1, 0]  # to 0.25 m short of the goal
+    sway = g + 0.7 * np.stack([np.sin(np.arange(12) / 2), np.cos(np.arange(12) / 2)], 1)
+    roll = np.concatenate([come, sway, np.repeat(sway[-1:], 17, 0)])[None]  # rests 0.7 m off
+    stay = tiny(2, mode="rollout-first", rollout_steps=40)
+    approach = NeuralRRT.from_config({**stay.config(), "goal_arrival": "approach"})
+    assert approach.config()["goal_arrival"] == "approach" and "goal_arrival" not in \
+        stay.config()
+    long = stay.finish_rollouts([w], roll, s[None], g[None])[0]
+    short = approach.finish_rollouts([w], roll, s[None], g[None])[0]
+    assert short.success and np.allclose(short.path[-1], g)
+    assert short.length == pytest.approx(3.0, abs=0.01)  # straight in: 2.75 m + 0.25 m
+    assert long.length > short.length + 5.0  # "stay": the hover is part of the path
+    # a pass by the goal that then leaves beyond goal_reach has not arrived with either
+    out_leg = s + np.linspace(0, 6, 25)[:, None] * [1, 0]
+    back = out_leg[-1] - np.linspace(0, 3, 13)[1:, None] * [1, 0]
+    detour = np.concatenate([out_leg, back, np.repeat(g[None], 4, 0)])[None]
+    for m in (stay, approach):
+        assert m.finish_rollouts([w], detour, s[None], g[None])[0].path[:, 0].max() > 7.9
+    with pytest.raises(ValueError, match="goal_arrival"):
+        NeuralRRT(goal_arrival="near")
+
+
 def test_a_rollout_at_rest_beside_its_goal_drives_on_to_it():
     """Within ``goal_reach`` (and with a clear line) a resting roll-out is connected to its
     goal -- as where a 3D value field's voxel centres 0.54 m from the goal; beyond it, or
