@@ -89,7 +89,7 @@ this from its goal."""
 GOAL_ARRIVALS = ("stay", "approach")
 """Where a roll-out that ends at its goal has arrived (``NeuralRRT(goal_arrival=...)``):
 ``"stay"``, the first row from which it stays within ``goal_tol`` (records before the
-27th session); ``"approach"``, the first row within ``goal_tol`` after the last row farther
+27th session); ``"approach"`` (the default since), the first row within ``goal_tol`` after the last row farther
 than ``goal_reach`` -- a roll-out that comes within ``goal_tol`` and then hovers round its
 goal, straying past ``goal_tol`` but never past ``goal_reach``, has arrived at its first
 entry (the 3D voxel fields' top can centre 0.54 m from the goal: measured, such hovering
@@ -921,7 +921,8 @@ class NeuralRRT(nn.Module, Planner):
             straight segment to it, goes on to the goal (``GOAL_REACH``; None: that
             default; ``goal_tol`` or less: off, as in records made before it).
         goal_arrival: where a roll-out ending at its goal has arrived (``GOAL_ARRIVALS``:
-            ``"stay"``, records before it, or ``"approach"``).
+            ``"approach"``, the default, or ``"stay"``, what a record without the key
+            plans with).
         repair: how ``rollout-first`` repairs a roll-out's colliding stretch (``_repair``):
             ``"grid"``, the shortest detour on a 2D map's grid or through a 3D scene's
             free voxels, or ``"rrt"``, a small RRT everywhere.
@@ -964,7 +965,7 @@ class NeuralRRT(nn.Module, Planner):
                  steer_time: float = 0.0, time_periods=TIME_PERIODS, steer_slots: int = 0,
                  steer_arrival: bool = False, arrival_threshold: float = 0.0,
                  keep_clock: bool = True, steer_mix: str = "add", arrival_top: str = "cell",
-                 goal_reach: float | None = None, goal_arrival: str = "stay"):
+                 goal_reach: float | None = None, goal_arrival: str = "approach"):
         super().__init__()
         self.goal_reach = float(GOAL_REACH if goal_reach is None else goal_reach)
         if not math.isfinite(self.goal_reach) or self.goal_reach < 0:

@@ -635,17 +635,18 @@ def test_a_rollout_that_passes_its_goal_on_a_detour_has_not_arrived():
 def test_a_rollout_hovering_beside_its_goal_arrives_at_its_first_entry_with_approach():
     """``goal_arrival="approach"``: a roll-out that comes within ``goal_tol`` and then hovers
     round its goal (straying past ``goal_tol``, never past ``goal_reach``) has arrived at its
-    first entry; with ``"stay"`` (the default) the whole hover is kept. A detour past the
-    goal beyond ``goal_reach`` is kept by both."""
+    first entry; with ``"stay"`` (records made before it) the whole hover is kept. A detour
+    past the goal beyond ``goal_reach`` is kept by both."""
     w = Map2D(np.zeros((64, 64), bool))
     s, g = np.array([2.0, 5.0]), np.array([5.0, 5.0])
     come = s + np.linspace(0, 2.75, 12)[:, None] * [1, 0]  # to 0.25 m short of the goal
     sway = g + 0.7 * np.stack([np.sin(np.arange(12) / 2), np.cos(np.arange(12) / 2)], 1)
     roll = np.concatenate([come, sway, np.repeat(sway[-1:], 17, 0)])[None]  # rests 0.7 m off
-    stay = tiny(2, mode="rollout-first", rollout_steps=40)
-    approach = NeuralRRT.from_config({**stay.config(), "goal_arrival": "approach"})
-    assert approach.config()["goal_arrival"] == "approach" and "goal_arrival" not in \
-        stay.config()
+    approach = tiny(2, mode="rollout-first", rollout_steps=40)  # the default
+    cfg = approach.config()
+    assert cfg.pop("goal_arrival") == "approach"
+    stay = NeuralRRT.from_config(cfg)  # a record without the key: as it was made
+    assert stay.goal_arrival == "stay" and "goal_arrival" not in stay.config()
     long = stay.finish_rollouts([w], roll, s[None], g[None])[0]
     short = approach.finish_rollouts([w], roll, s[None], g[None])[0]
     assert short.success and np.allclose(short.path[-1], g)
