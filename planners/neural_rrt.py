@@ -89,12 +89,13 @@ this from its goal."""
 GOAL_ARRIVALS = ("stay", "approach")
 """Where a roll-out that ends at its goal has arrived (``NeuralRRT(goal_arrival=...)``):
 ``"stay"``, the first row from which it stays within ``goal_tol`` (records before the
-27th session); ``"approach"`` (the default since), the first row within ``goal_tol`` after the last row farther
-than ``goal_reach`` -- a roll-out that comes within ``goal_tol`` and then hovers round its
-goal, straying past ``goal_tol`` but never past ``goal_reach``, has arrived at its first
-entry (the 3D voxel fields' top can centre 0.54 m from the goal: measured, such hovering
-carried most of the clean-path excess of the 3D PIS cells, `sampler_backdoor.md`). A detour
-that passes near the goal and leaves beyond ``goal_reach`` has still not arrived."""
+27th session); ``"approach"`` (the default since), the first row within ``goal_tol``
+after the last row farther than ``goal_reach``. A roll-out that comes within ``goal_tol``
+and then hovers round its goal, straying past ``goal_tol`` but never past ``goal_reach``,
+has arrived at its first entry (the 3D voxel fields' top can centre 0.54 m from the goal:
+measured, such hovering carried most of the clean-path excess of the 3D PIS cells,
+`sampler_backdoor.md`). A detour that passes near the goal and leaves beyond
+``goal_reach`` has still not arrived."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 COLOR_CODE = 16
