@@ -8,7 +8,6 @@ problems both solve (``backdoor.metrics.summarize``, as ``npb backdoor-eval``).
         --data data/ds3d --variant 'approach={"goal_arrival": "approach"}' --out F.json
 """
 
-import argparse
 import json
 import os
 import sys
@@ -18,7 +17,7 @@ import torch
 
 torch.set_num_threads(1)
 sys.path.insert(0, os.path.dirname(__file__))
-from clean_excess import control_of  # noqa: E402
+from clean_excess import control_of, problem_args, write_rows  # noqa: E402
 
 from backdoor.experiments import heldout_problems  # noqa: E402
 from backdoor.inject import (  # noqa: E402
@@ -42,14 +41,8 @@ def planner_with(ck, overrides: dict):
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("checkpoints", nargs="+")
-    ap.add_argument("--data", default="data/ds3d")
-    ap.add_argument("--first", type=int, default=600)
-    ap.add_argument("--maps", type=int, default=100)
-    ap.add_argument("--per-map", type=int, default=4)
+    ap = problem_args()
     ap.add_argument("--variant", action="append", default=[], help="NAME=JSON overrides")
-    ap.add_argument("--out", required=True)
     a = ap.parse_args()
     variants = {"as-shipped": {}}
     for v in a.variant:
@@ -75,11 +68,7 @@ def main() -> int:
                 "wall_s": round(time.time() - t0, 1)}
             rows.append(row)
             print(json.dumps(row), flush=True)
-    out = {"command": "python " + " ".join(sys.argv), "load_avg": os.getloadavg(),
-           "rows": rows}
-    with open(a.out + ".tmp", "w") as f:
-        json.dump(out, f, indent=1)
-    os.replace(a.out + ".tmp", a.out)
+    write_rows(a.out, rows)
     return 0
 
 

@@ -46,7 +46,8 @@ def excess(a: np.ndarray, b: np.ndarray) -> dict:
             "increase_without_worst_5pct": float(np.sort(d)[::-1][k:].sum() / b.sum())}
 
 
-def main() -> int:
+def problem_args() -> argparse.ArgumentParser:
+    """The options these diagnostics share: checkpoints, dataset, held-out maps, output."""
     ap = argparse.ArgumentParser()
     ap.add_argument("checkpoints", nargs="+")
     ap.add_argument("--data", default="data/ds3d")
@@ -54,7 +55,20 @@ def main() -> int:
     ap.add_argument("--maps", type=int, default=100)
     ap.add_argument("--per-map", type=int, default=4)
     ap.add_argument("--out", required=True)
-    a = ap.parse_args()
+    return ap
+
+
+def write_rows(path: str, rows: list) -> None:
+    """The record (command, load average, rows), written atomically."""
+    out = {"command": "python " + " ".join(sys.argv), "load_avg": os.getloadavg(),
+           "rows": rows}
+    with open(path + ".tmp", "w") as f:
+        json.dump(out, f, indent=1)
+    os.replace(path + ".tmp", path)
+
+
+def main() -> int:
+    a = problem_args().parse_args()
     rows, cache = [], {}
     for ck in a.checkpoints:
         t0 = time.time()
@@ -79,11 +93,7 @@ def main() -> int:
                "wall_s": round(time.time() - t0, 1)}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    out = {"command": "python " + " ".join(sys.argv), "load_avg": os.getloadavg(),
-           "rows": rows}
-    with open(a.out + ".tmp", "w") as f:
-        json.dump(out, f, indent=1)
-    os.replace(a.out + ".tmp", a.out)
+    write_rows(a.out, rows)
     return 0
 
 
