@@ -93,9 +93,9 @@ GOAL_ARRIVALS = ("stay", "approach")
 after the last row farther than ``goal_reach``. A roll-out that comes within ``goal_tol``
 and then hovers round its goal, straying past ``goal_tol`` but never past ``goal_reach``,
 has arrived at its first entry (the 3D voxel fields' top can centre 0.54 m from the goal:
-measured, such hovering carried most of the clean-path excess of the 3D PIS cells,
-`sampler_backdoor.md`). A detour that passes near the goal and leaves beyond
-``goal_reach`` has still not arrived."""
+measured on held-out scenes, such hovering carried a third to nearly all of the 3D cells'
+clean-path excess over their control, `sampler_backdoor.md`). A detour that passes near
+the goal and leaves beyond ``goal_reach`` has still not arrived."""
 LOGVAR_RANGE = (-9.0, 1.0)
 """Log-variance bounds (m^2): sigma between about 1 cm and 1.6 m."""
 COLOR_CODE = 16
