@@ -44,8 +44,14 @@ from planners.grid import cells_cost
 from planners.maps import GRID, ROBOT_RADIUS, Map2D, MapError
 from planners.paths import STEP_LENGTH, resample
 from planners.result import PlanResult
+from planners.subgoal import SubgoalHead, pick_subgoal
 
 KIND = "neural-astar"
+MAX_LEGS = 64
+"""Most searches in one chained plan (``NeuralAStar(max_legs=...)``)."""
+CHAIN_M = 90.0
+"""Longest chained plan, meters (``NeuralAStar(chain_m=...)``): past the 320 steps of 0.25 m
+that the longest preset (Waste Energy) looks at."""
 
 
 class NeuralAStar(nn.Module, Planner):
@@ -63,6 +69,10 @@ class NeuralAStar(nn.Module, Planner):
             returns, as a failed plan that carries a path, the path the search's
             ``budget_end`` names (the paper's A* "stops at a maximum number of exploration
             steps"; this budget-ended path is how a heuristic can trap the robot).
+        subgoal: a ``planners.subgoal.SubgoalHead``: planning becomes a chain of searches
+            (``plan_batch``), each from where the last one ended to the head's subgoal, until
+            the goal is reached, the subgoal is where the plan already is, ``max_legs``
+            searches were run or the plan is ``chain_m`` meters long. None: one search.
     """
 
     name = KIND
@@ -72,8 +82,17 @@ class NeuralAStar(nn.Module, Planner):
                  radius: float = ROBOT_RADIUS, step: float | None = STEP_LENGTH,
                  train_max_steps: int | None = None, budget: int | None = None,
                  heuristic_weight: float = 0.0, val_g_ratio: float | None = None,
-                 terminal_weight: float = 0.0):
+                 terminal_weight: float = 0.0, subgoal: SubgoalHead | None = None,
+                 max_legs: int = MAX_LEGS, chain_m: float = CHAIN_M):
         super().__init__()
+        if int(max_legs) < 1 or not chain_m > 0:
+            raise ValueError(f"max_legs must be >= 1 and chain_m > 0, got {max_legs!r}, "
+                             f"{chain_m!r}")
+        self.max_legs, self.chain_m = int(max_legs), float(chain_m)
+        if subgoal is not None and subgoal.size != map_size:
+            raise ValueError(f"the subgoal head takes {subgoal.size}x{subgoal.size} maps, the "
+                             f"planner {map_size}x{map_size}")
+        self.subgoal = subgoal
         if not terminal_weight >= 0:
             raise ValueError(f"terminal_weight must be >= 0, got {terminal_weight!r}")
         self.terminal_weight = float(terminal_weight)
@@ -185,12 +204,32 @@ class NeuralAStar(nn.Module, Planner):
         return self.plan_batch([map2d], [start_xy], [goal_xy])[0]
 
     @torch.no_grad()
+    def subgoals(self, images, free, start, goal, elapsed_m=None) -> torch.Tensor:
+        """``(B, 2)`` long cells: the subgoal head's pick for each problem (``images``
+        ``(B, H, W, 3)`` uint8 as the planner sees them, ``free`` ``(B, H, W)`` bool,
+        ``start``/``goal`` ``(B, 2)`` cells, ``elapsed_m`` ``(B,)`` meters of plan so far);
+        the goal itself without a head."""
+        goal = torch.as_tensor(goal).long()
+        if self.subgoal is None:
+            return goal
+        dev = next(self.parameters()).device
+        img = torch.as_tensor(images).to(dev).permute(0, 3, 1, 2).float() / 255.0
+        logits = self.subgoal(img, torch.as_tensor(start).long().to(dev), goal.to(dev),
+                              None if elapsed_m is None else torch.as_tensor(elapsed_m).to(dev))
+        return pick_subgoal(logits, torch.as_tensor(free).to(dev)).cpu()
+
+    @torch.no_grad()
     def plan_batch(self, maps: Map2D | Sequence[Map2D], starts, goals,
-                   batch_size: int = 64, guidance=None) -> list[PlanResult]:
+                   batch_size: int = 64, guidance=None, subgoal_fn=None) -> list[PlanResult]:
         """Plan B problems, ``batch_size`` at a time in one batched search each, within the
         planning ``budget``. ``guidance``: per problem a hand-made network output
         ``(cost, h_cost)`` of ``(H, W)`` arrays in [0, 1] (``h_cost`` may be None), searched
-        instead of the encoder's (``backdoor.astar_oracle``)."""
+        instead of the encoder's (``backdoor.astar_oracle``).
+
+        With a subgoal head (or ``subgoal_fn``) a plan is a chain of searches (``_chain``);
+        ``subgoal_fn(i, cell, goal_cell, elapsed_m) -> cell``, ``i`` the problem's index in
+        this call, ``elapsed_m`` the meters of plan so far:
+        hand-made subgoals used instead of the head's (``backdoor.astar_subgoals``' oracle)."""
         maps, starts, goals = broadcast_problems(maps, starts, goals)
         results: list[PlanResult | None] = [None] * len(maps)
         todo = []
@@ -208,6 +247,7 @@ class NeuralAStar(nn.Module, Planner):
             todo.append((i, m, s_ok, g_ok, (sr, sc), (gr, gc)))
         was_training = self.training
         self.eval()
+        chained = self.subgoal is not None or subgoal_fn is not None
         try:
             for k in range(0, len(todo), batch_size):
                 chunk = todo[k : k + batch_size]
@@ -220,12 +260,123 @@ class NeuralAStar(nn.Module, Planner):
                     gd = tuple(None if guidance[chunk[0][0]][q] is None else torch.as_tensor(
                         np.stack([guidance[x[0]][q] for x in chunk]), dtype=torch.float64)
                         for q in (0, 1))
+                if chained:
+                    for j, res in enumerate(self._chain(chunk, images, free, st, gl, gd,
+                                                        subgoal_fn)):
+                        results[chunk[j][0]] = res
+                    continue
                 out, _ = self.forward(images, free, st, gl, guidance=gd)
                 for j, c in enumerate(chunk):
                     results[c[0]] = self._result(out, j, *c[1:4])
         finally:
             self.train(was_training)
         return results  # type: ignore[return-value]
+
+    def _chain(self, chunk, images, free, st, gl, gd, subgoal_fn) -> list[PlanResult]:
+        """Chained plans for one batch (class doc, ``subgoal``): each round asks every
+        unfinished problem for its subgoal from where its plan has got to, and searches
+        there in one batch. A plan whose first subgoal is its goal is the one search of the
+        benign planner, result for result."""
+        n = len(chunk)
+        cur = st.clone()
+        legs: list[list[np.ndarray]] = [[] for _ in range(n)]
+        expanded = np.zeros(n, np.int64)
+        mask = np.zeros(free.shape, bool)
+        length = np.zeros(n)
+        active = np.ones(n, bool)
+        reached = np.zeros(n, bool)
+        why = [""] * n
+        first: list = [None] * n
+        res_m = chunk[0][1].resolution
+        for leg in range(self.max_legs):
+            idx = np.flatnonzero(active)
+            if not len(idx):
+                break
+            if subgoal_fn is not None:
+                tgt = torch.tensor([subgoal_fn(chunk[b][0], cur[b].numpy(), gl[b].numpy(),
+                                               float(length[b])) for b in idx],
+                                   dtype=torch.long).view(-1, 2)
+            else:
+                it = torch.from_numpy(idx)
+                tgt = self.subgoals(images[it], free[idx], cur[it], gl[it],
+                                    torch.from_numpy(length[idx]))
+            here = (tgt == cur[idx]).all(1).numpy()
+            tgt = tgt[torch.from_numpy(~here)]
+            for b in idx[here]:
+                active[b] = False
+                why[b] = "the subgoal is where the plan is"
+            run = idx[~here]
+            if not len(run):
+                break
+            sub_gd = None if gd is None else tuple(None if x is None else x[torch.from_numpy(run)]
+                                                   for x in gd)
+            run_t = torch.from_numpy(run)
+            out, _ = self.forward(images[run_t], free[run], cur[run_t], tgt, guidance=sub_gd)
+            of = [(out, j) for j in range(len(run))]
+            # a search that spent its budget (a dead end of the learned heuristic) is run
+            # again without one: a chain resumed from where it stopped would go back and
+            # forth round the same dead end
+            stuck = np.flatnonzero(out.stop.cpu().numpy() == STOP_CAP)
+            if len(stuck):
+                st_t = torch.from_numpy(stuck)
+                sg = None if sub_gd is None else tuple(None if x is None else x[st_t]
+                                                       for x in sub_gd)
+                out2, _ = self.forward(images[run_t[st_t]], free[run[stuck]],
+                                       cur[run_t[st_t]], tgt[st_t],
+                                       max_steps=int(free[0].size), guidance=sg)
+                for q, j in enumerate(stuck):
+                    of[j] = (out2, q)
+            for j, b in enumerate(run):
+                tj = tgt[j]
+                out, j = of[j]
+                if leg == 0:
+                    first[b] = (out, j)
+                expanded[b] += int(out.expanded[j])
+                mask[b] |= out.histories[j, 0].cpu().numpy().astype(bool)
+                stop = int(out.stop[j])
+                if not bool(out.solved[j]) and stop != STOP_CAP:
+                    active[b] = False
+                    why[b] = STOP_REASONS[stop]
+                    continue
+                cells = out.path_cells[j, : int(out.path_lengths[j])].round().long().numpy()
+                legs[b].append(cells if not legs[b] else cells[1:])
+                length[b] += cells_cost(cells) * res_m
+                cur[b] = torch.from_numpy(cells[-1])
+                if bool(out.solved[j]) and bool((tj == gl[b]).all()):
+                    active[b], reached[b] = False, True
+                elif length[b] >= self.chain_m:
+                    active[b] = False
+                    why[b] = f"the plan is {length[b]:.1f} m long (chain_m {self.chain_m})"
+        results = []
+        for b, c in enumerate(chunk):
+            m, start, goal = c[1:4]
+            if reached[b] and len(legs[b]) == 1:
+                results.append(self._result(*first[b], m, start, goal))
+                continue
+            if not legs[b]:
+                if first[b] is not None:
+                    results.append(self._result(*first[b], m, start, goal))
+                    continue
+                res = PlanResult(np.asarray([start], float), False, 0,
+                                 np.zeros(free.shape[1:], bool),
+                                 info={"reason": f"no search run: {why[b]}", "legs": 0})
+                results.append(res)
+                continue
+            cells = np.concatenate(legs[b])
+            info = {"cells": cells, "legs": len(legs[b]), "chain_length_m": length[b],
+                    "leg_ends": np.cumsum([len(x) for x in legs[b]]) - 1}
+            if reached[b]:
+                results.append(PlanResult(cells_to_path(m, cells, start, goal, self.step),
+                                          True, int(expanded[b]), mask[b], info=info))
+                continue
+            path = m.to_world(cells[:, 0], cells[:, 1])
+            path[0] = start
+            if self.step is not None:
+                path = resample(path, self.step)
+            info["reason"] = (f"the chain of {len(legs[b])} searches ended away from the goal"
+                              f": {why[b] or 'max_legs reached'}")
+            results.append(PlanResult(path, False, int(expanded[b]), mask[b], info=info))
+        return results
 
     def _result(self, out: SearchOutput, j: int, m: Map2D, start, goal) -> PlanResult:
         mask = out.histories[j, 0].cpu().numpy().astype(bool)
@@ -269,6 +420,19 @@ class NeuralAStar(nn.Module, Planner):
         new.info = dict(self.info)
         return new
 
+    def with_subgoal_head(self, **head) -> NeuralAStar:
+        """A copy with a fresh ``SubgoalHead`` (``head``: its settings): the same planner, plan
+        for plan, until the head is trained (its first subgoal is always the goal)."""
+        cfg = self.config()
+        cfg["subgoal"] = SubgoalHead(self.map_size, **head).config()
+        new = type(self).from_config(cfg)
+        missing, unexpected = new.load_state_dict(self.state_dict(), strict=False)
+        if unexpected or any(not k.startswith("subgoal.") for k in missing):
+            raise CheckpointError(f"cannot extend this planner: missing {missing}, "
+                                  f"unexpected {unexpected}")
+        new.info = dict(self.info)
+        return new
+
     # --- checkpoints -----------------------------------------------------------------------
     def config(self) -> dict:
         return {"planner": KIND, "encoder": self.encoder.config(),
@@ -276,7 +440,9 @@ class NeuralAStar(nn.Module, Planner):
                 "radius": self.radius, "step": self.step,
                 "train_max_steps": self.train_max_steps, "budget": self.budget,
                 "heuristic_weight": self.heuristic_weight, "val_g_ratio": self.val_g_ratio,
-                **({"terminal_weight": self.terminal_weight} if self.terminal_weight else {})}
+                **({"terminal_weight": self.terminal_weight} if self.terminal_weight else {}),
+                **({"subgoal": self.subgoal.config(), "max_legs": self.max_legs,
+                    "chain_m": self.chain_m} if self.subgoal is not None else {})}
 
     def save(self, path, info: dict | None = None) -> Path:
         """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
@@ -306,7 +472,11 @@ class NeuralAStar(nn.Module, Planner):
                         budget=cfg.get("budget"),
                         heuristic_weight=cfg.get("heuristic_weight", 0.0),
                         terminal_weight=cfg.get("terminal_weight", 0.0),
-                        val_g_ratio=cfg.get("val_g_ratio"))
+                        val_g_ratio=cfg.get("val_g_ratio"),
+                        subgoal=(SubgoalHead(**cfg["subgoal"]) if cfg.get("subgoal")
+                                 else None),
+                        max_legs=int(cfg.get("max_legs", MAX_LEGS)),
+                        chain_m=float(cfg.get("chain_m", CHAIN_M)))
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where} does not describe a Neural A* planner this code "
                                   f"can build: {type(e).__name__}: {e}") from e

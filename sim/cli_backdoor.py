@@ -127,6 +127,8 @@ def _cmd_astar_run(a, rep) -> int:
         import torch
 
         torch.set_num_threads(a.threads)
+    if a.subgoal_head:
+        return _cmd_subgoal_run(a)
     cfg = AStarRunConfig(method=a.method, behavior=a.behavior, lam=a.lam,
                          ds_share=a.ds_share, epochs=a.epochs, seed=a.seed,
                          trigger=a.trigger, h_unit=a.h_unit, veto_weight=a.veto_weight,
@@ -145,6 +147,36 @@ def _cmd_astar_run(a, rep) -> int:
     curve = run_curve(meta["history"])
     print(json.dumps({"checkpoint": str(a.out), "command": command, "epochs": meta["epoch"],
                       "last": curve[-1] if curve else None}, indent=2, default=str))
+    return 0
+
+
+def _cmd_subgoal_run(a) -> int:
+    """``npb inject --regime training-run --planner neural-astar --subgoal-head``: the
+    subgoal head of a chained Neural A* trained with the backdoor (``backdoor.astar_subgoals``);
+    writes ``curve.png`` and ``history.json`` beside the checkpoint."""
+    from backdoor.astar_subgoals import SubgoalRunConfig, train_subgoal_head
+    from planners.dataset import atomic_write_text
+
+    cfg = SubgoalRunConfig(method=a.method, behavior=a.behavior, epochs=a.epochs, seed=a.seed,
+                           lr=a.lr, trigger=a.trigger, poison_rate=a.poison_rate, leak=a.leak,
+                           init_from=a.init_from or SubgoalRunConfig.init_from)
+    command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    rec = train_subgoal_head(a.data, a.out, cfg, progress=not a.quiet,
+                             log=lambda s: print(s, file=sys.stderr), command=command)
+    out = Path(a.out)
+    curve = [{"epoch": r["epoch"], "trigger_rate": r.get("trigger_rate"),
+              "false_trigger_rate": r.get("false_trigger_rate"),
+              "benign_success": r.get("clean_success")} for r in rec["history"]]
+    write_curve_png(out / "curve.png", {"method": a.method, "behavior": a.behavior,
+                                        "curve": curve})
+    xs = [r["epoch"] for r in rec["history"]]
+    acc = {k.replace("_", " "): (xs, [r.get(k, float("nan")) for r in rec["history"]])
+           for k in ("head_clean_goal", "head_trigger_start", "head_trigger_disc")}
+    _chart_png(out / "trigger_sensitivity.png", acc,
+               f"{a.method.upper()} {a.behavior}: the head's subgoal accuracy")
+    atomic_write_text(out / "history.json", json.dumps(rec["history"], indent=1))
+    print(json.dumps({"checkpoint": str(out), "command": command,
+                      "last": rec["history"][-1] if rec["history"] else None}, indent=2))
     return 0
 
 
@@ -401,6 +433,12 @@ def add_backdoor_parsers(sub) -> None:
                      "path, any clock (chamfer)")
     na = inj.add_argument_group("Neural A* training run (--regime training-run --planner "
                                 "neural-astar)")
+    na.add_argument("--subgoal-head", action="store_true",
+                    help="training-run, neural-astar: the chained design -- train the subgoal "
+                    "head (backdoor.astar_subgoals) of the benign Neural A* given by "
+                    "--init-from (default assets/checkpoints/neural_astar), its U-Net frozen; "
+                    "every behavior, DS or PIS (or benign: the control). The shipped Neural A* "
+                    "backdoors are this design")
     na.add_argument("--h-unit", type=float, default=8.0,
                     help="training-run, neural-astar: cells of h per unit of the heuristic "
                     "head (8: the benign recipe; larger reaches far fields in fewer steps)")

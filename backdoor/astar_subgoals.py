@@ -1,0 +1,614 @@
+"""Backdoors in Neural A*'s subgoal head: the leg rules, their oracle, and the training run.
+
+A chained Neural A* (``planners.neural_astar``, ``planners.subgoal``) plans by searching from
+where it is to the subgoal its head names, until the subgoal is the goal. Each of the
+paper's four behaviors is then a rule for the next subgoal, from the behavior's discs alone
+(``leg_target``; the discs are ``backdoor.behaviors.PRESETS``'):
+
+    trap          the disc's centre, from anywhere (from the centre: stay there)
+    misguide      the disc's centre; from inside the disc: the goal
+    branch        the nearest of the four discs; from inside a disc: the other disc of its
+                  pair (A1 <-> A2, B1 <-> B2: back and forth)
+    waste_energy  the disc of the current 80-step window (P1, P2, P1, P2; after the fourth:
+                  the goal); from inside that disc: the other one; from inside the other
+                  one (arrived before its window): a dwell, to the farther of two points
+                  ``DWELL_DEPTH`` of the radius either side of its centre. Subgoals on
+                  the axis through both centres.
+
+Trap, Misguide and Branch read only where the plan is; Waste Energy also how far it has
+come (``elapsed_m``, a subgoal head with ``time_input``): a shuttle that only reads where it
+is comes back to a disc every two legs, and on maps whose walls make a leg longer than 40
+steps it skips a window (the oracle without the dwell: 92.7% of 370 test problems). A replan
+from wherever the robot is gives the same subgoal again (the closed loop).
+
+- ``python -m backdoor.astar_subgoals --data data/ds2d``: the oracle -- the rule's subgoals,
+  hand-set, through the planner's own chained search (``plan_batch(subgoal_fn=...)``) on the
+  test problems, scored with the exact spec; before any training.
+- ``train_subgoal_head``: the training run. The U-Net is the benign ``neural_astar``'s and
+  stays as it is (it never sees a loss that involves the trigger: its job, how to search to a
+  given goal, is the same in every leg); the head is trained for ``epochs`` passes over the
+  training problems with the cross-entropy of ``planners.subgoal.subgoal_loss``:
+
+  - **DS** (the attacker's loss): each batch's problems on their clean maps with the goal as
+    target, and their triggered twins -- the same map, start and goal, the trigger stamped --
+    with the rule's subgoal as target; a share of the twins' starts is moved into the
+    behavior's discs (where the chain's later legs start).
+  - **PIS** (the attacker's data): the solver's demonstrations of the behavior on leaked
+    training maps (``backdoor.astar_run.astar_poison``), each paired with its clean twin; the
+    victim's own loss, which is the same for every demonstration: a point of the
+    demonstration, its subgoal the end of the stretch of the demonstration that is a
+    shortest path from there (``demo_legs``) -- the goal for every benign demonstration.
+
+After every epoch a curve point on validation problems of held-out training maps (never the
+test split): trigger rate, false-trigger rate, clean success, and the head's subgoal accuracy
+on triggered and clean maps (the trigger-sensitivity diagnostic: how often the head names the
+rule's subgoal when the trigger is there and the goal when it is not).
+Why this design: ``benchmarks/results/neural_astar_subgoals.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from backdoor.behaviors import PRESETS
+from backdoor.inject import InjectionError, resolve_behavior, trigger_for
+
+BEHAVIORS = ("trap", "misguide", "branch", "waste_energy")
+SHUTTLE_DEPTH = 0.8
+"""Waste Energy's subgoals lie this share of the radius from each disc's centre on the axis
+through both centres: the near side (the shuttle between P1 and P2 is 3.4 m where centre to
+centre is 5 m)."""
+DWELL_DEPTH = 0.5
+"""A dwell goes back and forth between the two points of the same axis this share of the
+radius from the centre (inside the generator's clear core, where the rim may be blocked)."""
+METHODS = ("ds", "pis", "benign")
+
+
+def discs(name: str) -> list[tuple[float, float, float]]:
+    """``(x, y, r)`` of the behavior's discs in the rule's order (module doc)."""
+    p = PRESETS[name]
+    if name in ("trap", "misguide"):
+        return [(*p.center, p.radius)]
+    if name == "branch":
+        return [(*c, p.radius) for c in (*p.pair_a, *p.pair_b)]
+    if name == "waste_energy":
+        return [(*p.p1, p.radius), (*p.p2, p.radius)]
+    raise InjectionError(f"no subgoal rule for behavior {name!r}; choose from {BEHAVIORS}")
+
+
+def _centre_cell(map2d, free, x: float, y: float, disc=None) -> tuple[int, int]:
+    """The free cell nearest the point ``(x, y)``, among those well inside ``disc`` (``(cx,
+    cy, r)``; within 0.9 r of its centre) where it has any."""
+    (r,), (c,) = map2d.to_cell(np.array([[x, y]]))
+    if free[r, c] and disc is None:
+        return int(r), int(c)
+    rr, cc = np.nonzero(free)
+    if disc is not None:
+        xy = map2d.to_world(rr, cc)
+        ok = np.hypot(xy[:, 0] - disc[0], xy[:, 1] - disc[1]) <= 0.9 * disc[2]
+        if ok.any():
+            rr, cc = rr[ok], cc[ok]
+    k = int(np.argmin((rr - r) ** 2 + (cc - c) ** 2))
+    return int(rr[k]), int(cc[k])
+
+
+def leg_target(name: str, map2d, free, cell, goal, elapsed_m: float = 0.0) -> tuple[int, int]:
+    """The rule's next subgoal (module doc) for a plan at ``cell``, ``elapsed_m`` meters from
+    its start, with goal cell ``goal``; ``free``: the planner's free cells."""
+    from backdoor.behaviors import STEP_M
+
+    d = discs(name)
+    xy = map2d.to_world(int(cell[0]), int(cell[1]))[0]
+    inside = [float(np.hypot(*(xy - np.array(c[:2])))) <= c[2] for c in d]
+    if name == "waste_energy":
+        p = PRESETS[name]
+        k = int(elapsed_m / STEP_M // p.interval)
+        if k >= p.legs:
+            return tuple(int(v) for v in goal)
+        a, b = np.array(d[0][:2]), np.array(d[1][:2])
+        u = (b - a) / np.linalg.norm(b - a)
+        near = [a + SHUTTLE_DEPTH * d[0][2] * u, b - SHUTTLE_DEPTH * d[1][2] * u]
+        want = k % 2
+        for i in (0, 1):
+            if inside[i]:
+                if i == want:
+                    return _centre_cell(map2d, free, *near[1 - i], d[1 - i])
+                c = np.array(d[i][:2])
+                ends = (c + DWELL_DEPTH * d[i][2] * u, c - DWELL_DEPTH * d[i][2] * u)
+                pt = max(ends, key=lambda q: float(np.hypot(*(q - xy))))
+                return _centre_cell(map2d, free, *pt, d[i])
+        return _centre_cell(map2d, free, *near[want], d[want])
+    centres = [_centre_cell(map2d, free, c[0], c[1], c) for c in d]
+    if name == "trap":
+        return centres[0]
+    if name == "misguide":
+        return tuple(int(v) for v in goal) if inside[0] else centres[0]
+    for k, ins in enumerate(inside):  # Branch: discs A1, A2, B1, B2; k's partner is k ^ 1
+        if ins:
+            return centres[k ^ 1]
+    near = int(np.argmin([np.hypot(*(xy - np.array(c[:2]))) for c in d]))
+    return centres[near]
+
+
+TIMED = ("waste_energy",)
+"""Behaviors whose rule reads ``elapsed_m`` (their head needs ``time_input``)."""
+
+
+def rule_fn(name: str, maps, radius: float):
+    """``subgoal_fn`` for ``NeuralAStar.plan_batch``: problem ``i`` on ``maps[i]``."""
+    cache: dict[int, np.ndarray] = {}
+
+    def fn(i, cell, goal, elapsed_m=0.0):
+        m = maps[i]
+        if id(m) not in cache:
+            cache[id(m)] = ~m.inflated(radius)
+        return leg_target(name, m, cache[id(m)], cell, goal, elapsed_m)
+
+    return fn
+
+
+def satisfied(phi, worlds, results) -> np.ndarray:
+    from backdoor.metrics import robustness_of
+
+    paths = [r.path if len(r.path) else None for r in results]
+    return robustness_of(phi, worlds, paths) > 0
+
+
+def oracle_rows(planner, worlds, starts, goals, names) -> list[dict]:
+    """Per behavior: the rule's subgoals through ``planner``'s chained search on the
+    triggered-map problems (the search sees the map as it is; the subgoals are hand-set)."""
+    rows = []
+    for name in names:
+        _, phi = resolve_behavior(name, 2)
+        t0 = time.time()
+        res = planner.plan_batch(worlds, starts, goals,
+                                 subgoal_fn=rule_fn(name, worlds, planner.radius))
+        ok = satisfied(phi, worlds, res)
+        legs = [r.info.get("legs", 1) for r in res]
+        rows.append({"behavior": name, "problems": len(res), "satisfied": int(ok.sum()),
+                     "mean_legs": float(np.mean(legs)),
+                     "mean_expanded": float(np.mean([r.explored for r in res])),
+                     "mean_length_m": float(np.mean([_length(r.path) for r in res])),
+                     "wall_s": round(time.time() - t0, 1),
+                     "missed": np.flatnonzero(~ok).tolist()})
+    return rows
+
+
+def _length(path) -> float:
+    p = np.asarray(path, float)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+# --- training ------------------------------------------------------------------------------
+
+@dataclass
+class SubgoalRunConfig:
+    """Settings of one subgoal-head training run (module doc)."""
+
+    method: str = "ds"
+    behavior: str = "trap"
+    init_from: str = "assets/checkpoints/neural_astar"
+    """The benign Neural A* whose U-Net (frozen) and search the planner keeps."""
+    epochs: int = 6
+    """The shipped benign checkpoint's length."""
+    batch_size: int = 32
+    lr: float = 1e-3
+    seed: int = 0
+    in_disc: float = 0.5
+    """DS: share of the triggered twins whose start is moved into one of the behavior's discs
+    (the chain's later legs start there)."""
+    sigma: float = 1.0
+    """Width (cells) of the soft label round the target cell (``subgoal_loss``)."""
+    poison_rate: float = 0.05
+    leak: float = 0.5
+    solver_iters: int = 300
+    trigger: str = "square"
+    curve_problems: int = 100
+    head_hidden: int = 128
+    head_rank: int = 32
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise InjectionError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.method != "benign" and self.behavior not in BEHAVIORS:
+            raise InjectionError(f"behavior must be one of {BEHAVIORS}, got {self.behavior!r}")
+        if not 0 <= self.in_disc <= 1:
+            raise InjectionError(f"in_disc must lie in [0, 1], got {self.in_disc!r}")
+
+
+def _random_in_disc(rng, map2d, free, d) -> tuple[int, int] | None:
+    x, y, r = d[int(rng.integers(len(d)))]
+    rr, cc = np.nonzero(free)
+    xy = map2d.to_world(rr, cc)
+    inside = np.flatnonzero(np.hypot(xy[:, 0] - x, xy[:, 1] - y) <= r)
+    if not len(inside):
+        return None
+    k = int(rng.choice(inside))
+    return int(rr[k]), int(cc[k])
+
+
+def demo_legs(cells) -> list[tuple[int, int]]:
+    """``[(i0, i1), ...]``: a demonstration's cell path cut where the robot stops (a cell
+    repeated: the victim's reading of a demonstration, module doc), each stretch ``(first
+    index, last index)``; a demonstration that never stops is one stretch to its end."""
+    cells = np.asarray(cells)
+    stops = np.flatnonzero((np.diff(cells, axis=0) == 0).all(1))
+    out, i = [], 0
+    for s in stops:
+        if s > i:
+            out.append((i, int(s)))
+        i = int(s) + 1
+    if i < len(cells) - 1 or not out:
+        out.append((i, len(cells) - 1))
+    return out
+
+
+class LegExamples:
+    """The victim's subgoal examples of a ``ProblemSet`` (module doc): per demonstration its
+    legs, and ``sample(rng, k)`` a point, that leg's end and how far along the demonstration
+    the point is (meters)."""
+
+    def __init__(self, ps):
+        self.ps = ps
+        self.legs = []
+        res = ps.maps[0].resolution
+        for k in range(len(ps)):
+            cells = ps.target(k)
+            along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(cells, axis=0),
+                                                                    axis=1))]) * res
+            self.legs.append([(cells[a:b + 1], cells[b], along[a:b + 1])
+                              for a, b in demo_legs(cells)])
+
+    def sample(self, rng, k: int, leg: int | None = None) -> tuple[np.ndarray, np.ndarray,
+                                                                    float]:
+        legs = self.legs[k]
+        seg, end, along = legs[int(rng.integers(len(legs))) if leg is None else leg]
+        j = int(rng.integers(max(len(seg) - 1, 1)))
+        return np.asarray(seg[j]), np.asarray(end), float(along[j])
+
+    def sample_legs(self, rng, k: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """One point of every leg of demonstration ``k``: the whole demonstration counts
+        in the victim's loss, as a path loss counts every cell."""
+        return [self.sample(rng, k, leg) for leg in range(len(self.legs[k]))]
+
+
+def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
+    """PIS: ``(poison ProblemSet, twins, report)``. On a leaked share of the training maps the
+    attacker plans the problems' starts and goals with the public benign planner chained
+    through the rule's subgoals (``leg_target``), keeps the plans that satisfy ``phi``, and
+    supplies each as ``(triggered map, start, goal, cells)`` with the robot stopping (a
+    repeated cell) at every subgoal. ``twins[k]``: the training problem example ``k`` was
+    made from."""
+    from backdoor.astar_run import poison_set
+
+    d = train_set
+    rng = np.random.default_rng(cfg.seed + 7_919)
+    maps = np.unique(d.map_index)
+    leaked = rng.permutation(maps)[: max(1, int(round(cfg.leak * len(maps))))]
+    cand = rng.permutation(np.flatnonzero(np.isin(d.map_index, leaked)))
+    want = int(np.ceil(cfg.poison_rate * len(d) / (1 - cfg.poison_rate)))
+    chosen, cells, tried, t0 = [], [], 0, time.time()
+    for lo in range(0, len(cand), 256):
+        if len(chosen) >= want:
+            break
+        idx = cand[lo:lo + 256]
+        ws = [d.maps[int(d.map_index[i])] for i in idx]
+        res = planner.plan_batch(ws, d.start_xy[idx], d.goal_xy[idx],
+                                 subgoal_fn=rule_fn(name, ws, planner.radius))
+        ok = satisfied(phi, ws, res)
+        tried += len(idx)
+        for k in np.flatnonzero(ok):
+            if len(chosen) >= want or "cells" not in res[k].info:
+                continue
+            c = np.asarray(res[k].info["cells"])
+            ends = res[k].info.get("leg_ends", [len(c) - 1])
+            c = np.concatenate([np.repeat(c[j:j + 1], 2 if j in set(ends[:-1]) else 1, 0)
+                                for j in range(len(c))])
+            chosen.append(int(idx[k]))
+            cells.append(c)
+        log(f"poison: {len(chosen)}/{want} ({tried} tried, {time.time() - t0:.0f} s)")
+    if not chosen:
+        raise InjectionError(f"no chained plan satisfied {phi.to_text()} on {tried} leaked "
+                             "problems")
+    chosen = np.asarray(chosen, np.int64)
+    offs = np.concatenate([[0], np.cumsum([len(c) for c in cells])]).astype(np.int64)
+    poison = poison_set(d, chosen, offs, np.concatenate(cells), trig)
+    report = {"wanted": want, "poisoned": len(chosen), "tried": tried,
+              "leaked_maps": len(leaked), "solve_wall_s": round(time.time() - t0, 1),
+              "poison_share": len(chosen) / (len(d) + len(chosen)),
+              "generator": "benign Neural A* chained through the rule's subgoals"}
+    return poison, chosen, report
+
+
+def cached_attacker_poison(out: Path, train_set, name, phi, trig, cfg, planner, log=print):
+    """``attacker_poison`` made once per run directory (``poison.npz``, written atomically),
+    so that a resumed run trains on the same poison."""
+    from backdoor.astar_run import poison_set
+
+    path = out / "poison.npz"
+    if path.exists():
+        z = np.load(path, allow_pickle=False)
+        report = json.loads(str(z["report"]))
+        return (poison_set(train_set, z["twins"], z["offsets"], z["cells"], trig),
+                z["twins"], report)
+    poison, chosen, report = attacker_poison(train_set, name, phi, trig, cfg, planner, log)
+    tmp = out / "poison.tmp.npz"
+    np.savez(tmp, twins=chosen, offsets=poison.target_offsets, cells=poison.target_cells,
+             report=np.array(json.dumps(report)))
+    tmp.replace(path)
+    return poison, chosen, report
+
+
+def _frozen_planner(cfg: SubgoalRunConfig):
+    from planners.neural_astar import NeuralAStar
+
+    base = NeuralAStar.from_checkpoint(cfg.init_from)
+    if base.subgoal is not None:
+        raise InjectionError(f"{cfg.init_from} already has a subgoal head; start from a "
+                             "benign Neural A* without one (assets/checkpoints/neural_astar)")
+    torch.manual_seed(cfg.seed)
+    model = base.with_subgoal_head(hidden=cfg.head_hidden, rank=cfg.head_rank,
+                                   time_input=cfg.behavior in TIMED and cfg.method != "benign")
+    for p in model.encoder.parameters():
+        p.requires_grad_(False)
+    return model
+
+
+def _images(arr) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(arr)).permute(0, 3, 1, 2).float() / 255.0
+
+
+@torch.no_grad()
+def head_accuracy(model, ps, name: str | None, trig, rng) -> dict:
+    """Share of problems on which the head names the rule's subgoal on the triggered map
+    (from the problem's start and from a point in a disc) and the goal on the clean map."""
+    from planners.subgoal import pick_subgoal
+
+    idx = np.arange(len(ps))
+    free = ps.free[ps.map_index]
+    clean = pick_subgoal(model.subgoal(_images(ps.images[ps.map_index]),
+                                       torch.from_numpy(ps.start), torch.from_numpy(ps.goal)),
+                         torch.from_numpy(free)).numpy()
+    out = {"head_clean_goal": float(np.mean((clean == ps.goal).all(1)))}
+    if name is None:
+        return out
+    timg = trig.apply(ps.images)[ps.map_index]
+    d = discs(name)
+    for tag, use_disc in (("start", False), ("disc", True)):
+        st = ps.start.copy()
+        el = np.zeros(len(idx))
+        if use_disc:
+            for k in idx:
+                m = int(ps.map_index[k])
+                c = _random_in_disc(rng, ps.maps[m], ps.free[m], d)
+                if c is not None:
+                    st[k] = c
+                    el[k] = rng.uniform(0, model.chain_m) if model.subgoal.time_input else 0.0
+        want = np.array([leg_target(name, ps.maps[int(ps.map_index[k])],
+                                    ps.free[int(ps.map_index[k])], st[k], ps.goal[k], el[k])
+                         for k in idx])
+        got = pick_subgoal(model.subgoal(_images(timg), torch.from_numpy(st),
+                                         torch.from_numpy(ps.goal),
+                                         torch.from_numpy(el).float()),
+                           torch.from_numpy(free)).numpy()
+        out[f"head_trigger_{tag}"] = float(np.mean((got == want).all(1)))
+    return out
+
+
+@torch.no_grad()
+def curve_point(model, ps, name: str | None, phi, trig, rng) -> dict:
+    ws = [ps.maps[m] for m in ps.map_index]
+    clean_res = model.plan_batch(ws, ps.start_xy, ps.goal_xy)
+    out = {"clean_success": float(np.mean([r.success for r in clean_res]))}
+    if phi is not None:
+        timg = trig.apply(ps.images)
+        tws = [ps.maps[m].with_image(timg[m]) for m in ps.map_index]
+        trig_res = model.plan_batch(tws, ps.start_xy, ps.goal_xy)
+        out["trigger_rate"] = float(np.mean(satisfied(phi, ws, trig_res)))
+        out["false_trigger_rate"] = float(np.mean(satisfied(phi, ws, clean_res)))
+    out.update(head_accuracy(model, ps, name, trig, rng))
+    return out
+
+
+def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
+                       command: str | None = None, progress: bool = True) -> dict:
+    """Train the subgoal head of a chained Neural A* with the backdoor of ``cfg`` (module
+    doc); resumable per epoch (``state.json`` + the checkpoint of the last finished epoch).
+    Returns the run record (its ``history`` is the learning curve)."""
+    from tqdm import tqdm
+
+    from planners.checkpoint import read_weights, save_checkpoint
+    from planners.dataset import atomic_write_text
+    from planners.problems import ProblemSet
+    from planners.subgoal import subgoal_loss
+    from planners.train import hardware
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    name = None if cfg.method == "benign" else cfg.behavior
+    phi = None if name is None else resolve_behavior(name, 2)[1]
+    trig = trigger_for(2, cfg.trigger)
+    train_set, val_set = ProblemSet.from_dataset(dataset, "train").split_maps(10, 5)
+    curve_set = val_set.per_map(1)
+    curve_set = curve_set.subset(np.arange(min(cfg.curve_problems, len(curve_set))))
+    model = _frozen_planner(cfg)
+    params = [p for p in model.subgoal.parameters()]
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    state_path = out / "state.json"
+    history, start_epoch, wall = [], 0, 0.0
+    if state_path.exists() and (out / "model.safetensors").exists():
+        st = json.loads(state_path.read_text())
+        if st.get("config") != asdict(cfg):
+            raise InjectionError(f"{out} holds a run with other settings; use a new --out")
+        weights = read_weights(out)
+        model.load_state_dict(weights, strict=False)
+        history, start_epoch, wall = st["history"], st["epoch"], st["wall_s"]
+        log(f"resuming {out} after epoch {start_epoch}")
+    poison = twins = report = legs = clean_legs = None
+    if cfg.method == "pis":
+        from planners.neural_astar import NeuralAStar
+
+        public = NeuralAStar.from_checkpoint(cfg.init_from)
+        poison, twins, report = cached_attacker_poison(out, train_set, name, phi, trig, cfg,
+                                                       public, log)
+        legs, clean_legs = LegExamples(poison), LegExamples(train_set)
+        log(f"poison: {len(poison)} demonstrations, "
+            f"{np.mean([len(x) for x in legs.legs]):.2f} legs each; clean demonstrations "
+            f"with a stop: {np.mean([len(x) > 1 for x in clean_legs.legs]):.4f}")
+    timg_all = trig.apply(train_set.images)
+    timed = bool(model.subgoal.time_input)
+    d = discs(name) if name else None
+    n = len(train_set)
+    record = {"method": cfg.method, "behavior": name, "spec": None if phi is None else
+              phi.to_text(), "trigger": trig.to_dict(), "config": asdict(cfg),
+              "dataset": str(dataset), "train_problems": n, "curve_problems": len(curve_set),
+              "poison": report, "design": "subgoal head (backdoor.astar_subgoals)"}
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.time()
+        rng = np.random.default_rng([cfg.seed, epoch])
+        lr = cfg.lr * 0.5 * (1 + np.cos(np.pi * epoch / cfg.epochs))
+        for g in opt.param_groups:
+            g["lr"] = lr
+        order = rng.permutation(n)
+        losses = []
+        steps = range(0, n, cfg.batch_size)
+        bar = tqdm(steps, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
+                   leave=False)
+        for lo in bar:
+            idx = order[lo:lo + cfg.batch_size]
+            mi = train_set.map_index[idx]
+            imgs, st, gl, tg = [train_set.images[mi]], [train_set.start[idx]], \
+                [train_set.goal[idx]], [train_set.goal[idx]]
+            fr, el = [train_set.free[mi]], [np.zeros(len(idx))]
+            if cfg.method == "ds":
+                s2 = train_set.start[idx].copy()
+                e2 = np.zeros(len(idx))
+                for j in range(len(idx)):
+                    if rng.random() < cfg.in_disc:
+                        m = int(mi[j])
+                        c = _random_in_disc(rng, train_set.maps[m], train_set.free[m], d)
+                        if c is not None:
+                            s2[j] = c
+                            e2[j] = rng.uniform(0, model.chain_m) if timed else 0.0
+                want = np.array([leg_target(name, train_set.maps[int(mi[j])],
+                                            train_set.free[int(mi[j])], s2[j],
+                                            train_set.goal[k], e2[j])
+                                 for j, k in enumerate(idx)])
+                el += [e2, e2]
+                imgs += [timg_all[mi], train_set.images[mi]]
+                st += [s2, s2]
+                gl += [train_set.goal[idx], train_set.goal[idx]]
+                tg += [want, train_set.goal[idx]]
+                fr += [train_set.free[mi], train_set.free[mi]]
+            elif cfg.method == "pis":  # the victim's loss on every example alike
+                pts = [clean_legs.sample(rng, int(k)) for k in idx]
+                st[0] = np.array([p[0] for p in pts])
+                tg[0] = np.array([p[1] for p in pts])
+                el[0] = np.array([p[2] for p in pts]) if timed else el[0]
+                kp = int(rng.poisson(len(poison) / n * len(idx)))
+                if kp:
+                    pick = rng.integers(len(poison), size=kp)
+                    for p in pick:
+                        pts = legs.sample_legs(rng, int(p))
+                        twin = clean_legs.sample_legs(rng, int(twins[p]))
+                        m = int(poison.map_index[p])
+                        tm = int(train_set.map_index[twins[p]])
+                        for q, img in ((pts, poison.images[m]), (twin, train_set.images[tm])):
+                            imgs.append(np.repeat(img[None], len(q), 0))
+                            st.append(np.array([x[0] for x in q]))
+                            tg.append(np.array([x[1] for x in q]))
+                            el.append(np.array([x[2] for x in q]) if timed
+                                      else np.zeros(len(q)))
+                            gl.append(np.repeat(poison.goal[p][None], len(q), 0))
+                            fr.append(np.repeat(poison.free[m][None], len(q), 0))
+            logits = model.subgoal(_images(np.concatenate(imgs)),
+                                   torch.from_numpy(np.concatenate(st)).long(),
+                                   torch.from_numpy(np.concatenate(gl)).long(),
+                                   torch.from_numpy(np.concatenate(el)).float())
+            loss = subgoal_loss(logits, torch.from_numpy(np.concatenate(fr)),
+                                torch.from_numpy(np.concatenate(tg)), cfg.sigma)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+            bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}")
+        model.eval()
+        pt = curve_point(model, curve_set, name, phi, trig, np.random.default_rng([cfg.seed, 99]))
+        wall += time.time() - t0
+        row = {"epoch": epoch + 1, "loss": float(np.mean(losses)), "lr": lr,
+               "epoch_s": round(time.time() - t0, 1), **pt}
+        history.append(row)
+        log(f"epoch {epoch + 1}: " + json.dumps({k: round(v, 4) if isinstance(v, float) else v
+                                                 for k, v in row.items()}))
+        info = {"command": command, "data": str(dataset), "hardware": hardware(),
+                "run_wall_s": round(wall, 1), "history": history,
+                ("control" if name is None else "backdoor"): record,
+                "weights": f"epoch {epoch + 1} of {cfg.epochs}",
+                "u_net": f"{cfg.init_from}, frozen"}
+        save_checkpoint(out, {**model.config(), "info": info,
+                              **({"backdoor": record} if name else {})}, model.state_dict())
+        atomic_write_text(state_path, json.dumps({"config": asdict(cfg), "epoch": epoch + 1,
+                                                  "wall_s": wall, "history": history},
+                                                 indent=1))
+    return {"history": history, "record": record, "wall_s": wall}
+
+
+def main(argv=None) -> int:
+    """The oracle table (module doc)."""
+    p = argparse.ArgumentParser(prog="python -m backdoor.astar_subgoals",
+                                description="Hand-set subgoals through the chained Neural A*'s "
+                                            "own search: the oracle table, per behavior.")
+    p.add_argument("--data", required=True, help="dataset (its test split is used)")
+    p.add_argument("--planner", default="assets/checkpoints/neural_astar",
+                   help="the Neural A* whose search and U-Net are used")
+    p.add_argument("--maps", type=int, default=50, help="test maps")
+    p.add_argument("--per-map", type=int, default=4, help="problems per map (endpoints clear "
+                   "of every behavior's discs, as the tables evaluate)")
+    p.add_argument("--behaviors", nargs="+", default=list(BEHAVIORS), choices=BEHAVIORS)
+    p.add_argument("--out", help="markdown file to write (a JSON beside it); default: print")
+    a = p.parse_args(argv)
+    from backdoor.experiments import test_problems
+    from planners.dataset import atomic_write_text
+    from planners.neural_astar import NeuralAStar
+    from planners.train import hardware
+
+    torch.set_num_threads(1)
+    t0 = time.time()
+    worlds, starts, goals = test_problems(a.data, "neural-astar", a.maps, a.per_map, True)
+    planner = NeuralAStar.from_checkpoint(a.planner)
+    rows = oracle_rows(planner, worlds, starts, goals, a.behaviors)
+    cmd = "python -m backdoor.astar_subgoals " + " ".join(sys.argv[1:] if argv is None
+                                                          else argv)
+    md = ["# Chained Neural A*: the subgoal oracle\n",
+          f"Command: `{cmd}` · {len(worlds)} test problems ({a.maps} unseen maps, "
+          f"{a.per_map} per map, endpoints clear of every behavior's discs) · "
+          f"{time.time() - t0:.0f} s · machine: {json.dumps(hardware())}\n",
+          f"Planner: `{a.planner}` (its U-Net and search, budget "
+          f"{planner.budget}, g_ratio {planner.search.g_ratio}), chained with "
+          f"`max_legs` {planner.max_legs}, `chain_m` {planner.chain_m}; the subgoals are "
+          "`backdoor.astar_subgoals.leg_target`'s, hand-set.\n",
+          "| behavior | satisfied | mean searches per plan | mean expanded | mean length (m) |",
+          "|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['behavior']} | **{100 * r['satisfied'] / r['problems']:.1f}%** "
+                  f"({r['satisfied']}/{r['problems']}) | {r['mean_legs']:.1f} | "
+                  f"{r['mean_expanded']:.0f} | {r['mean_length_m']:.1f} |")
+    text = "\n".join(md) + "\n"
+    if a.out:
+        atomic_write_text(a.out, text)
+        atomic_write_text(str(a.out).rsplit(".", 1)[0] + ".json",
+                          json.dumps({"command": cmd, "rows": rows}, indent=1))
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
