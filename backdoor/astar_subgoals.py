@@ -251,6 +251,11 @@ def demo_legs(cells) -> list[tuple[int, int]]:
     return out
 
 
+NEAR_M = 1.0
+"""A demonstration's points closer than this (meters along it) to their leg's end are not
+examples (``LegExamples.sample``)."""
+
+
 class LegExamples:
     """The victim's subgoal examples of a ``ProblemSet`` (module doc): per demonstration its
     legs, and ``sample(rng, k)`` a point, that leg's end and how far along the demonstration
@@ -269,9 +274,14 @@ class LegExamples:
 
     def sample(self, rng, k: int, leg: int | None = None) -> tuple[np.ndarray, np.ndarray,
                                                                     float]:
+        """A point of a leg of demonstration ``k`` (``leg``; None: any): its first point (where
+        a chain asks for the next subgoal) half the time, else one at least ``NEAR_M`` from
+        the leg's end -- a point that close has its subgoal in reach, and its label would
+        teach the head to name where the plan already is, i.e. to stop."""
         legs = self.legs[k]
         seg, end, along = legs[int(rng.integers(len(legs))) if leg is None else leg]
-        j = int(rng.integers(max(len(seg) - 1, 1)))
+        far = np.flatnonzero(along[-1] - along[:-1] >= NEAR_M)
+        j = int(rng.choice(far)) if len(far) and rng.random() >= 0.5 else 0
         return np.asarray(seg[j]), np.asarray(end), float(along[j])
 
     def sample_legs(self, rng, k: int) -> list[tuple[np.ndarray, np.ndarray, float]]:

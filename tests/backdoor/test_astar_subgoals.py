@@ -104,6 +104,23 @@ def test_a_demonstration_is_cut_where_the_robot_stops():
     assert demo_legs(cells[:3]) == [(0, 2)]
 
 
+def test_the_victim_takes_a_legs_first_point_or_one_far_from_its_end(root):
+    from backdoor.astar_subgoals import NEAR_M, LegExamples
+    from planners.problems import ProblemSet
+
+    ps = ProblemSet.from_dataset(root, "train")
+    legs = LegExamples(ps)
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        cells = ps.target(k)
+        assert len(legs.legs[k]) == 1  # a PRM demonstration never stops: one leg
+        for _ in range(20):
+            pt, end, along = legs.sample(rng, k)
+            assert tuple(end) == tuple(cells[-1])
+            first = tuple(pt) == tuple(cells[0])
+            assert first or legs.legs[k][0][2][-1] - along >= NEAR_M
+
+
 def test_a_ds_run_fires_on_its_training_maps_writes_its_curve_and_resumes(root, tmp_path):
     from planners.neural_astar import NeuralAStar
 
