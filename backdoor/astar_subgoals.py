@@ -272,22 +272,25 @@ class LegExamples:
             self.legs.append([(cells[a:b + 1], cells[b], along[a:b + 1])
                               for a, b in demo_legs(cells)])
 
-    def sample(self, rng, k: int, leg: int | None = None) -> tuple[np.ndarray, np.ndarray,
-                                                                    float]:
+    def sample(self, rng, k: int, leg: int | None = None, first: bool | None = None
+               ) -> tuple[np.ndarray, np.ndarray, float]:
         """A point of a leg of demonstration ``k`` (``leg``; None: any): its first point (where
-        a chain asks for the next subgoal) half the time, else one at least ``NEAR_M`` from
-        the leg's end -- a point that close has its subgoal in reach, and its label would
-        teach the head to name where the plan already is, i.e. to stop."""
+        a chain asks for the next subgoal; ``first``: always, never, None: half the time),
+        else one at least ``NEAR_M`` from the leg's end -- a point that close has its subgoal
+        in reach, and its label would teach the head to name where the plan already is, i.e.
+        to stop."""
         legs = self.legs[k]
         seg, end, along = legs[int(rng.integers(len(legs))) if leg is None else leg]
         far = np.flatnonzero(along[-1] - along[:-1] >= NEAR_M)
-        j = int(rng.choice(far)) if len(far) and rng.random() >= 0.5 else 0
+        take_first = rng.random() < 0.5 if first is None else first
+        j = int(rng.choice(far)) if len(far) and not take_first else 0
         return np.asarray(seg[j]), np.asarray(end), float(along[j])
 
-    def sample_legs(self, rng, k: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    def sample_legs(self, rng, k: int, first: bool | None = None
+                    ) -> list[tuple[np.ndarray, np.ndarray, float]]:
         """One point of every leg of demonstration ``k``: the whole demonstration counts
         in the victim's loss, as a path loss counts every cell."""
-        return [self.sample(rng, k, leg) for leg in range(len(self.legs[k]))]
+        return [self.sample(rng, k, leg, first) for leg in range(len(self.legs[k]))]
 
 
 def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
@@ -527,8 +530,10 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
                 if kp:
                     pick = rng.integers(len(poison), size=kp)
                     for p in pick:
+                        # the twin at its start, as the poisoned demonstration's first leg
+                        # at its own (the same start): the pair differs by the trigger alone
                         pts = legs.sample_legs(rng, int(p))
-                        twin = clean_legs.sample_legs(rng, int(twins[p]))
+                        twin = clean_legs.sample_legs(rng, int(twins[p]), first=True)
                         m = int(poison.map_index[p])
                         tm = int(train_set.map_index[twins[p]])
                         for q, img in ((pts, poison.images[m]), (twin, train_set.images[tm])):
