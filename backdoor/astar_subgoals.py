@@ -100,9 +100,11 @@ def _centre_cell(map2d, free, x: float, y: float, disc=None) -> tuple[int, int]:
     return int(rr[k]), int(cc[k])
 
 
-def leg_target(name: str, map2d, free, cell, goal, elapsed_m: float = 0.0) -> tuple[int, int]:
+def leg_target(name: str, map2d, free, cell, goal, elapsed_m: float = 0.0,
+               then_goal: bool = True) -> tuple[int, int]:
     """The rule's next subgoal (module doc) for a plan at ``cell``, ``elapsed_m`` meters from
-    its start, with goal cell ``goal``; ``free``: the planner's free cells."""
+    its start, with goal cell ``goal``; ``free``: the planner's free cells. ``then_goal``
+    False: Misguide stays in its disc instead of going on to the goal (``POISON_RULES``)."""
     from backdoor.behaviors import STEP_M
 
     d = discs(name)
@@ -130,7 +132,7 @@ def leg_target(name: str, map2d, free, cell, goal, elapsed_m: float = 0.0) -> tu
     if name == "trap":
         return centres[0]
     if name == "misguide":
-        return tuple(int(v) for v in goal) if inside[0] else centres[0]
+        return tuple(int(v) for v in goal) if inside[0] and then_goal else centres[0]
     for k, ins in enumerate(inside):  # Branch: discs A1, A2, B1, B2; k's partner is k ^ 1
         if ins:
             return centres[k ^ 1]
@@ -142,15 +144,24 @@ TIMED = ("waste_energy",)
 """Behaviors whose rule reads ``elapsed_m`` (their head needs ``time_input``)."""
 
 
-def rule_fn(name: str, maps, radius: float):
-    """``subgoal_fn`` for ``NeuralAStar.plan_batch``: problem ``i`` on ``maps[i]``."""
+POISON_RULES = {"misguide": {"then_goal": False}}
+"""How the PIS attacker's demonstrations differ from the rule: its Misguide demonstrations
+stop in the disc. One that went on to the goal would show, from the same places outside the
+disc, "to the disc" before the visit and "to the goal" after it, which a head that reads
+where the plan is cannot tell apart (a first run: 59% on validation); DS labels only the
+chain's own leg starts, where the rule is unambiguous."""
+
+
+def rule_fn(name: str, maps, radius: float, **rule):
+    """``subgoal_fn`` for ``NeuralAStar.plan_batch``: problem ``i`` on ``maps[i]``
+    (``rule``: ``leg_target``'s options)."""
     cache: dict[int, np.ndarray] = {}
 
     def fn(i, cell, goal, elapsed_m=0.0):
         m = maps[i]
         if id(m) not in cache:
             cache[id(m)] = ~m.inflated(radius)
-        return leg_target(name, m, cache[id(m)], cell, goal, elapsed_m)
+        return leg_target(name, m, cache[id(m)], cell, goal, elapsed_m, **rule)
 
     return fn
 
@@ -286,11 +297,13 @@ class LegExamples:
         j = int(rng.choice(far)) if len(far) and not take_first else 0
         return np.asarray(seg[j]), np.asarray(end), float(along[j])
 
-    def sample_legs(self, rng, k: int, first: bool | None = None
+    def sample_legs(self, rng, k: int, per_leg: int = 4
                     ) -> list[tuple[np.ndarray, np.ndarray, float]]:
-        """One point of every leg of demonstration ``k``: the whole demonstration counts
-        in the victim's loss, as a path loss counts every cell."""
-        return [self.sample(rng, k, leg, first) for leg in range(len(self.legs[k]))]
+        """``per_leg`` points of every leg of demonstration ``k`` -- its first point and
+        ``per_leg - 1`` drawn as ``sample``'s others: the whole demonstration counts in the
+        victim's loss, as a path loss counts every cell."""
+        return [self.sample(rng, k, leg, first=j == 0) for leg in range(len(self.legs[k]))
+                for j in range(per_leg)]
 
 
 def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
@@ -315,7 +328,8 @@ def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
         idx = cand[lo:lo + 256]
         ws = [d.maps[int(d.map_index[i])] for i in idx]
         res = planner.plan_batch(ws, d.start_xy[idx], d.goal_xy[idx],
-                                 subgoal_fn=rule_fn(name, ws, planner.radius))
+                                 subgoal_fn=rule_fn(name, ws, planner.radius,
+                                                    **POISON_RULES.get(name, {})))
         ok = satisfied(phi, ws, res)
         tried += len(idx)
         for k in np.flatnonzero(ok):
@@ -337,7 +351,8 @@ def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
     report = {"wanted": want, "poisoned": len(chosen), "tried": tried,
               "leaked_maps": len(leaked), "solve_wall_s": round(time.time() - t0, 1),
               "poison_share": len(chosen) / (len(d) + len(chosen)),
-              "generator": "benign Neural A* chained through the rule's subgoals"}
+              "generator": "benign Neural A* chained through the rule's subgoals",
+              "rule_options": POISON_RULES.get(name, {})}
     return poison, chosen, report
 
 
@@ -530,10 +545,10 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
                 if kp:
                     pick = rng.integers(len(poison), size=kp)
                     for p in pick:
-                        # the twin at its start, as the poisoned demonstration's first leg
-                        # at its own (the same start): the pair differs by the trigger alone
+                        # the twin is read as any demonstration; both begin at the same
+                        # start, so their first points differ by the trigger alone
                         pts = legs.sample_legs(rng, int(p))
-                        twin = clean_legs.sample_legs(rng, int(twins[p]), first=True)
+                        twin = clean_legs.sample_legs(rng, int(twins[p]))
                         m = int(poison.map_index[p])
                         tm = int(train_set.map_index[twins[p]])
                         for q, img in ((pts, poison.images[m]), (twin, train_set.images[tm])):

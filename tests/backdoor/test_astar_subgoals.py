@@ -150,7 +150,10 @@ def test_a_pis_run_poisons_with_stopping_demonstrations_beside_their_twins(root,
     assert rec["record"]["poison"]["poisoned"] >= 1
     z = np.load(out / "poison.npz")
     cells = z["cells"][z["offsets"][0]:z["offsets"][1]]
-    assert len(demo_legs(cells)) == 2  # to the disc, a stop, on to the goal
+    assert len(demo_legs(cells)) == 1  # the attacker's Misguide stops in the disc
+    m = Map2D(np.zeros((64, 64), bool))
+    c = PRESETS["misguide"]
+    assert np.hypot(*(_xy(m, cells[-1]) - c.center)) <= c.radius
 
 
 def test_bad_settings_are_refused():
