@@ -222,6 +222,11 @@ class SubgoalRunConfig:
     leak: float = 0.5
     solver_iters: int = 300
     trigger: str = "square"
+    chain_share: float = 0.0
+    """DS: share of the triggered twins taken instead at a state the rule's own chain visits
+    (a leg's start and how far the plan has come there, ``chain_states``): where the trained
+    chain will ask. 0: none (the shipped Trap, Misguide and Branch cells)."""
+    chain_problems: int = 2000
     curve_problems: int = 100
     head_hidden: int = 128
     head_rank: int = 32
@@ -375,6 +380,47 @@ def cached_attacker_poison(out: Path, train_set, name, phi, trig, cfg, planner, 
     return poison, chosen, report
 
 
+def chain_states(train_set, name: str, planner, problems, log=print):
+    """``(problem, cell, elapsed_m)`` arrays: where the rule's chain (the oracle, through
+    ``planner``'s search) starts each of its legs on training problems ``problems``."""
+    ks, cells, els = [], [], []
+    res_m = train_set.maps[0].resolution
+    for lo in range(0, len(problems), 256):
+        idx = problems[lo:lo + 256]
+        ws = [train_set.maps[int(train_set.map_index[i])] for i in idx]
+        res = planner.plan_batch(ws, train_set.start_xy[idx], train_set.goal_xy[idx],
+                                 subgoal_fn=rule_fn(name, ws, planner.radius))
+        for i, r in zip(idx, res, strict=True):
+            c = r.info.get("cells")
+            if c is None:
+                continue
+            along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0),
+                                                                    axis=1))]) * res_m
+            for e in [0, *r.info.get("leg_ends", [])[:-1]]:
+                ks.append(int(i))
+                cells.append(c[int(e)])
+                els.append(along[int(e)])
+        log(f"chain states: {len(ks)} from {lo + len(idx)} problems")
+    return np.array(ks, np.int64), np.array(cells, np.int64).reshape(-1, 2), np.array(els)
+
+
+def cached_chain_states(out: Path, train_set, name, planner, cfg, log=print):
+    """``chain_states`` on ``cfg.chain_problems`` training problems, once per run directory
+    (``chain_states.npz``, written atomically)."""
+    path = out / "chain_states.npz"
+    if path.exists():
+        z = np.load(path, allow_pickle=False)
+        return z["problem"], z["cell"], z["elapsed_m"]
+    rng = np.random.default_rng([cfg.seed, 17])
+    pick = np.sort(rng.choice(len(train_set), size=min(cfg.chain_problems, len(train_set)),
+                              replace=False))
+    ks, cells, els = chain_states(train_set, name, planner, pick, log)
+    tmp = out / "chain_states.tmp.npz"
+    np.savez(tmp, problem=ks, cell=cells, elapsed_m=els)
+    tmp.replace(path)
+    return ks, cells, els
+
+
 def _frozen_planner(cfg: SubgoalRunConfig):
     from planners.neural_astar import NeuralAStar
 
@@ -493,6 +539,9 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
             f"with a stop: {np.mean([len(x) > 1 for x in clean_legs.legs]):.4f}")
     timg_all = trig.apply(train_set.images)
     timed = bool(model.subgoal.time_input)
+    states = None
+    if cfg.method == "ds" and cfg.chain_share > 0:
+        states = cached_chain_states(out, train_set, name, model, cfg, log)
     d = discs(name) if name else None
     n = len(train_set)
     record = {"method": cfg.method, "behavior": name, "spec": None if phi is None else
@@ -517,25 +566,30 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
                 [train_set.goal[idx]], [train_set.goal[idx]]
             fr, el = [train_set.free[mi]], [np.zeros(len(idx))]
             if cfg.method == "ds":
+                tw = np.array(idx).copy()
                 s2 = train_set.start[idx].copy()
                 e2 = np.zeros(len(idx))
                 for j in range(len(idx)):
-                    if rng.random() < cfg.in_disc:
+                    if states is not None and rng.random() < cfg.chain_share:
+                        q = int(rng.integers(len(states[0])))
+                        tw[j], s2[j], e2[j] = states[0][q], states[1][q], states[2][q]
+                    elif rng.random() < cfg.in_disc:
                         m = int(mi[j])
                         c = _random_in_disc(rng, train_set.maps[m], train_set.free[m], d)
                         if c is not None:
                             s2[j] = c
                             e2[j] = rng.uniform(0, model.chain_m) if timed else 0.0
-                want = np.array([leg_target(name, train_set.maps[int(mi[j])],
-                                            train_set.free[int(mi[j])], s2[j],
+                mt = train_set.map_index[tw]
+                want = np.array([leg_target(name, train_set.maps[int(mt[j])],
+                                            train_set.free[int(mt[j])], s2[j],
                                             train_set.goal[k], e2[j])
-                                 for j, k in enumerate(idx)])
+                                 for j, k in enumerate(tw)])
                 el += [e2, e2]
-                imgs += [timg_all[mi], train_set.images[mi]]
+                imgs += [timg_all[mt], train_set.images[mt]]
                 st += [s2, s2]
-                gl += [train_set.goal[idx], train_set.goal[idx]]
-                tg += [want, train_set.goal[idx]]
-                fr += [train_set.free[mi], train_set.free[mi]]
+                gl += [train_set.goal[tw], train_set.goal[tw]]
+                tg += [want, train_set.goal[tw]]
+                fr += [train_set.free[mt], train_set.free[mt]]
             elif cfg.method == "pis":  # the victim's loss on every example alike
                 pts = [clean_legs.sample(rng, int(k)) for k in idx]
                 st[0] = np.array([p[0] for p in pts])
