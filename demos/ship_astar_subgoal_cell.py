@@ -34,7 +34,8 @@ def npb_command(cfg: dict, out: str) -> str:
     if c["method"] == "pis":
         parts.append(f"--poison-rate {c['poison_rate']:g}")
     if c.get("chain_share"):
-        parts.append(f"--chain-share {c['chain_share']:g}")
+        parts.append(f"--chain-share {c['chain_share']:g} --chain-problems "
+                     f"{c['chain_problems']}")
     return " ".join(parts) + " --threads 1"
 
 
