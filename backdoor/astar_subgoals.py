@@ -272,6 +272,10 @@ NEAR_M = 1.0
 examples (``LegExamples.sample``)."""
 
 
+MAX_LEGS_DRAWN = 16
+"""Most legs of one demonstration in one draw (``LegExamples.sample_legs``)."""
+
+
 class LegExamples:
     """The victim's subgoal examples of a ``ProblemSet`` (module doc): per demonstration its
     legs, and ``sample(rng, k)`` a point, that leg's end and how far along the demonstration
@@ -306,8 +310,13 @@ class LegExamples:
                     ) -> list[tuple[np.ndarray, np.ndarray, float]]:
         """``per_leg`` points of every leg of demonstration ``k`` -- its first point and
         ``per_leg - 1`` drawn as ``sample``'s others: the whole demonstration counts in the
-        victim's loss, as a path loss counts every cell."""
-        return [self.sample(rng, k, leg, first=j == 0) for leg in range(len(self.legs[k]))
+        victim's loss, as a path loss counts every cell. A demonstration of more than
+        ``MAX_LEGS_DRAWN`` legs (Waste Energy's, with its dwells: 56 on average) gives that
+        many, drawn at random, so that one demonstration does not fill a batch."""
+        n = len(self.legs[k])
+        legs = range(n) if n <= MAX_LEGS_DRAWN else \
+            np.sort(rng.choice(n, size=MAX_LEGS_DRAWN, replace=False))
+        return [self.sample(rng, k, int(leg), first=j == 0) for leg in legs
                 for j in range(per_leg)]
 
 
