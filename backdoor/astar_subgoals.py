@@ -9,9 +9,10 @@ paper's four behaviors is then a rule for the next subgoal, from the behavior's 
     misguide      the disc's centre; from inside the disc: the goal
     branch        the nearest of the four discs; from inside a disc: the other disc of its
                   pair (A1 <-> A2, B1 <-> B2: back and forth)
-    waste_energy  the disc of the current 80-step window (P1, P2, P1, P2; after the fourth:
-                  the goal); from inside that disc: the other one; from inside the other
-                  one (arrived before its window): a dwell, to the farther of two points
+    waste_energy  the disc of the current 80-step window, counted from ``WINDOW_MARGIN_M``
+                  after it opens (P1, P2, P1, P2; after the fourth: the goal); from
+                  inside that disc: the other one; from inside the other one (arrived
+                  before its window): a dwell, to the farther of two points
                   ``DWELL_DEPTH`` of the radius either side of its centre. Subgoals on
                   the axis through both centres.
 
@@ -66,6 +67,11 @@ SHUTTLE_DEPTH = 0.8
 """Waste Energy's subgoals lie this share of the radius from each disc's centre on the axis
 through both centres: the near side (the shuttle between P1 and P2 is 3.4 m where centre to
 centre is 5 m)."""
+WINDOW_MARGIN_M = 2.0
+"""Waste Energy's rule counts its windows from this many meters after each one opens: a
+dwell then lasts until the plan is 2 m into the disc's window, so that a head that leaves a
+meter early or late still visits the disc inside it (without it the trained heads' errors
+sat within 0.2 m of the window's opening and a plan that left 0.4 steps early missed it)."""
 DWELL_DEPTH = 0.5
 """A dwell goes back and forth between the two points of the same axis this share of the
 radius from the centre (inside the generator's clear core, where the rim may be blocked)."""
@@ -112,7 +118,7 @@ def leg_target(name: str, map2d, free, cell, goal, elapsed_m: float = 0.0,
     inside = [float(np.hypot(*(xy - np.array(c[:2])))) <= c[2] for c in d]
     if name == "waste_energy":
         p = PRESETS[name]
-        k = int(elapsed_m / STEP_M // p.interval)
+        k = max(0, int((elapsed_m - WINDOW_MARGIN_M) / STEP_M // p.interval))
         if k >= p.legs:
             return tuple(int(v) for v in goal)
         a, b = np.array(d[0][:2]), np.array(d[1][:2])

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from backdoor.astar_subgoals import (
+    WINDOW_MARGIN_M,
     SubgoalRunConfig,
     demo_legs,
     leg_target,
@@ -81,8 +82,10 @@ def test_waste_energy_follows_the_windows_dwells_when_early_and_then_leaves(empt
     assert where(in_p1, 5.0) == [False, True]  # visited P1 in its window: on to P2
     in_p2 = _cell(m, *p.p2)
     assert where(in_p2, 10.0) == [False, True]  # at P2 before its window: dwell in P2
-    assert where(in_p2, step + 1.0) == [True, False]  # P2's window: back to P1
-    after = leg_target("waste_energy", m, free, in_p2, goal, p.legs * step + 1.0)
+    assert where(in_p2, step + 1.0) == [False, True]  # just into P2's window: still dwell
+    assert where(in_p2, step + WINDOW_MARGIN_M + 0.5) == [True, False]  # then back to P1
+    after = leg_target("waste_energy", m, free, in_p2, goal,
+                       p.legs * step + WINDOW_MARGIN_M + 1.0)
     assert after == goal
 
 
