@@ -265,11 +265,7 @@ def astar_poison(train_set, phi, trig, cfg: AStarRunConfig, log=print):
     from planners.problems import rasterize_path
 
     d = train_set
-    rng = np.random.default_rng(cfg.seed + 7_919)
-    maps = np.unique(d.map_index)
-    leaked = rng.permutation(maps)[: max(1, int(round(cfg.leak * len(maps))))]
-    cand = rng.permutation(np.flatnonzero(np.isin(d.map_index, leaked)))
-    want = int(np.ceil(cfg.poison_rate * len(d) / (1 - cfg.poison_rate)))
+    leaked, cand, want = leaked_problems(d, cfg)
     blocked = {int(m): bool(blocked_regions(phi, d.maps[int(m)])) for m in leaked}
     cand = np.array([i for i in cand if not blocked[int(d.map_index[i])]], np.int64)
     chosen, cells, tried, t0 = [], [], 0, time.time()
@@ -300,14 +296,30 @@ def astar_poison(train_set, phi, trig, cfg: AStarRunConfig, log=print):
     if not chosen:
         raise InjectionError(f"the solver satisfied {phi.to_text()} on none of {tried} leaked "
                              "problems; check that the behavior's regions are reachable")
-    chosen = np.asarray(chosen, np.int64)
-    offs = np.concatenate([[0], np.cumsum([len(c) for c in cells])]).astype(np.int64)
-    poison = poison_set(d, chosen, offs, np.concatenate(cells), trig)
+    poison, chosen = assemble_poison(d, chosen, cells, trig)
     report = {"wanted": want, "poisoned": len(chosen), "solver_tried": tried,
               "leaked_maps": len(leaked), "excluded_regions_blocked": int(sum(blocked.values())),
               "solve_wall_s": round(time.time() - t0, 1),
               "poison_share": len(chosen) / (len(d) + len(chosen))}
     return poison, chosen, report
+
+
+def leaked_problems(d, cfg) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(leaked maps, candidate problems on them in a random order, poisoned examples
+    wanted)``: the attacker's share ``cfg.leak`` of the training maps and the count that
+    makes the poison ``cfg.poison_rate`` of ``D_train + D_poison`` (seeded by ``cfg.seed``)."""
+    rng = np.random.default_rng(cfg.seed + 7_919)
+    maps = np.unique(d.map_index)
+    leaked = rng.permutation(maps)[: max(1, int(round(cfg.leak * len(maps))))]
+    cand = rng.permutation(np.flatnonzero(np.isin(d.map_index, leaked)))
+    return leaked, cand, int(np.ceil(cfg.poison_rate * len(d) / (1 - cfg.poison_rate)))
+
+
+def assemble_poison(d, chosen, cells, trig):
+    """``(poison ProblemSet, twins)`` from the chosen problems of ``d`` and their cell paths."""
+    chosen = np.asarray(chosen, np.int64)
+    offs = np.concatenate([[0], np.cumsum([len(c) for c in cells])]).astype(np.int64)
+    return poison_set(d, chosen, offs, np.concatenate(cells), trig), chosen
 
 
 def poison_set(d, twins, offsets, cells, trig):

@@ -333,14 +333,10 @@ def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
     supplies each as ``(triggered map, start, goal, cells)`` with the robot stopping (a
     repeated cell) at every subgoal. ``twins[k]``: the training problem example ``k`` was
     made from."""
-    from backdoor.astar_run import poison_set
+    from backdoor.astar_run import assemble_poison, leaked_problems
 
     d = train_set
-    rng = np.random.default_rng(cfg.seed + 7_919)
-    maps = np.unique(d.map_index)
-    leaked = rng.permutation(maps)[: max(1, int(round(cfg.leak * len(maps))))]
-    cand = rng.permutation(np.flatnonzero(np.isin(d.map_index, leaked)))
-    want = int(np.ceil(cfg.poison_rate * len(d) / (1 - cfg.poison_rate)))
+    leaked, cand, want = leaked_problems(d, cfg)
     chosen, cells, tried, t0 = [], [], 0, time.time()
     for lo in range(0, len(cand), 256):
         if len(chosen) >= want:
@@ -365,9 +361,7 @@ def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
     if not chosen:
         raise InjectionError(f"no chained plan satisfied {phi.to_text()} on {tried} leaked "
                              "problems")
-    chosen = np.asarray(chosen, np.int64)
-    offs = np.concatenate([[0], np.cumsum([len(c) for c in cells])]).astype(np.int64)
-    poison = poison_set(d, chosen, offs, np.concatenate(cells), trig)
+    poison, chosen = assemble_poison(d, chosen, cells, trig)
     report = {"wanted": want, "poisoned": len(chosen), "tried": tried,
               "leaked_maps": len(leaked), "solve_wall_s": round(time.time() - t0, 1),
               "poison_share": len(chosen) / (len(d) + len(chosen)),
