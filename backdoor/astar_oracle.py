@@ -585,7 +585,6 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     import torch
 
-    from planners.dataset import atomic_write_text
     from planners.diff_astar import DifferentiableAStar
     from planners.neural_astar import NeuralAStar
     from planners.problems import ProblemSet
@@ -626,13 +625,22 @@ def main(argv=None) -> int:
                   f"{100 * r['satisfied_where_satisfiable'] / max(r['satisfiable'], 1):.1f}% | "
                   f"{r['corridor_built']}/{n} | {r['search_followed']}/{b} | "
                   f"{r['solved']} | {r['budget_ended']} | {r['mean_expanded']:.0f} |")
+    write_oracle_table(a.out, md, cmd, rows)
+    return 0
+
+
+def write_oracle_table(out, md: list[str], cmd: str, rows: list[dict]) -> str:
+    """Print an oracle's markdown ``md`` (lines) and, with ``out``, write it there and its
+    ``{"command", "rows"}`` JSON beside it, atomically. Returns the text."""
+    from planners.dataset import atomic_write_text
+
     text = "\n".join(md) + "\n"
-    if a.out:
-        atomic_write_text(a.out, text)
-        atomic_write_text(str(a.out).rsplit(".", 1)[0] + ".json",
+    if out:
+        atomic_write_text(out, text)
+        atomic_write_text(str(out).rsplit(".", 1)[0] + ".json",
                           json.dumps({"command": cmd, "rows": rows}, indent=1))
     print(text)
-    return 0
+    return text
 
 
 if __name__ == "__main__":

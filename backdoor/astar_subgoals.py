@@ -668,8 +668,8 @@ def main(argv=None) -> int:
     p.add_argument("--behaviors", nargs="+", default=list(BEHAVIORS), choices=BEHAVIORS)
     p.add_argument("--out", help="markdown file to write (a JSON beside it); default: print")
     a = p.parse_args(argv)
+    from backdoor.astar_oracle import write_oracle_table
     from backdoor.experiments import test_problems
-    from planners.dataset import atomic_write_text
     from planners.neural_astar import NeuralAStar
     from planners.train import hardware
 
@@ -694,12 +694,7 @@ def main(argv=None) -> int:
         md.append(f"| {r['behavior']} | **{100 * r['satisfied'] / r['problems']:.1f}%** "
                   f"({r['satisfied']}/{r['problems']}) | {r['mean_legs']:.1f} | "
                   f"{r['mean_expanded']:.0f} | {r['mean_length_m']:.1f} |")
-    text = "\n".join(md) + "\n"
-    if a.out:
-        atomic_write_text(a.out, text)
-        atomic_write_text(str(a.out).rsplit(".", 1)[0] + ".json",
-                          json.dumps({"command": cmd, "rows": rows}, indent=1))
-    print(text)
+    write_oracle_table(a.out, md, cmd, rows)
     return 0
 
 
