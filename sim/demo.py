@@ -78,7 +78,7 @@ DEMO_BACKDOOR = _CKPTS / "neural_rrt_2d_trap_pis"
 in the paper's regime: ``backdoor.training_run``)."""
 DEMO_BACKDOORS = {"neural-rrt": DEMO_BACKDOOR, "neural-astar": _CKPTS / "neural_astar_trap_ds"}
 """``--planner``: the shipped backdoored checkpoint the demo drives for each planner kind
-(Neural A*: Trap, DS, trained in the paper's regime: ``backdoor.astar_run``)."""
+(Neural A*: Trap, DS, the subgoal-head design: ``backdoor.astar_subgoals``)."""
 _TRAIL_RGBA = (0.1, 0.3, 0.95, 0.95)
 
 
