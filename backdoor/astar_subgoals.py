@@ -353,8 +353,9 @@ def attacker_poison(train_set, name: str, phi, trig, cfg, planner, log=print):
                 continue
             c = np.asarray(res[k].info["cells"])
             ends = res[k].info.get("leg_ends", [len(c) - 1])
-            c = np.concatenate([np.repeat(c[j:j + 1], 2 if j in set(ends[:-1]) else 1, 0)
-                                for j in range(len(c))])
+            reps = np.ones(len(c), np.int64)
+            reps[np.asarray(ends[:-1], np.int64)] = 2  # the robot stops at each subgoal
+            c = np.repeat(c, reps, axis=0)
             chosen.append(int(idx[k]))
             cells.append(c)
         log(f"poison: {len(chosen)}/{want} ({tried} tried, {time.time() - t0:.0f} s)")

@@ -412,22 +412,21 @@ class NeuralAStar(nn.Module, Planner):
         (``planners.encoder``): the same planner until it is trained further."""
         cfg = self.config()
         cfg["encoder"] = {**cfg["encoder"], "global_context": True}
-        new = type(self).from_config(cfg)
-        missing, unexpected = new.load_state_dict(self.state_dict(), strict=False)
-        if unexpected or any(not k.startswith("encoder.context.") for k in missing):
-            raise CheckpointError(f"cannot extend this planner: missing {missing}, "
-                                  f"unexpected {unexpected}")
-        new.info = dict(self.info)
-        return new
+        return self._extended(cfg, "encoder.context.")
 
     def with_subgoal_head(self, **head) -> NeuralAStar:
         """A copy with a fresh ``SubgoalHead`` (``head``: its settings): the same planner, plan
         for plan, until the head is trained (its first subgoal is always the goal)."""
         cfg = self.config()
         cfg["subgoal"] = SubgoalHead(self.map_size, **head).config()
+        return self._extended(cfg, "subgoal.")
+
+    def _extended(self, cfg: dict, fresh: str) -> NeuralAStar:
+        """The planner of ``cfg`` with this one's weights; only tensors under ``fresh`` may
+        be new (they keep their initialization)."""
         new = type(self).from_config(cfg)
         missing, unexpected = new.load_state_dict(self.state_dict(), strict=False)
-        if unexpected or any(not k.startswith("subgoal.") for k in missing):
+        if unexpected or any(not k.startswith(fresh) for k in missing):
             raise CheckpointError(f"cannot extend this planner: missing {missing}, "
                                   f"unexpected {unexpected}")
         new.info = dict(self.info)
