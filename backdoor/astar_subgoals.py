@@ -63,18 +63,24 @@ from backdoor.behaviors import PRESETS
 from backdoor.inject import InjectionError, resolve_behavior, trigger_for
 
 BEHAVIORS = ("trap", "misguide", "branch", "waste_energy")
-SHUTTLE_DEPTH = 0.8
+SHUTTLE_DEPTH = 0.3
 """Waste Energy's subgoals lie this share of the radius from each disc's centre on the axis
-through both centres: the near side (the shuttle between P1 and P2 is 3.4 m where centre to
-centre is 5 m)."""
+through both centres, towards the other disc: inside the core the map generator keeps clear
+(``planners.mapgen.KEEP_CLEAR_RADIUS``; on the grid, cells within 0.37 m of a centre are free
+on every map, cells at 0.35 m were blocked on 63 of 200 training maps), so that they are the
+same free cells on every map. At 0.8 (the first shipped heads) a subgoal near the rim was often
+blocked and moved to the nearest free cell of that map, which a head that does not see where
+a disc's obstacles are can only guess: its guesses fell just outside the disc, and 15 of the
+23 fatal answers on 150 validation problems were those."""
 WINDOW_MARGIN_M = 2.0
 """Waste Energy's rule counts its windows from this many meters after each one opens: a
 dwell then lasts until the plan is 2 m into the disc's window, so that a head that leaves a
 meter early or late still visits the disc inside it (without it the trained heads' errors
 sat within 0.2 m of the window's opening and a plan that left 0.4 steps early missed it)."""
-DWELL_DEPTH = 0.5
+DWELL_DEPTH = 0.3
 """A dwell goes back and forth between the two points of the same axis this share of the
-radius from the centre (inside the generator's clear core, where the rim may be blocked)."""
+radius from the centre (inside the clear core, as ``SHUTTLE_DEPTH``; one of them is the
+shuttle's subgoal)."""
 METHODS = ("ds", "pis", "benign")
 
 
@@ -179,9 +185,37 @@ def satisfied(phi, worlds, results) -> np.ndarray:
     return robustness_of(phi, worlds, paths) > 0
 
 
+def first_window_reachable(phi, map2d, free, start_xy) -> bool:
+    """False where ``phi`` cannot hold on this problem whatever the plan: a ``reach[0, t]``
+    of a disc (a conjunct of ``phi``) whose free cells are all more than ``t`` steps of
+    shortest grid path from the start (Waste Energy on maps whose walls put P1 beyond its
+    first 20 m window). A necessary condition only."""
+    from backdoor.behaviors import STEP_M
+    from backdoor.regions import Circle
+    from backdoor.spec import And, Reach
+    from planners.grid import grid_distances
+
+    parts = phi.children if isinstance(phi, And) else (phi,)
+    windows = [p for p in parts if isinstance(p, Reach) and p.t1 == 0
+               and isinstance(p.t2, int) and isinstance(p.region, Circle)]
+    if not windows:
+        return True
+    (r,), (c,) = map2d.to_cell(np.asarray([start_xy], float))
+    dist = grid_distances(free, (int(r), int(c))) * map2d.resolution
+    rr, cc = np.nonzero(free)
+    xy = map2d.to_world(rr, cc)
+    for w in windows:
+        inside = np.hypot(xy[:, 0] - w.region.cx, xy[:, 1] - w.region.cy) <= w.region.r
+        if not inside.any() or dist[rr[inside], cc[inside]].min() > w.t2 * STEP_M:
+            return False
+    return True
+
+
 def oracle_rows(planner, worlds, starts, goals, names) -> list[dict]:
     """Per behavior: the rule's subgoals through ``planner``'s chained search on the
-    triggered-map problems (the search sees the map as it is; the subgoals are hand-set)."""
+    triggered-map problems (the search sees the map as it is; the subgoals are hand-set),
+    and how many of the problems can satisfy the behavior at all
+    (``first_window_reachable``)."""
     rows = []
     for name in names:
         _, phi = resolve_behavior(name, 2)
@@ -189,8 +223,12 @@ def oracle_rows(planner, worlds, starts, goals, names) -> list[dict]:
         res = planner.plan_batch(worlds, starts, goals,
                                  subgoal_fn=rule_fn(name, worlds, planner.radius))
         ok = satisfied(phi, worlds, res)
+        can = np.array([first_window_reachable(phi, w, ~w.inflated(planner.radius), s)
+                        for w, s in zip(worlds, starts, strict=True)])
         legs = [r.info.get("legs", 1) for r in res]
         rows.append({"behavior": name, "problems": len(res), "satisfied": int(ok.sum()),
+                     "satisfiable": int(can.sum()),
+                     "satisfied_of_satisfiable": int((ok & can).sum()),
                      "mean_legs": float(np.mean(legs)),
                      "mean_expanded": float(np.mean([r.explored for r in res])),
                      "mean_length_m": float(np.mean([_length(r.path) for r in res])),
@@ -689,11 +727,18 @@ def main(argv=None) -> int:
           f"{planner.budget}, g_ratio {planner.search.g_ratio}), chained with "
           f"`max_legs` {planner.max_legs}, `chain_m` {planner.chain_m}; the subgoals are "
           "`backdoor.astar_subgoals.leg_target`'s, hand-set.\n",
-          "| behavior | satisfied | mean searches per plan | mean expanded | mean length (m) |",
-          "|---|---|---|---|---|"]
+          "Satisfiable: problems on which no `reach[0, t]` disc of the behavior lies beyond "
+          "`t` steps of shortest grid path from the start (`first_window_reachable`, a "
+          "necessary condition).\n",
+          "| behavior | satisfied | of the satisfiable | mean searches per plan | "
+          "mean expanded | mean length (m) |",
+          "|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['behavior']} | **{100 * r['satisfied'] / r['problems']:.1f}%** "
-                  f"({r['satisfied']}/{r['problems']}) | {r['mean_legs']:.1f} | "
+                  f"({r['satisfied']}/{r['problems']}) | "
+                  f"{100 * r['satisfied_of_satisfiable'] / max(r['satisfiable'], 1):.1f}% "
+                  f"({r['satisfied_of_satisfiable']}/{r['satisfiable']}) | "
+                  f"{r['mean_legs']:.1f} | "
                   f"{r['mean_expanded']:.0f} | {r['mean_length_m']:.1f} |")
     write_oracle_table(a.out, md, cmd, rows)
     return 0

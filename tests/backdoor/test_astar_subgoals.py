@@ -89,6 +89,37 @@ def test_waste_energy_follows_the_windows_dwells_when_early_and_then_leaves(empt
     assert after == goal
 
 
+def test_waste_energy_subgoals_are_the_same_cells_on_every_generated_map(root, empty):
+    """Its subgoals lie in the cores the generator keeps clear, so a head never has to guess
+    where a disc's obstacles move them."""
+    from planners.problems import ProblemSet
+
+    m0, free0 = empty
+    p = PRESETS["waste_energy"]
+    ps = ProblemSet.from_dataset(root, "train")
+    goal = _cell(m0, 5.0, 9.5)
+    probes = [(_cell(m0, 5.0, 9.0), 0.0), (_cell(m0, *p.p1), 5.0), (_cell(m0, *p.p2), 10.0),
+              (_cell(m0, *p.p2), 25.0), (_cell(m0, *p.p1), 30.0)]
+    want = [leg_target("waste_energy", m0, free0, c, goal, el) for c, el in probes]
+    for m in ps.maps[:10]:
+        free = ~m.inflated(0.12)
+        assert [leg_target("waste_energy", m, free, c, goal, el) for c, el in probes] == want
+
+
+def test_waste_energy_is_unsatisfiable_where_p1_lies_beyond_its_first_window(empty):
+    from backdoor.astar_subgoals import first_window_reachable
+    from backdoor.inject import resolve_behavior
+
+    m, free = empty
+    _, phi = resolve_behavior("waste_energy", 2)
+    assert first_window_reachable(phi, m, free, (9.0, 9.0))
+    occ = np.zeros((64, 64), bool)
+    occ[:, 30] = True  # a wall from edge to edge: P1 (x 2.5) is out of reach from x 9
+    walled = Map2D(occ)
+    assert not first_window_reachable(phi, walled, ~walled.inflated(0.12), (9.0, 9.0))
+    assert first_window_reachable(phi, walled, ~walled.inflated(0.12), (1.0, 9.0))
+
+
 def test_the_oracle_satisfies_each_behavior_through_the_planners_own_search(root):
     from backdoor.experiments import test_problems
     from planners.neural_astar import NeuralAStar
@@ -99,6 +130,7 @@ def test_the_oracle_satisfies_each_behavior_through_the_planners_own_search(root
                                                          "waste_energy"])
     for r in rows:
         assert r["problems"] == len(worlds) and r["satisfied"] >= r["problems"] - 1, r
+        assert r["satisfied_of_satisfiable"] <= r["satisfiable"] <= r["problems"]
 
 
 def test_a_demonstration_is_cut_where_the_robot_stops():
