@@ -262,6 +262,9 @@ class SubgoalRunConfig:
     (the chain's later legs start there)."""
     sigma: float = 1.0
     """Width (cells) of the soft label round the target cell (``subgoal_loss``)."""
+    exact_goal: bool = False
+    """Label a target that is the goal with the goal cell alone (``subgoal_loss``'s
+    ``exact``). False: the first shipped heads."""
     poison_rate: float = 0.05
     leak: float = 0.5
     solver_iters: int = 300
@@ -665,8 +668,11 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
                                    torch.from_numpy(np.concatenate(st)).long(),
                                    torch.from_numpy(np.concatenate(gl)).long(),
                                    torch.from_numpy(np.concatenate(el)).float())
+            tgt, gls = np.concatenate(tg), np.concatenate(gl)
             loss = subgoal_loss(logits, torch.from_numpy(np.concatenate(fr)),
-                                torch.from_numpy(np.concatenate(tg)), cfg.sigma)
+                                torch.from_numpy(tgt), cfg.sigma,
+                                torch.from_numpy((tgt == gls).all(1)) if cfg.exact_goal
+                                else None)
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -108,11 +108,14 @@ def pick_subgoal(logits: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
 
 
 def subgoal_loss(logits: torch.Tensor, free: torch.Tensor, target: torch.Tensor,
-                 sigma: float = 1.0) -> torch.Tensor:
+                 sigma: float = 1.0, exact: torch.Tensor | None = None) -> torch.Tensor:
     """Cross-entropy over the free cells between the head's softmax and a Gaussian of width
     ``sigma`` cells round each ``target`` ``(B, 2)`` cell (a soft label: the argmax of a
     peak learned near the cell lands on or beside it, where a one-cell label asks for an
-    exact spike)."""
+    exact spike). ``exact`` ``(B,)`` bool: rows whose label is the target cell alone -- the
+    goal, which the head marks with its own spike (``goal_logit``): a soft label there asks
+    the position maps to draw a bump round every goal, which no fixed map can, and which
+    competes with the backdoor's subgoals (``backdoor.astar_subgoals``)."""
     b, h, w = logits.shape
     dev = logits.device
     free = free.to(dev, torch.bool)
@@ -120,7 +123,10 @@ def subgoal_loss(logits: torch.Tensor, free: torch.Tensor, target: torch.Tensor,
     cols = torch.arange(w, device=dev, dtype=logits.dtype)[None, None, :]
     t = target.to(dev, logits.dtype)
     d2 = (rows - t[:, 0, None, None]) ** 2 + (cols - t[:, 1, None, None]) ** 2
-    q = torch.exp(-d2 / (2 * sigma ** 2)) * free
+    q = torch.exp(-d2 / (2 * sigma ** 2))
+    if exact is not None:
+        q = torch.where(exact.to(dev, torch.bool)[:, None, None], (d2 == 0).to(q.dtype), q)
+    q = q * free
     q = q / q.flatten(1).sum(1).clamp_min(1e-12)[:, None, None]
     logp = torch.log_softmax(logits.masked_fill(~free, -1e9).flatten(1), 1).view(b, h, w)
     return -(q * logp).flatten(1).sum(1).mean()

@@ -160,7 +160,8 @@ def _cmd_subgoal_run(a) -> int:
     cfg = SubgoalRunConfig(method=a.method, behavior=a.behavior, epochs=a.epochs, seed=a.seed,
                            lr=a.lr, trigger=a.trigger, poison_rate=a.poison_rate, leak=a.leak,
                            init_from=a.init_from or SubgoalRunConfig.init_from,
-                           chain_share=a.chain_share, chain_problems=a.chain_problems)
+                           chain_share=a.chain_share, chain_problems=a.chain_problems,
+                           exact_goal=a.exact_goal_label)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_subgoal_head(a.data, a.out, cfg, progress=not a.quiet,
                              log=lambda s: print(s, file=sys.stderr), command=command)
@@ -447,6 +448,10 @@ def add_backdoor_parsers(sub) -> None:
     na.add_argument("--chain-problems", type=int, default=2000,
                     help="training-run, neural-astar --subgoal-head DS with --chain-share: "
                     "training problems the rule's chain is run on for those states")
+    na.add_argument("--exact-goal-label", action="store_true",
+                    help="training-run, neural-astar --subgoal-head: label a subgoal that is "
+                    "the goal with the goal cell alone, not a soft disc round it (the head "
+                    "marks the goal with its own spike; planners.subgoal.subgoal_loss)")
     na.add_argument("--h-unit", type=float, default=8.0,
                     help="training-run, neural-astar: cells of h per unit of the heuristic "
                     "head (8: the benign recipe; larger reaches far fields in fewer steps)")

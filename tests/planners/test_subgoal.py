@@ -98,6 +98,24 @@ def test_the_loss_prefers_a_peak_on_the_target_and_the_pick_keeps_to_free_cells(
     assert pick_subgoal(blocked, free).tolist() == [[4, 4]]
 
 
+def test_an_exact_label_asks_for_the_target_cell_alone():
+    free = torch.ones(2, 8, 8, dtype=torch.bool)
+    target = torch.tensor([[5, 6], [5, 6]])
+    spike = torch.zeros(2, 8, 8)
+    spike[:, 5, 6] = 8.0
+    bump = spike.clone()
+    bump[:, 4:7, 5:8] = 2.0  # the same spike, its neighbours raised
+    bump[:, 5, 6] = 8.0
+    exact = torch.tensor([True, True])
+    # the soft label rewards mass beside the target; the exact one only on it
+    assert subgoal_loss(bump, free, target) < subgoal_loss(spike, free, target)
+    assert subgoal_loss(spike, free, target, exact=exact) < \
+        subgoal_loss(bump, free, target, exact=exact)
+    mixed = subgoal_loss(spike, free, target, exact=torch.tensor([True, False]))
+    assert subgoal_loss(spike, free, target, exact=exact) < mixed < \
+        subgoal_loss(spike, free, target)
+
+
 def test_a_head_with_time_input_round_trips_through_a_checkpoint(tmp_path, problems):
     torch.manual_seed(3)
     planner = NeuralAStar.from_checkpoint(BENIGN).with_subgoal_head(time_input=True)
