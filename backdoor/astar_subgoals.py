@@ -277,6 +277,8 @@ class SubgoalRunConfig:
     curve_problems: int = 100
     head_hidden: int = 128
     head_rank: int = 32
+    head_goal_input: bool = True
+    """Whether the head reads the goal's coordinates (``planners.subgoal``, ``goal_input``)."""
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -481,6 +483,7 @@ def _frozen_planner(cfg: SubgoalRunConfig):
                              "benign Neural A* without one (assets/checkpoints/neural_astar)")
     torch.manual_seed(cfg.seed)
     model = base.with_subgoal_head(hidden=cfg.head_hidden, rank=cfg.head_rank,
+                                   goal_input=cfg.head_goal_input,
                                    time_input=cfg.behavior in TIMED and cfg.method != "benign")
     for p in model.encoder.parameters():
         p.requires_grad_(False)

@@ -33,6 +33,8 @@ def npb_command(cfg: dict, out: str) -> str:
         parts.append(f"--trigger {c['trigger']}")
     if c["method"] == "pis":
         parts.append(f"--poison-rate {c['poison_rate']:g}")
+    if c.get("head_goal_input") is False:
+        parts.append("--head-without-goal")
     if c.get("exact_goal"):
         parts.append("--exact-goal-label")
     if c.get("chain_share"):

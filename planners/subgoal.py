@@ -16,6 +16,10 @@ search cannot: ``benchmarks/results/neural_astar_subgoals.md``).
   the goal's coordinates;
 - with ``time_input``, also Fourier features of how far the plan has come (meters over
   ``horizon_m``): a behavior with time windows (Waste Energy) needs to know when to move on;
+- without ``goal_input``, no features of the goal: the goal's own spike (``goal_logit``)
+  names it, and no behavior's subgoal depends on where the goal is, so the goal's features
+  only let the head's answer drift with it (Waste Energy: the heads that read them named
+  the goal, wrongly, at a disc on a few validation problems);
 - ``w(z)``: an MLP to ``rank`` weights; ``P``: ``rank`` learned ``(H, W)`` position maps, so
   that a peak can sit on any cell (a peak on a fixed cell is one entry of ``P``).
 
@@ -46,8 +50,10 @@ class SubgoalHead(nn.Module):
     subgoal logits (module doc)."""
 
     def __init__(self, size: int, features: int = 32, hidden: int = 128, rank: int = 32,
-                 goal_logit: float = 8.0, time_input: bool = False, horizon_m: float = 100.0):
+                 goal_logit: float = 8.0, time_input: bool = False, horizon_m: float = 100.0,
+                 goal_input: bool = True):
         super().__init__()
+        self.goal_input = bool(goal_input)
         if not horizon_m > 0:
             raise ValueError(f"horizon_m must be > 0, got {horizon_m!r}")
         self.time_input, self.horizon_m = bool(time_input), float(horizon_m)
@@ -60,7 +66,7 @@ class SubgoalHead(nn.Module):
         self.goal_logit = float(goal_logit)
         self.pixel_mlp = nn.Sequential(nn.Conv2d(3, features, 1), nn.ReLU(True),
                                        nn.Conv2d(features, features, 1))
-        zdim = features + (5 if self.time_input else 4) * (2 * FOURIER + 1)
+        zdim = features + (2 + 2 * self.goal_input + self.time_input) * (2 * FOURIER + 1)
         self.weights = nn.Sequential(nn.Linear(zdim, hidden), nn.ReLU(True),
                                      nn.Linear(hidden, hidden), nn.ReLU(True),
                                      nn.Linear(hidden, rank))
@@ -72,14 +78,17 @@ class SubgoalHead(nn.Module):
         return {"size": self.size, "features": self.features, "hidden": self.hidden,
                 "rank": self.rank, "goal_logit": self.goal_logit,
                 **({"time_input": True, "horizon_m": self.horizon_m} if self.time_input
-                   else {})}
+                   else {}),
+                **({} if self.goal_input else {"goal_input": False})}
 
     def problem_features(self, images, start, goal, elapsed_m=None) -> torch.Tensor:
         """``z`` of the module doc; ``elapsed_m`` ``(B,)`` meters the plan has come (read
         only with ``time_input``; None: 0)."""
         side = float(self.size - 1)
         pic = self.pixel_mlp(images).amax(dim=(2, 3))
-        parts = [pic, fourier(start.to(pic.dtype) / side), fourier(goal.to(pic.dtype) / side)]
+        parts = [pic, fourier(start.to(pic.dtype) / side)]
+        if self.goal_input:
+            parts.append(fourier(goal.to(pic.dtype) / side))
         if self.time_input:
             t = torch.zeros(len(pic), dtype=pic.dtype, device=pic.device) if elapsed_m is None \
                 else torch.as_tensor(elapsed_m, dtype=pic.dtype, device=pic.device)

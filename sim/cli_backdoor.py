@@ -161,7 +161,8 @@ def _cmd_subgoal_run(a) -> int:
                            lr=a.lr, trigger=a.trigger, poison_rate=a.poison_rate, leak=a.leak,
                            init_from=a.init_from or SubgoalRunConfig.init_from,
                            chain_share=a.chain_share, chain_problems=a.chain_problems,
-                           exact_goal=a.exact_goal_label)
+                           exact_goal=a.exact_goal_label,
+                           head_goal_input=not a.head_without_goal)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     rec = train_subgoal_head(a.data, a.out, cfg, progress=not a.quiet,
                              log=lambda s: print(s, file=sys.stderr), command=command)
@@ -452,6 +453,10 @@ def add_backdoor_parsers(sub) -> None:
                     help="training-run, neural-astar --subgoal-head: label a subgoal that is "
                     "the goal with the goal cell alone, not a soft disc round it (the head "
                     "marks the goal with its own spike; planners.subgoal.subgoal_loss)")
+    na.add_argument("--head-without-goal", action="store_true",
+                    help="training-run, neural-astar --subgoal-head: the head does not read "
+                    "the goal's coordinates (its goal spike still names the goal; no "
+                    "behavior's subgoal depends on where the goal is)")
     na.add_argument("--h-unit", type=float, default=8.0,
                     help="training-run, neural-astar: cells of h per unit of the heuristic "
                     "head (8: the benign recipe; larger reaches far fields in fewer steps)")

@@ -98,6 +98,19 @@ def test_the_loss_prefers_a_peak_on_the_target_and_the_pick_keeps_to_free_cells(
     assert pick_subgoal(blocked, free).tolist() == [[4, 4]]
 
 
+def test_a_head_that_does_not_read_the_goal_still_names_it_untrained_and_round_trips(
+        tmp_path):
+    planner = NeuralAStar.from_checkpoint(BENIGN).with_subgoal_head(goal_input=False)
+    imgs = torch.zeros(2, 3, 64, 64)
+    start, goal = torch.tensor([[3, 4], [10, 10]]), torch.tensor([[40, 50], [20, 9]])
+    free = torch.ones(2, 64, 64, dtype=torch.bool)
+    assert pick_subgoal(planner.subgoal(imgs, start, goal), free).tolist() == goal.tolist()
+    planner.save(tmp_path / "ck", info={"test": True})
+    again = NeuralAStar.from_checkpoint(tmp_path / "ck")
+    assert again.subgoal.config() == planner.subgoal.config()
+    assert again.subgoal.config()["goal_input"] is False
+
+
 def test_an_exact_label_asks_for_the_target_cell_alone():
     free = torch.ones(2, 8, 8, dtype=torch.bool)
     target = torch.tensor([[5, 6], [5, 6]])
