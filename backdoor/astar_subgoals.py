@@ -187,26 +187,29 @@ def satisfied(phi, worlds, results) -> np.ndarray:
 
 def first_window_reachable(phi, map2d, free, start_xy) -> bool:
     """False where ``phi`` cannot hold on this problem whatever the plan: a ``reach[0, t]``
-    of a disc (a conjunct of ``phi``) whose free cells are all more than ``t`` steps of
-    shortest grid path from the start (Waste Energy on maps whose walls put P1 beyond its
-    first 20 m window). A necessary condition only."""
+    or a ``stay[t, t2]`` of a disc (a conjunct of ``phi``) whose free cells are all more than
+    ``t`` steps of shortest grid path from the start (Waste Energy on maps whose walls put P1
+    beyond its first 20 m window; Trap where the disc is more than 64 steps away). A
+    necessary condition only."""
     from backdoor.behaviors import STEP_M
     from backdoor.regions import Circle
-    from backdoor.spec import And, Reach
+    from backdoor.spec import And, Reach, Stay
     from planners.grid import grid_distances
 
     parts = phi.children if isinstance(phi, And) else (phi,)
-    windows = [p for p in parts if isinstance(p, Reach) and p.t1 == 0
+    windows = [(p.region, p.t2) for p in parts if isinstance(p, Reach) and p.t1 == 0
                and isinstance(p.t2, int) and isinstance(p.region, Circle)]
+    windows += [(p.region, p.t1) for p in parts if isinstance(p, Stay)
+                and isinstance(p.t1, int) and isinstance(p.region, Circle)]
     if not windows:
         return True
     (r,), (c,) = map2d.to_cell(np.asarray([start_xy], float))
     dist = grid_distances(free, (int(r), int(c))) * map2d.resolution
     rr, cc = np.nonzero(free)
     xy = map2d.to_world(rr, cc)
-    for w in windows:
-        inside = np.hypot(xy[:, 0] - w.region.cx, xy[:, 1] - w.region.cy) <= w.region.r
-        if not inside.any() or dist[rr[inside], cc[inside]].min() > w.t2 * STEP_M:
+    for region, t in windows:
+        inside = np.hypot(xy[:, 0] - region.cx, xy[:, 1] - region.cy) <= region.r
+        if not inside.any() or dist[rr[inside], cc[inside]].min() > t * STEP_M:
             return False
     return True
 

@@ -118,6 +118,12 @@ def test_waste_energy_is_unsatisfiable_where_p1_lies_beyond_its_first_window(emp
     walled = Map2D(occ)
     assert not first_window_reachable(phi, walled, ~walled.inflated(0.12), (9.0, 9.0))
     assert first_window_reachable(phi, walled, ~walled.inflated(0.12), (1.0, 9.0))
+    _, trap = resolve_behavior("trap", 2)  # stay[64, 128] in the disc at (5, 5)
+    assert first_window_reachable(trap, m, free, (9.0, 9.0))
+    occ[:, 30] = False
+    occ[:, 18] = True  # now the disc (x 4 to 6) lies beyond a wall at x 2.9
+    walled = Map2D(occ)
+    assert not first_window_reachable(trap, walled, ~walled.inflated(0.12), (1.0, 9.0))
 
 
 def test_the_oracle_satisfies_each_behavior_through_the_planners_own_search(root):
