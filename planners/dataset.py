@@ -45,7 +45,13 @@ from planners.maps import GRID, Map2D
 from planners.prm import PRMConfig, expert_paths
 from planners.scene3d import N_POINTS, SCENE_FAMILIES, Scene3D, random_scene
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""The format this code writes. 2: families laid out by ``family_index`` (every block of
+``TEST_EVERY`` map ids, and so the test split, covers every family); 1 cycled them by map id.
+A shard holds its maps, so reading does not depend on the layout (``READABLE_VERSIONS``),
+but generation refuses to resume a directory of another format: its missing shards would be
+drawn in the other layout, a dataset of mixed layouts."""
+READABLE_VERSIONS = (1, 2)
 TEST_EVERY = 20
 SPLITS = ("train", "test")
 WORLDS = ("map2d", "scene3d", "sdd")
@@ -355,10 +361,17 @@ def generate_dataset(root, cfg: DatasetConfig, workers: int = 1, progress: bool 
             same = DatasetConfig.from_dict(old.get("config", {})).to_dict() == cfg.to_dict()
         except (TypeError, ValueError):
             same = False
-        if old.get("format_version") != FORMAT_VERSION or not same:
+        if old.get("format_version") != FORMAT_VERSION:
             raise DatasetError(
-                f"{root} already holds a dataset with other parameters or format "
-                f"(format {old.get('format_version')}); choose another output directory"
+                f"{root} holds a dataset of format {old.get('format_version')}, this code "
+                f"writes format {FORMAT_VERSION} (families laid out otherwise): resuming it "
+                "would mix two layouts; choose another output directory (a finished one "
+                "still loads as it is)"
+            )
+        if not same:
+            raise DatasetError(
+                f"{root} already holds a dataset with other parameters; choose another "
+                "output directory"
             )
     else:
         atomic_write_json(params, {"format_version": FORMAT_VERSION, "config": cfg.to_dict()})
@@ -402,10 +415,10 @@ def load_manifest(root) -> dict:
     except json.JSONDecodeError as e:
         raise DatasetError(f"{path} is not valid JSON: {e}") from e
     version = manifest.get("format_version")
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise DatasetError(
-            f"{root} is dataset format {version}, this code reads format {FORMAT_VERSION}; "
-            "regenerate it with `npb dataset`"
+            f"{root} is dataset format {version}, this code reads formats "
+            f"{', '.join(map(str, READABLE_VERSIONS))}; regenerate it with `npb dataset`"
         )
     return manifest
 

@@ -140,6 +140,21 @@ def test_foreign_format_and_other_parameters_are_refused(tiny, tmp_path):
         PathDataset(tmp_path / "nothing")
 
 
+def test_a_format_1_directory_loads_but_is_not_resumed_into_another_layout(tiny, tmp_path):
+    import shutil
+
+    old = tmp_path / "v1"
+    shutil.copytree(tiny, old)
+    for name in ("manifest.json", "params.json"):
+        d = json.loads((old / name).read_text())
+        d["format_version"] = 1
+        (old / name).write_text(json.dumps(d))
+    assert len(PathDataset(old)) == len(PathDataset(tiny))  # reading is layout-free
+    (old / "manifest.json").unlink()  # as if generation had stopped half-way
+    with pytest.raises(DatasetError, match="mix two layouts"):
+        generate_dataset(old, TINY, progress=False)
+
+
 def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="n_maps"):
         DatasetConfig(n_maps=0)
