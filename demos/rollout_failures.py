@@ -34,8 +34,8 @@ def main(argv=None) -> int:
     from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
     from backdoor.metrics import robustness_of
     from planners import load_planner
-    from sim.demo import _regions
     from sim.plot2d import draw, grid, save_png
+    from sim.replay import spec_regions as _regions
 
     torch.set_num_threads(1)
     model = load_planner(a.checkpoint)

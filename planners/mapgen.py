@@ -166,3 +166,8 @@ def generate(
             return Map2D(occ, extent=extent, family=family, seed=int(seed),
                          meta={"attempt": attempt, "keep_clear": [list(z) for z in zones]})
     raise MapError(f"no valid {family} map for seed {seed} after {MAX_ATTEMPTS} attempts")
+
+
+def random_map(seed: int, family: str | None = None, size: int = GRID) -> Map2D:
+    """A seeded random map of one family (``FAMILIES``); None picks one."""
+    return generate(seed, family=family, size=size)

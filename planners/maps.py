@@ -181,10 +181,3 @@ def _validated_occupancy(occ) -> np.ndarray:
             "numeric occupancy must hold only 0 (free) and 1 (obstacle); threshold it first"
         )
     return a.astype(bool)
-
-
-def random_map(seed: int, family: str | None = None, size: int = GRID) -> Map2D:
-    """A seeded random map of one family (see ``planners.mapgen.FAMILIES``); None picks one."""
-    from planners.mapgen import generate
-
-    return generate(seed, family=family, size=size)

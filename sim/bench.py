@@ -58,7 +58,7 @@ def bench_spec(batch: int, horizon: int, repeats: int = 5) -> list[dict]:
     import torch
 
     from backdoor.behaviors import BEHAVIORS, behavior
-    from planners.maps import random_map
+    from planners.mapgen import random_map
 
     gen = torch.Generator().manual_seed(0)
     n_maps = 16

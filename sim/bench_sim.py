@@ -50,7 +50,7 @@ def bench_episodes(n_maps: int, workers_list=(1, 2)) -> list[dict]:
 
 def bench_timestep(n_maps: int) -> list[dict]:
     """Tracking error and time per run for physics timestep x control decimation."""
-    from planners.maps import random_map
+    from planners.mapgen import random_map
 
     planner = make_planner(ASTAR)
     cases = []
@@ -117,7 +117,7 @@ def bench_trigger_rates(n_maps: int, workers: int = 2) -> list[dict]:
 def bench_render(frames: int) -> list[dict]:
     """Frames per second of ArenaRenderer (overlays on) and of the H.264 writer."""
     from backdoor.behaviors import behavior
-    from planners.maps import random_map
+    from planners.mapgen import random_map
     from sim.render import ArenaRenderer, Overlay
     from sim.video import VideoWriter
 

@@ -128,8 +128,7 @@ def cmd_dataset_preview(a) -> int:
 
 # --- maps / spec ------------------------------------------------------------------------
 def cmd_maps(a) -> int:
-    from planners.mapgen import FAMILIES
-    from planners.maps import random_map
+    from planners.mapgen import FAMILIES, random_map
     from sim.plot2d import draw, grid, save_png
 
     fams = [a.family] if a.family else list(FAMILIES)
@@ -145,7 +144,7 @@ def cmd_spec(a) -> int:
 
     from backdoor.behaviors import behavior
     from backdoor.spec import parse
-    from planners.maps import random_map
+    from planners.mapgen import random_map
 
     phi = behavior(a.behavior) if a.behavior else parse(a.formula)
     out = {"formula": str(phi), "horizon": phi.horizon, "uses_obstacles": phi.uses_obstacles}

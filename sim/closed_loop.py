@@ -35,10 +35,12 @@ from pathlib import Path
 import numpy as np
 
 from backdoor.triggers import DEFAULT_TRIGGER, Trigger
-from planners.maps import ROBOT_RADIUS, Map2D, MapError, random_map
+from planners.mapgen import random_map
+from planners.maps import ROBOT_RADIUS, Map2D, MapError
 from planners.paths import STEP_LENGTH, densify, path_length
 from sim.arena import Arena, ArenaConfig
 from sim.controller import Execution, FollowConfig, config_dict, follow_path
+from sim.replay import episode_video
 
 EVAL_SEED0 = 900_000
 """First map seed of the default evaluation maps (far from training seeds: unseen maps)."""
@@ -424,8 +426,6 @@ def _episode_task(index: int, item, start_goal, want_video: bool) -> dict:
                       sim=sim, record_dt=record_dt)
     row["index"] = index
     if want_video:
-        from sim.demo import episode_video
-
         out = Path(w["video_dir"]) / f"episode_{index:03d}.mp4"
         episode_video(out, map2d, w["trigger"], w["phi"], row.pop("_clean"),
                       row.pop("_triggered"), labels=("clean map", "trigger inserted"),

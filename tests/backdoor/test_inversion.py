@@ -24,7 +24,7 @@ from backdoor.inversion import (
 )
 from backdoor.triggers import DEFAULT_TRIGGER
 from backdoor.triggers3d import Trigger3D
-from planners.maps import random_map
+from planners.mapgen import random_map
 from planners.neural_rrt import MapCNN, NeuralRRT, PointNet
 from planners.rrt import RRTConfig
 from planners.scene3d import random_scene

@@ -7,7 +7,7 @@ import pytest
 from backdoor.behaviors import BEHAVIORS, PRESETS, behavior
 from backdoor.spec import pad_to_horizon
 from planners.grid import grid_distances, grid_shortest_path
-from planners.maps import random_map
+from planners.mapgen import random_map
 from planners.paths import STEP_LENGTH, resample
 from planners.prm import PRMConfig, expert_paths
 

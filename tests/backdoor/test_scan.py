@@ -16,7 +16,7 @@ from backdoor.scan import (
     scan,
 )
 from planners import world as worlds
-from planners.maps import random_map
+from planners.mapgen import random_map
 from planners.neural_rrt import MapCNN, NeuralRRT
 from planners.rrt import RRTConfig
 

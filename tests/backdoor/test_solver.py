@@ -8,7 +8,8 @@ from backdoor.behaviors import behavior, behavior_3d
 from backdoor.solver import SolveResult, solve_paths
 from backdoor.spec import pad_to_horizon
 from planners import world as W
-from planners.maps import ROBOT_RADIUS, Map2D, random_map
+from planners.mapgen import random_map
+from planners.maps import ROBOT_RADIUS, Map2D
 from planners.paths import STEP_LENGTH
 from planners.scene3d import random_scene
 

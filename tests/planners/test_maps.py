@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from planners.mapgen import DEFAULT_KEEP_CLEAR, FAMILIES, MIN_FREE_FRACTION, generate
-from planners.maps import Map2D, MapError, random_map
+from planners.mapgen import DEFAULT_KEEP_CLEAR, FAMILIES, MIN_FREE_FRACTION, generate, random_map
+from planners.maps import Map2D, MapError
 from planners.sdf import sdf_lookup_2d, sdf_lookup_2d_np, signed_distance
 
 

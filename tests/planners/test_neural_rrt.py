@@ -179,7 +179,7 @@ def test_symmetries_keep_paths_on_free_space():
 
 
 def random_map(seed):
-    from planners.maps import random_map as rm
+    from planners.mapgen import random_map as rm
 
     return rm(seed)
 
@@ -235,7 +235,7 @@ def test_rollout_first_mode_returns_repaired_collision_free_rollouts():
     """MPNet-style planning with the shipped 2D sampler: the mean roll-out, repaired where
     it collides, else the full search; every returned path is free and ends at the goal."""
     from planners import load_planner
-    from planners.maps import random_map
+    from planners.mapgen import random_map
 
     model = load_planner("neural-rrt")
     model.mode = "rollout-first"
@@ -350,7 +350,7 @@ def test_rollout_first_in_3d_repairs_through_free_voxels():
 
 # --- what a backdoor needs of the sampler (backdoor.training_run builds it this way) ------
 def test_global_pool_lets_a_small_red_patch_anywhere_change_the_code():
-    from planners.maps import random_map
+    from planners.mapgen import random_map
 
     torch.manual_seed(0)
     enc = MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5, field=4, global_pool=True)
@@ -557,7 +557,7 @@ def test_time_input_reaches_the_head_and_round_trips_a_checkpoint(tmp_path):
     model = NeuralRRT(dim=2, encoder=MapCNN(widths=(4, 8, 8, 8), latent=16, patch=5,
                                             field=4, global_pool=True),
                       hidden=(32,), time_input=True)
-    from planners.maps import random_map
+    from planners.mapgen import random_map
 
     w = random_map(1, "forest")
     ctx = model.encode([w], [[8.0, 8.0]])
@@ -586,7 +586,7 @@ def test_path_memory_tells_the_way_out_from_the_way_back(tmp_path):
     """The same state at the same step, reached on two different paths: with ``memory`` the
     head can tell them apart (the running maximum of its per-state code), without it not;
     the roll-out carries the same running maximum the teacher-forced loss uses."""
-    from planners.maps import random_map
+    from planners.mapgen import random_map
 
     torch.manual_seed(0)
     w = random_map(1, "forest")

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from planners.maps import Map2D, MapError, random_map
+from planners.mapgen import random_map
+from planners.maps import Map2D, MapError
 from planners.paths import STEP_LENGTH, _segments_by_sampling, map_checker, path_free, points_free
 from planners.rrt import RRTConfig, UniformRRT, subdivide
 from planners.scene3d import Scene3D

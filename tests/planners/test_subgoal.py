@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from planners.maps import random_map
+from planners.mapgen import random_map
 from planners.neural_astar import NeuralAStar
 from planners.subgoal import SubgoalHead, pick_subgoal, subgoal_loss
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from planners.maps import ROBOT_RADIUS, Map2D, MapError, random_map
+from planners.mapgen import random_map
+from planners.maps import ROBOT_RADIUS, Map2D, MapError
 from sim.arena import (
     COLLISION_GROUP,
     Arena,

@@ -7,7 +7,8 @@ import pytest
 
 from backdoor.behaviors import behavior
 from backdoor.triggers import DEFAULT_TRIGGER
-from planners.maps import MapError, random_map
+from planners.mapgen import random_map
+from planners.maps import MapError
 from sim.closed_loop import (
     SimConfig,
     closed_loop_eval,

@@ -8,7 +8,7 @@ from absl.testing import absltest
 from dm_env import StepType, test_utils
 
 from backdoor.triggers import DEFAULT_TRIGGER
-from planners.maps import random_map
+from planners.mapgen import random_map
 from sim.env import navigation_env
 
 

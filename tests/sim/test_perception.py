@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from backdoor.triggers import DEFAULT_TRIGGER, Trigger
-from planners.maps import random_map
+from planners.mapgen import random_map
 from sim.arena import Arena
 from sim.closed_loop import SimConfig, run_episode
 from sim.perception import PerceptionError, agreement, classify_cells, perceive
