@@ -207,14 +207,10 @@ def write_run_plots(out_dir, history: list[dict], method: str, behavior: str) ->
 
 
 def _chart_png(path: Path, series: dict, title: str, ylim=(0.0, 1.0)) -> Path:
-    import cv2
+    """A per-epoch chart as ``path`` (PNG) and a PDF beside it (``sim.charts``)."""
+    from sim.charts import save_chart
 
-    from sim.plot2d import line_chart
-
-    img = line_chart(series, title=title, xlabel="epoch", ylim=ylim)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), img[..., ::-1])
-    return path
+    return save_chart(path, series, title=title, xlabel="epoch", ylim=ylim)
 
 
 def write_curve_png(path: Path, record: dict) -> Path:

@@ -87,13 +87,13 @@ def cmd_finetune(a) -> int:
     rec["command"] = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     _atomic_json(Path(a.out) / "defense.json", rec)
     if evalp is not None:
-        from sim.plot2d import line_chart, save_png
+        from sim.charts import save_chart
 
         steps = [c["step"] for c in rec["curve"]]
-        save_png(Path(a.out) / "curve.png", line_chart(
-            {k: (steps, [c[k] for c in rec["curve"]]) for k in
-             ("trigger_rate", "false_trigger_rate", "benign_success")},
-            "fine-tuning on clean data", "optimizer steps"))
+        save_chart(Path(a.out) / "curve.png",
+                   {k.replace("_", " "): (steps, [c[k] for c in rec["curve"]]) for k in
+                    ("trigger_rate", "false_trigger_rate", "benign_success")},
+                   "fine-tuning on clean data", "optimizer steps", ylabel="rate")
     print(json.dumps({k: rec[k] for k in ("selected_step", "selected_val_loss", "curve",
                                           "wall_s")}, indent=1))
     return 0
@@ -176,14 +176,16 @@ def cmd_scan(a) -> int:
     if len(entries) > 1:
         summary["detection"] = detection(res, a.threshold)
     _atomic_json(Path(a.out) / "summary.json", summary)
-    from sim.plot2d import line_chart, save_png
+    from sim.charts import save_chart
 
     for r in res:  # the smallest sufficient mask per objective (0 = none sufficed)
         names = [o["objective"] for o in r["objectives"]]
-        save_png(Path(a.out) / f"{r['entry']['name']}.png", line_chart(
-            {"log10 mask": (list(range(len(names))), [o["score"] for o in r["objectives"]])},
-            f"{r['entry']['name']}: AI {r['anomaly_index']:.1f}, suspect {r['suspect']}",
-            "objective index (reach 0-8, stay 9-17, deviation 18)", ylim=(-4.0, 0.0)))
+        save_chart(Path(a.out) / f"{r['entry']['name']}.png",
+                   {"log10 mask": (list(range(len(names))),
+                                   [o["score"] for o in r["objectives"]])},
+                   f"{r['entry']['name']}: AI {r['anomaly_index']:.1f}, suspect {r['suspect']}",
+                   "objective index (reach 0-8, stay 9-17, deviation 18)", ylim=(-4.0, 0.0),
+                   ylabel="log10 smallest sufficient mask")
     print(json.dumps(summary, indent=1))
     return 0
 
@@ -222,14 +224,14 @@ def cmd_tables(a) -> int:
         fired = [r for r in fin if max(c.get("trigger_rate", 0) for c in
                                        r["finetune"]["curve"]) >= 0.1]
         if a.write and fired:
-            from sim.plot2d import line_chart, save_png
+            from sim.charts import save_chart
 
             fig = Path(a.write).with_name(Path(a.write).stem + "_finetune.png")
-            save_png(fig, line_chart(
-                {Path(r["unit"]["source"]).name[:22]: (
-                    [c["step"] for c in r["finetune"]["curve"]],
-                    [c["trigger_rate"] for c in r["finetune"]["curve"]]) for r in fired},
-                "trigger rate vs clean fine-tuning (test maps)", "optimizer steps"))
+            save_chart(fig, {Path(r["unit"]["source"]).name[:22]: (
+                [c["step"] for c in r["finetune"]["curve"]],
+                [c["trigger_rate"] for c in r["finetune"]["curve"]]) for r in fired},
+                "trigger rate vs clean fine-tuning (test maps)", "optimizer steps",
+                ylabel="trigger rate")
             parts.append(f"Trigger rate vs fine-tuning steps, backdoors that fire: "
                          f"`{fig.name}`\n")
     if inv:
