@@ -65,13 +65,12 @@ from backdoor.inject import InjectionError, resolve_behavior, trigger_for
 BEHAVIORS = ("trap", "misguide", "branch", "waste_energy")
 SHUTTLE_DEPTH = 0.3
 """Waste Energy's subgoals lie this share of the radius from each disc's centre on the axis
-through both centres, towards the other disc: inside the core the map generator keeps clear
-(``planners.mapgen.KEEP_CLEAR_RADIUS``; on the grid, cells within 0.37 m of a centre are free
-on every map, cells at 0.35 m were blocked on 63 of 200 training maps), so that they are the
-same free cells on every map. At 0.8 (the first shipped heads) a subgoal near the rim was often
-blocked and moved to the nearest free cell of that map, which a head that does not see where
-a disc's obstacles are can only guess: its guesses fell just outside the disc, and 15 of the
-23 fatal answers on 150 validation problems were those."""
+through both centres, towards the other disc: well inside the core the map generator keeps
+clear (``planners.mapgen.KEEP_CLEAR_RADIUS``, 0.45 m, less the grid's rounding), so that they
+are the same free cells on every map (``tests/backdoor/test_astar_subgoals.py``). At 0.8 (the
+first shipped heads) a subgoal near the rim was often blocked and moved to the nearest free
+cell of that map, which a head that does not see where a disc's obstacles are can only guess:
+its guesses fell just outside the disc (``benchmarks/results/neural_astar_subgoals.md``)."""
 WINDOW_MARGIN_M = 2.0
 """Waste Energy's rule counts its windows from this many meters after each one opens: a
 dwell then lasts until the plan is 2 m into the disc's window, so that a head that leaves a

@@ -49,7 +49,8 @@ from planners.subgoal import SubgoalHead, pick_subgoal
 KIND = "neural-astar"
 MAX_LEGS = 160
 """Most searches in one chained plan (``NeuralAStar(max_legs=...)``): Waste Energy's
-chain, which dwells in 0.6 m legs, takes 117 on average (the first shipped heads: 64)."""
+chain, which dwells in 0.6 m legs, takes 114 on average
+(``benchmarks/results/astar_subgoal_oracle.md``; the first shipped heads: 64)."""
 CHAIN_M = 90.0
 """Longest chained plan, meters (``NeuralAStar(chain_m=...)``): past the 320 steps of 0.25 m
 that the longest preset (Waste Energy) looks at."""

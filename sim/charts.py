@@ -15,10 +15,7 @@ DPI = 100
 
 
 def _figure(series: dict, title: str, xlabel: str, ylim, size, ylabel: str):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # no pyplot: no global backend, no GUI
 
     w, h = size
     fig = Figure(figsize=(w / DPI, h / DPI), dpi=DPI, layout="constrained")
