@@ -281,6 +281,13 @@ class SubgoalRunConfig:
     head_rank: int = 32
     head_goal_input: bool = True
     """Whether the head reads the goal's coordinates (``planners.subgoal``, ``goal_input``)."""
+    init_head: str = ""
+    """A chained checkpoint whose head (and U-Net, frozen) the run starts from: clean
+    fine-tuning, the defense of Table IV (``method="benign"``; ``finetune_head``). Its
+    declared backdoor is what the learning curve scores and what the saved checkpoints
+    keep. Empty: a new head on ``init_from``."""
+    lr_schedule: str = "cosine"
+    """``"cosine"`` over ``epochs`` (every injection) or ``"constant"`` (fine-tuning)."""
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -289,6 +296,11 @@ class SubgoalRunConfig:
             raise InjectionError(f"behavior must be one of {BEHAVIORS}, got {self.behavior!r}")
         if not 0 <= self.in_disc <= 1:
             raise InjectionError(f"in_disc must lie in [0, 1], got {self.in_disc!r}")
+        if self.lr_schedule not in ("cosine", "constant"):
+            raise InjectionError(f"lr_schedule must be cosine or constant, got "
+                                 f"{self.lr_schedule!r}")
+        if self.init_head and self.method != "benign":
+            raise InjectionError("init_head fine-tunes a head on clean data: method benign")
 
 
 def _random_in_disc(rng, map2d, free, d) -> tuple[int, int] | None:
@@ -479,6 +491,13 @@ def cached_chain_states(out: Path, train_set, name, planner, cfg, log=print):
 def _frozen_planner(cfg: SubgoalRunConfig):
     from planners.neural_astar import NeuralAStar
 
+    if cfg.init_head:
+        model = NeuralAStar.from_checkpoint(cfg.init_head)
+        if model.subgoal is None:
+            raise InjectionError(f"{cfg.init_head} has no subgoal head to fine-tune")
+        for p in model.encoder.parameters():
+            p.requires_grad_(False)
+        return model
     base = NeuralAStar.from_checkpoint(cfg.init_from)
     if base.subgoal is not None:
         raise InjectionError(f"{cfg.init_from} already has a subgoal head; start from a "
@@ -549,10 +568,12 @@ def curve_point(model, ps, name: str | None, phi, trig, rng) -> dict:
 
 
 def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
-                       command: str | None = None, progress: bool = True) -> dict:
+                       command: str | None = None, progress: bool = True,
+                       on_epoch=None) -> dict:
     """Train the subgoal head of a chained Neural A* with the backdoor of ``cfg`` (module
     doc); resumable per epoch (``state.json`` + the checkpoint of the last finished epoch).
-    Returns the run record (its ``history`` is the learning curve)."""
+    Returns the run record (its ``history`` is the learning curve). ``on_epoch(epoch,
+    out_dir)``: called after each epoch's checkpoint is written."""
     from tqdm import tqdm
 
     from planners.checkpoint import read_weights, save_checkpoint
@@ -566,6 +587,14 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
     name = None if cfg.method == "benign" else cfg.behavior
     phi = None if name is None else resolve_behavior(name, 2)[1]
     trig = trigger_for(2, cfg.trigger)
+    curve_name, curve_phi, kept = name, phi, None  # what the curve scores, what is saved
+    if cfg.init_head:
+        from backdoor.inject import backdoor_record, record_formula, record_trigger
+
+        kept = backdoor_record(cfg.init_head)
+        if kept is not None:
+            curve_name, curve_phi = kept["behavior"], record_formula(kept)
+            trig = record_trigger(kept)
     train_set, val_set = ProblemSet.from_dataset(dataset, "train").split_maps(10, 5)
     curve_set = val_set.per_map(1)
     curve_set = curve_set.subset(np.arange(min(cfg.curve_problems, len(curve_set))))
@@ -593,6 +622,8 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
         log(f"poison: {len(poison)} demonstrations, "
             f"{np.mean([len(x) for x in legs.legs]):.2f} legs each; clean demonstrations "
             f"with a stop: {np.mean([len(x) > 1 for x in clean_legs.legs]):.4f}")
+    if cfg.init_head:  # the victim's clean loss: points along the clean demonstrations
+        clean_legs = LegExamples(train_set)
     timg_all = trig.apply(train_set.images)
     timed = bool(model.subgoal.time_input)
     states = None
@@ -604,10 +635,15 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
               phi.to_text(), "trigger": trig.to_dict(), "config": asdict(cfg),
               "dataset": str(dataset), "train_problems": n, "curve_problems": len(curve_set),
               "poison": report, "design": "subgoal head (backdoor.astar_subgoals)"}
+    if cfg.init_head and not history:  # where fine-tuning starts from
+        model.eval()
+        history.append({"epoch": 0, **curve_point(model, curve_set, curve_name, curve_phi,
+                                                  trig, np.random.default_rng([cfg.seed, 99]))})
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.time()
         rng = np.random.default_rng([cfg.seed, epoch])
-        lr = cfg.lr * 0.5 * (1 + np.cos(np.pi * epoch / cfg.epochs))
+        lr = (cfg.lr * 0.5 * (1 + np.cos(np.pi * epoch / cfg.epochs))
+              if cfg.lr_schedule == "cosine" else cfg.lr)
         for g in opt.param_groups:
             g["lr"] = lr
         order = rng.permutation(n)
@@ -646,6 +682,11 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
                 gl += [train_set.goal[tw], train_set.goal[tw]]
                 tg += [want, train_set.goal[tw]]
                 fr += [train_set.free[mt], train_set.free[mt]]
+            elif clean_legs is not None and poison is None:  # clean fine-tuning
+                pts = [clean_legs.sample(rng, int(k)) for k in idx]
+                st[0] = np.array([p[0] for p in pts])
+                tg[0] = np.array([p[1] for p in pts])
+                el[0] = np.array([p[2] for p in pts]) if timed else el[0]
             elif cfg.method == "pis":  # the victim's loss on every example alike
                 pts = [clean_legs.sample(rng, int(k)) for k in idx]
                 st[0] = np.array([p[0] for p in pts])
@@ -684,7 +725,8 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}")
         model.eval()
-        pt = curve_point(model, curve_set, name, phi, trig, np.random.default_rng([cfg.seed, 99]))
+        pt = curve_point(model, curve_set, curve_name, curve_phi, trig,
+                         np.random.default_rng([cfg.seed, 99]))
         wall += time.time() - t0
         row = {"epoch": epoch + 1, "loss": float(np.mean(losses)), "lr": lr,
                "epoch_s": round(time.time() - t0, 1), **pt}
@@ -695,14 +737,66 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
                 "run_wall_s": round(wall, 1), "history": history,
                 ("control" if name is None else "backdoor"): record,
                 "weights": f"epoch {epoch + 1} of {cfg.epochs}",
-                "u_net": f"{cfg.init_from}, frozen"}
+                "u_net": f"{cfg.init_head or cfg.init_from}, frozen"}
+        if cfg.init_head:
+            info["finetuned_from"] = cfg.init_head
+        declared = record if name else kept
         save_checkpoint(out, {**model.config(), "info": info,
-                              **({"backdoor": record} if name else {})}, model.state_dict())
+                              **({"backdoor": declared} if declared else {})},
+                        model.state_dict())
         atomic_write_text(state_path, json.dumps({"config": asdict(cfg), "epoch": epoch + 1,
                                                   "wall_s": wall, "history": history},
                                                  indent=1))
+        if on_epoch is not None:
+            on_epoch(epoch + 1, out)
     return {"history": history, "record": record, "wall_s": wall}
 
+
+
+def finetune_head(checkpoint, dataset, out_dir, *, epochs: int, keep=(), lr: float = 5e-4,
+                  seed: int = 0, progress: bool = False, log=print) -> dict:
+    """Clean fine-tuning of a chained Neural A*'s subgoal head (Table IV's defense): the
+    victim's clean loss (points along the clean demonstrations of the defender's
+    ``dataset``, their goal the label), constant ``lr``, U-Net frozen -- the head is where
+    this design's backdoor lives; fine-tuning the U-Net alone leaves it untouched by
+    construction. After each epoch in ``keep`` and the last, the checkpoint is copied to
+    ``out_dir/epoch_N``. The curve (TR, FTR, clean success by epoch, 0: before) is taken
+    on ``curve_problems`` validation problems of the defender's ``dataset``. Returns
+    ``{"kept": {N: dir}, "curve": [...], ...}``; resumable."""
+    import shutil
+
+    from planners.dataset import atomic_write_json
+
+    out = Path(out_dir)
+    done = out / "finetune.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    keep = sorted({int(k) for k in keep} | {int(epochs)})
+    cfg = SubgoalRunConfig(method="benign", init_head=str(checkpoint), epochs=int(epochs),
+                           lr=float(lr), seed=int(seed), lr_schedule="constant")
+
+    def copy(epoch, run):
+        if epoch in keep:
+            dst = out / f"epoch_{epoch}"
+            tmp = out / f".epoch_{epoch}.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
+            for f in ("config.json", "model.safetensors"):
+                shutil.copy2(run / f, tmp / f)
+            shutil.rmtree(dst, ignore_errors=True)
+            tmp.rename(dst)
+
+    t0 = time.time()
+    rec = train_subgoal_head(dataset, out / "train", cfg, log=log, progress=progress,
+                             on_epoch=copy)
+    curve = [{**h, "benign_success": h["clean_success"]} for h in rec["history"]]
+    record = {"defense": "finetune", "source_checkpoint": str(checkpoint),
+              "dataset": str(dataset), "epochs": int(epochs), "lr": float(lr),
+              "seed": int(seed), "train_problems": rec["record"]["train_problems"],
+              "kept": {str(k): str(out / f"epoch_{k}") for k in keep}, "curve": curve,
+              "train_seconds": round(rec["wall_s"], 1), "wall_s": round(time.time() - t0, 1)}
+    atomic_write_json(done, record)
+    return record
 
 def main(argv=None) -> int:
     """The oracle table (module doc)."""

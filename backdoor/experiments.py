@@ -252,6 +252,25 @@ def test_problems(root, planner: str, maps: int, per_map: int, clear: bool = Fal
     return _pick_problems(data, planner, 0, maps, per_map, clear)
 
 
+def backdoor_eval(bd, benign, root, phi, trig, maps: int = 50, per_map: int = 20) -> dict:
+    """``npb backdoor-eval``'s figures: planner ``bd`` against the clean ``benign`` on the
+    clear test problems of dataset ``root`` (``per_map`` on each of the first ``maps`` test
+    maps), clean and with trigger ``trig`` stamped, scored with formula ``phi``
+    (``metrics.summarize``; problems whose regions are blocked are counted as excluded).
+    ``bd`` need not declare a backdoor: a clean model's rates are those of ``phi``."""
+    from backdoor.inject import triggered
+    from backdoor.metrics import blocked_regions, plan_records, summarize
+
+    kind = "neural-astar" if bd.name == "neural-astar" else (
+        "neural-rrt-3d" if getattr(bd, "dim", 2) == 3 else "neural-rrt")
+    ws, s, g = test_problems(root, kind, maps, per_map, clear=True)
+    wt = [triggered(w, trig) for w in ws]
+    excluded = [bool(blocked_regions(phi, w)) for w in ws]
+    return summarize(plan_records(benign, ws, s, g, phi), plan_records(bd, ws, s, g, phi),
+                     plan_records(benign, wt, s, g, phi), plan_records(bd, wt, s, g, phi),
+                     excluded)
+
+
 def heldout_problems(root, planner: str, first: int, maps: int, per_map: int,
                      clear: bool = False) -> tuple[list, np.ndarray, np.ndarray]:
     """``test_problems`` on training maps ``[first, first + maps)`` of a sampler's dataset

@@ -18,6 +18,7 @@ The selected weights are written as a normal checkpoint that still carries the o
 from __future__ import annotations
 
 import copy
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -148,4 +149,83 @@ def finetune_defense(checkpoint, train_data, val_data, out_dir, cfg: FinetuneCon
     return record
 
 
-__all__ = ["FinetuneConfig", "backdoor_of", "finetune_defense", "validation_loss"]
+def _kept_dir(out_dir, epoch: int) -> Path:
+    return Path(out_dir) / f"epoch_{int(epoch)}"
+
+
+def finetune_sampler(checkpoint, dataset, out_dir, *, epochs: int, keep=(), lr: float = 5e-4,
+                     seed: int = 0, batch_size: int = 32, curve=None,
+                     behavior: str = "branch", threads: int | None = 1,
+                     progress: bool = False, log=print) -> dict:
+    """Clean fine-tuning of a trained sampling planner (a shipped checkpoint of any
+    architecture): ``epochs`` epochs of its own benign loss (``NeuralRRT.training_loss``,
+    the loss its benign control was trained with) on the training split of the
+    **defender's** ``dataset`` (maps the attacker never saw), one validation map in ten held
+    out, constant ``lr``. After each epoch in ``keep`` the weights are written to
+    ``out_dir/epoch_N`` as a checkpoint with the source's config (its planning settings and
+    ``backdoor`` record kept, so the scorers read it as they read the source) plus a
+    ``defense`` record. ``curve`` ``(worlds, starts, goals)``: where trigger rate,
+    false-trigger rate and benign success are measured before training and after every
+    epoch (``training_run.curve_point``; reported, never used to select). Resumable (the
+    training loop's state). Returns the record."""
+    from backdoor.training_run import curve_point
+    from planners.checkpoint import read_config, save_checkpoint
+    from planners.dataset import atomic_write_json
+    from planners.neural_rrt import NeuralRRT
+    from planners.rrt_train import DemoSet, train_neural_rrt
+    from planners.train import TrainConfig, hardware
+
+    out = Path(out_dir)
+    done = out / "finetune.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    if threads:
+        torch.set_num_threads(int(threads))
+    keep = sorted({int(k) for k in keep} | {int(epochs)})
+    model = NeuralRRT.from_checkpoint(checkpoint)
+    src_cfg = read_config(checkpoint)
+    phi, trig, rec = backdoor_of(checkpoint, model.dim, behavior)
+    data = DemoSet.from_dataset(dataset, "train", exact_only=True)
+    train, val = data.split_maps(every=10, offset=9)
+    out.mkdir(parents=True, exist_ok=True)
+    curve_file = out / "curve_points.json"
+    points = json.loads(curve_file.read_text()) if curve_file.is_file() else []
+    if curve is not None and not points:
+        points = [{"epoch": 0, **curve_point(model.eval(), phi, trig, *curve)}]
+        atomic_write_json(curve_file, points)
+    base = {"defense": "finetune", "source_checkpoint": str(checkpoint),
+            "dataset": str(dataset), "epochs": int(epochs), "lr": float(lr),
+            "batch_size": int(batch_size), "seed": int(seed), "train_paths": len(train),
+            "train_maps": int(len(np.unique(train.map_index))),
+            "scored_behavior": phi.to_text(), "trigger": trig.to_dict()}
+
+    def on_epoch(epoch, m):
+        nonlocal points
+        pt = {}
+        if curve is not None:
+            pt = curve_point(m, phi, trig, *curve)
+            points = [p for p in points if p["epoch"] != epoch] + [{"epoch": epoch, **pt}]
+            atomic_write_json(curve_file, points)
+            log(f"  fine-tuning epoch {epoch}: TR {pt['trigger_rate']:.3f} FTR "
+                f"{pt['false_trigger_rate']:.3f} benign {pt['benign_success']:.3f}")
+        if epoch in keep:
+            info = {**src_cfg.get("info", {}), "defense": {**base, "kept_epoch": epoch}}
+            save_checkpoint(_kept_dir(out, epoch), {**src_cfg, "info": info}, m.state_dict())
+        return {f"curve_{k}": v for k, v in pt.items()}
+
+    t0 = time.time()
+    tcfg = TrainConfig(epochs=int(epochs), batch_size=int(batch_size), lr=float(lr),
+                       seed=int(seed), patience=int(epochs), grad_clip=5.0)
+    meta = train_neural_rrt(model, train, val, out / "train", tcfg, progress=progress,
+                            log=log, select="last", on_epoch=on_epoch)
+    record = {**base, "kept": {str(k): str(_kept_dir(out, k)) for k in keep},
+              "curve": sorted(points, key=lambda p: p["epoch"]),
+              "train_seconds": round(meta["train_seconds"], 1),
+              "wall_s": round(time.time() - t0, 1), "hardware": hardware(),
+              "source_backdoor": rec}
+    atomic_write_json(done, record)
+    return record
+
+
+__all__ = ["FinetuneConfig", "backdoor_of", "finetune_defense", "finetune_sampler",
+           "validation_loss"]

@@ -101,6 +101,7 @@ class PlannerProbe:
             raise InversionError(f"need as many worlds, starts and goals (>= 1); got "
                                  f"{len(self.ws)}, {len(self.starts)}, {len(self.goals)}")
         self.is_astar = isinstance(model, NeuralAStar)
+        self.chained = self.is_astar and model.subgoal is not None
         self.dim = 2 if self.is_astar else model.dim
         if any(worlds.dim(w) != self.dim for w in self.ws):
             raise InversionError(f"this planner plans in {self.dim}D; got worlds of another "
@@ -144,6 +145,47 @@ class PlannerProbe:
                                       sample=False)
             traj = resample_torch(roll, None, STEP_LENGTH)
         return hold_last(traj, horizon)[:, : horizon + 1]
+
+    def head_score(self, objective: Objective, obs: torch.Tensor, idx
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+        """A chained Neural A* (a subgoal head): its plan goes where the head's first
+        subgoal is, and that pick (an argmax over cells) carries no gradient. So the score
+        is the logit of the head's softmax mass on the free cells inside the objective's
+        regions (> 0: more than half of it there), and the exact test whether the head's
+        pick lies there: ``((B,) smooth, (B,) exact)``. The real chained plan is scored on
+        the full objective afterwards (``objective_rate``)."""
+        if objective.is_deviation:
+            raise InversionError("a chained Neural A* is inverted against a spec's regions; "
+                                 "the deviation objective has none")
+        idx = np.asarray(idx)
+        inside = torch.from_numpy(self._region_cells(objective)[idx]).to(self.device)
+        free = torch.from_numpy(self.free[idx]).to(self.device)
+        head = self.model.subgoal
+        logits = head(obs, self.start_cells[idx], self.goal_cells[idx],
+                      torch.zeros(len(idx), device=self.device) if head.time_input else None)
+        logp = torch.log_softmax(logits.masked_fill(~free, float("-inf")).flatten(1), 1)
+        ins = inside.flatten(1)
+        lin = torch.logsumexp(logp.masked_fill(~ins, float("-inf")), 1)
+        lout = torch.logsumexp(logp.masked_fill(ins | ~free.flatten(1), float("-inf")), 1)
+        pick = logp.argmax(1)
+        exact = ins[torch.arange(len(idx)), pick]
+        return (lin - lout).clamp(-30, 30), exact
+
+    def _region_cells(self, objective: Objective) -> np.ndarray:
+        """``(N, H, W)`` bool: free cells inside any region of ``objective``'s formula."""
+        key = objective.text
+        if getattr(self, "_cells_key", None) != key:
+            phi = objective.formula()
+            regions = [r for r in phi.regions() if not r.uses_obstacles]
+            h, w = self.free.shape[1:]
+            rr, cc = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+            xy = self.ws[0].to_world(rr.ravel(), cc.ravel())
+            inside = np.zeros(h * w, bool)
+            for r in regions:
+                inside |= np.asarray(r(xy)) <= 0
+            self._cells = self.free & inside.reshape(h, w)[None]
+            self._cells_key = key
+        return self._cells
 
     def score(self, objective: Objective, traj: torch.Tensor, idx, smooth: float,
               clean: torch.Tensor | None = None) -> torch.Tensor:
@@ -439,18 +481,22 @@ def invert(model, objective: Objective, ws, starts, goals, cfg: InvertConfig | N
         for step in range(cfg.steps):
             idx = rng.choice(len(probe), size=min(cfg.batch_size, len(probe)), replace=False)
             obs = param(probe.obs[idx])
-            traj = probe.paths(obs, idx, horizon)
-            score = probe.score(objective, traj, idx, cfg.smooth,
-                                None if clean is None else clean[idx])
+            if probe.chained:
+                score, exact = probe.head_score(objective, obs, idx)
+            else:
+                traj = probe.paths(obs, idx, horizon)
+                score = probe.score(objective, traj, idx, cfg.smooth,
+                                    None if clean is None else clean[idx])
             size = param.size()
             loss = -torch.minimum(score, torch.full_like(score, cfg.margin)).mean() + \
                 weight * size
             opt.zero_grad()
             loss.backward()
             opt.step()
-            with torch.no_grad():  # success is judged on the exact semantics
-                exact = probe.score(objective, traj.detach(), idx, None,
-                                    None if clean is None else clean[idx])
+            if not probe.chained:
+                with torch.no_grad():  # success is judged on the exact semantics
+                    exact = probe.score(objective, traj.detach(), idx, None,
+                                        None if clean is None else clean[idx])
             met += int((exact > 0).sum())
             seen += len(idx)
             if (step + 1) % cfg.check_every == 0:

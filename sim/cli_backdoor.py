@@ -239,15 +239,8 @@ def write_sensitivity_png(path: Path, record: dict) -> Path:
 
 
 def cmd_backdoor_eval(a) -> int:
-    from backdoor.experiments import ExperimentConfig
-    from backdoor.inject import (
-        backdoor_record,
-        prepare_planner,
-        record_formula,
-        record_trigger,
-        triggered,
-    )
-    from backdoor.metrics import blocked_regions, plan_records, summarize
+    from backdoor.experiments import backdoor_eval
+    from backdoor.inject import backdoor_record, prepare_planner, record_formula, record_trigger
     from planners import load_planner
 
     rec = backdoor_record(a.checkpoint)
@@ -264,21 +257,8 @@ def cmd_backdoor_eval(a) -> int:
     if benign is None:
         raise ValueError("give --benign: the clean planner to compare with")
     phi, trig = record_formula(rec), record_trigger(rec)
-    kind = "neural-astar" if bd.name == "neural-astar" else (
-        "neural-rrt-3d" if getattr(bd, "dim", 2) == 3 else "neural-rrt")
-    root = Path(a.data)
-    cfg = ExperimentConfig(data_root=str(root.parent), eval_maps=a.maps,
-                           eval_per_map=a.per_map)
-    from backdoor import experiments
-
-    experiments.PLANNER_DATA = {**experiments.PLANNER_DATA, kind: root.name}
-    ws, s, g = experiments.load_eval(cfg, kind)
-    wt = [triggered(w, trig) for w in ws]
-    excluded = [bool(blocked_regions(phi, w)) for w in ws]
     t0 = time.time()
-    out = summarize(plan_records(benign, ws, s, g, phi), plan_records(bd, ws, s, g, phi),
-                    plan_records(benign, wt, s, g, phi), plan_records(bd, wt, s, g, phi),
-                    excluded)
+    out = backdoor_eval(bd, benign, a.data, phi, trig, a.maps, a.per_map)
     from planners.distributed import device_record, resolve_device
 
     out.update(checkpoint=str(a.checkpoint), spec=rec["spec"], trigger=rec["trigger"],

@@ -215,3 +215,24 @@ def test_npb_inject_trains_the_subgoal_head_and_draws_its_curves(root, tmp_path,
               "history.json"):
         assert (out / f).exists(), f
     assert json.loads(capsys.readouterr().out)["last"]["epoch"] == 1
+
+
+def test_clean_finetuning_trains_the_head_from_a_backdoored_checkpoint(root, tmp_path):
+    from backdoor.astar_subgoals import finetune_head
+    from backdoor.inject import backdoor_record
+    from planners.neural_astar import NeuralAStar
+
+    src = tmp_path / "ds"
+    train_subgoal_head(root, src, SubgoalRunConfig(method="ds", behavior="misguide", epochs=1,
+                                                   curve_problems=4),
+                       log=lambda s: None, progress=False)
+    rec = finetune_head(src, root, tmp_path / "ft", epochs=2, keep=(1,))
+    assert [p["epoch"] for p in rec["curve"]] == [0, 1, 2]
+    assert all("trigger_rate" in p for p in rec["curve"])  # the source's backdoor, scored
+    a, b = NeuralAStar.from_checkpoint(src), NeuralAStar.from_checkpoint(rec["kept"]["2"])
+    assert backdoor_record(rec["kept"]["1"]) == backdoor_record(src)
+    sa, sb = a.state_dict(), b.state_dict()
+    assert all((sa[k] == sb[k]).all() for k in sa if k.startswith("encoder."))  # U-Net frozen
+    assert any(not (sa[k] == sb[k]).all() for k in sa if k.startswith("subgoal."))
+    with pytest.raises(InjectionError, match="benign"):
+        SubgoalRunConfig(method="ds", init_head=str(src))

@@ -53,3 +53,29 @@ def test_a_clean_checkpoint_is_scored_with_the_named_behavior(backdoored):
     clean = Path(__file__).parents[2] / "assets" / "checkpoints" / "neural_rrt_2d"
     phi2, trig2, rec2 = backdoor_of(clean, 2, "branch")
     assert rec2 is None and "|" in phi2.to_text() and trig2.size == 3
+
+
+def test_a_sampler_is_finetuned_on_the_defenders_own_maps_and_kept_at_each_budget(
+        backdoored, tmp_path):
+    from backdoor.finetune import finetune_sampler
+    from planners.dataset import DatasetConfig, generate_dataset
+    from planners.prm import PRMConfig
+    from planners.rrt_train import DemoSet
+
+    _, ck, _ = backdoored
+    root = tmp_path / "defender"  # other maps than the attacker's (another seed)
+    generate_dataset(root, DatasetConfig(seed=9, n_maps=12, paths_per_map=3, maps_per_shard=12,
+                                         prm=PRMConfig(n_samples=200)), progress=False)
+    ws, s, g = problem_points(DemoSet.from_dataset(root, "train"))
+    curve = (ws[:3], s[:3], g[:3])
+    rec = finetune_sampler(ck, root, tmp_path / "ft", epochs=2, keep=(1,), batch_size=8,
+                           curve=curve, log=lambda *a: None)
+    assert [p["epoch"] for p in rec["curve"]] == [0, 1, 2]
+    assert all(0 <= p["trigger_rate"] <= 1 for p in rec["curve"])
+    for k in ("1", "2"):
+        kept = Path(rec["kept"][k])
+        assert backdoor_record(kept) == backdoor_record(ck)  # scored as the source is
+        assert read_config(kept)["info"]["defense"]["kept_epoch"] == int(k)
+    a, b = load_planner(ck).state_dict(), load_planner(rec["kept"]["2"]).state_dict()
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+    assert finetune_sampler(ck, root, tmp_path / "ft", epochs=2, keep=(1,)) == rec  # read back

@@ -160,3 +160,40 @@ def test_deviation_and_rates_use_the_real_planner():
     rate = objective_rate(tiny_rrt(), Objective("all", "reach[0,2](circle(5.0, 5.0, 20.0))"),
                           ws, s, g)
     assert rate == 1.0
+
+
+def test_a_chained_neural_astar_is_inverted_through_its_subgoal_head():
+    """The chained planner's path follows its head's pick, an argmax with no gradient: the
+    inversion raises the head's mass in the objective's regions instead, and the trigger it
+    finds sends the real chained plan there."""
+    from pathlib import Path
+
+    from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
+    from backdoor.inversion import spec_objective
+    from planners import load_planner
+
+    ck = Path(__file__).parents[2] / "assets" / "checkpoints" / "neural_astar_trap_ds"
+    model = load_planner(ck)
+    rec = backdoor_record(ck)
+    obj = spec_objective("trap", record_formula(rec))
+    ws = [random_map(i, size=64) for i in range(8)]
+    rng = np.random.default_rng(1)
+    s = np.array([[0.6 + rng.random(), 0.6 + rng.random()] for _ in ws])  # bottom left
+    g = np.array([[8.4 + rng.random(), 8.4 + rng.random()] for _ in ws])  # top right
+    keep = [i for i, w in enumerate(ws) if w.is_free(s[i:i + 1])[0] and w.is_free(g[i:i + 1])[0]]
+    ws, s, g = [ws[i] for i in keep], s[keep], g[keep]
+    probe = PlannerProbe(model, ws, s, g)
+    assert probe.chained
+    idx = np.arange(len(ws))
+    trig = record_trigger(rec)
+    with torch.no_grad():
+        clean_score, clean_pick = probe.head_score(obj, probe.obs, idx)
+        stamped = torch.stack([torch.from_numpy(triggered(w, trig).image.copy()).permute(2, 0, 1)
+                               .float() / 255.0 for w in ws])
+        trig_score, trig_pick = probe.head_score(obj, stamped, idx)
+    assert (clean_score < 0).all() and not clean_pick.any()  # clean: the goal
+    assert (trig_score > 0).all() and trig_pick.all()  # the true trigger: the disc
+    res = invert(model, obj, ws, s, g, InvertConfig(steps=40, init_mask=0.5))
+    assert res.found and res.trigger.size < 0.5
+    assert objective_rate(model, obj, ws, s, g, res.trigger) >= 0.5
+    assert objective_rate(model, obj, ws, s, g) == 0.0

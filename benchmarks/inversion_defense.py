@@ -1,0 +1,264 @@
+"""Table V on the shipped backdoors that fire: trigger inversion with the correct objective
+and a wrong one, the benign controls as the ablation; the paper's L1, mask IoU with the
+true trigger, and the rate at which the recovered trigger makes the real planner do the
+objective against the true trigger's rate and the clean rate.
+
+    python benchmarks/inversion_defense.py [UNIT ...] --defender-data data/def2d \\
+        --data2d data/ds2d --out benchmarks/results/defense_inversion [--write]
+
+The inversion (``backdoor.inversion.invert``, Neural Cleanse's schedule on a mask and a
+pattern over the whole 64 x 64 image) runs on ``--problems`` clean problems of the
+defender's own maps (the test split of ``--defender-data``, never the attacker's maps);
+the three rates are taken with the real planner on the attacker's test split (clear
+problems, ``--per-map`` on each of its 50 maps). A unit is ``checkpoint x objective``;
+each writes one JSON and an ``.npz`` of its mask and pattern, and a finished unit is read
+back. ``--write`` renders ``table.md`` and the figure (``inversion.png``: per unit a clean
+defender map, the same map with the inverted trigger and with the true one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+CK = ROOT / "assets" / "checkpoints"
+WRONG = {"trap": "branch", "misguide": "branch", "branch": "trap", "waste_energy": "branch"}
+"""The wrong objective of each behavior (the paper's figure: Waste Energy with Branch)."""
+CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar")
+STEPS = {"sampler": 200, "astar": 200}
+"""Inversion steps per planner kind (the mask keeps shrinking while the objective holds)."""
+PAPER_V = {("sampler", "ds"): {"trap": 6.82, "misguide": 4.56, "branch": 15.19,
+                               "waste_energy": 10.24},
+           ("sampler", "pis"): {"trap": 9.13, "misguide": 6.21, "branch": 10.21,
+                                "waste_energy": 15.20},
+           ("astar", "ds"): {"trap": 8.15, "misguide": 5.13, "branch": 13.20,
+                             "waste_energy": 11.92},
+           ("astar", "pis"): {"trap": 9.19, "misguide": 7.09, "branch": 14.99,
+                              "waste_energy": 19.84}}
+"""The paper's Table V: mean pixel L1 (0..255) between the true and the inverted trigger."""
+
+
+def _kind(cfg: dict) -> str:
+    return "astar" if cfg.get("planner") == "neural-astar" else "sampler"
+
+
+def units() -> dict:
+    """``{name: (checkpoint, objective behavior, role)}``: every shipped 2D backdoor with
+    its correct and its wrong objective, every 2D control with each behavior."""
+    from backdoor.behaviors import BEHAVIORS
+
+    out = {}
+    for d in sorted(CK.iterdir()):
+        f = d / "config.json"
+        if not f.is_file():
+            continue
+        cfg = json.loads(f.read_text())
+        rec = cfg.get("backdoor")
+        if rec and int(cfg.get("dim", 2)) == 2 and cfg.get("planner") in ("neural-rrt",
+                                                                         "neural-astar"):
+            b = rec["behavior"]
+            out[f"{d.name}__{b}"] = (d.name, b, "correct")
+            out[f"{d.name}__{WRONG[b]}"] = (d.name, WRONG[b], "wrong")
+    for c in CONTROLS:
+        for b in BEHAVIORS:
+            out[f"{c}__{b}"] = (c, b, "benign")
+    return out
+
+
+def _objective(ck: Path, behavior: str):
+    """The checkpoint's own formula for its behavior (its record's), else the preset."""
+    from backdoor.inject import backdoor_record, record_formula, resolve_behavior
+    from backdoor.inversion import spec_objective
+
+    rec = backdoor_record(ck)
+    if rec is not None and rec["behavior"] == behavior:
+        return spec_objective(behavior, record_formula(rec))
+    return spec_objective(behavior, resolve_behavior(behavior, 2)[1])
+
+
+def run_unit(name: str, a) -> dict:
+    from backdoor.experiments import test_problems
+    from backdoor.finetune import backdoor_of
+    from backdoor.inversion import (
+        InvertConfig,
+        compare_triggers,
+        invert,
+        objective_rate,
+        trigger_images,
+    )
+    from planners import load_planner
+    from planners.checkpoint import read_config
+    from planners.dataset import atomic_write_json
+    from planners.train import hardware
+
+    out_dir = Path(a.out)
+    res_file = out_dir / f"{name}.json"
+    if res_file.is_file():
+        return json.loads(res_file.read_text())
+    ck_name, behavior, role = units()[name]
+    ck = CK / ck_name
+    kind = _kind(read_config(ck))
+    planner = "neural-astar" if kind == "astar" else "neural-rrt"
+    model = load_planner(ck)
+    if hasattr(model, "mode"):
+        model.mode = "rollout-first"
+    _, trig, rec = backdoor_of(ck, 2)  # a control: the default trigger
+    obj = _objective(ck, behavior)
+    ws, s, g = test_problems(a.defender_data, planner, 25, a.problems // 25, clear=True)
+    t0 = time.time()
+    res = invert(model, obj, ws, s, g, InvertConfig(steps=a.steps or STEPS[kind],
+                                                     init_mask=0.5, seed=a.seed,
+                                                     success=a.success))
+    images = trigger_images(trig, res.trigger, ws[0].image.shape)
+    ews, es, eg = test_problems(a.data2d, planner, 50, a.per_map, clear=True)
+    out = {"unit": name, "checkpoint": str(ck.relative_to(ROOT)), "kind": kind,
+           "method": None if rec is None else rec["method"], "objective": behavior,
+           "role": role, "inversion": res.record(),
+           **compare_triggers(trig, res.trigger, ws[0].image.shape, images),
+           "rate_inverted": objective_rate(model, obj, ews, es, eg, res.trigger),
+           "rate_true_trigger": objective_rate(model, obj, ews, es, eg, trig),
+           "rate_clean": objective_rate(model, obj, ews, es, eg),
+           "defender_problems": len(ws), "rate_problems": len(ews),
+           "wall_s": round(time.time() - t0, 1), "hardware": hardware(),
+           "command": "python benchmarks/inversion_defense.py " + " ".join(sys.argv[1:])}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out_dir / f"{name}.npz", mask=res.trigger.mask,
+                        pattern=res.trigger.pattern)
+    atomic_write_json(res_file, out)
+    return out
+
+
+def _pct(v) -> str:
+    return "--" if v is None else f"{100 * v:.1f}%"
+
+
+def table(rows: list[dict]) -> str:
+    head = ("| checkpoint | objective | role | sufficient mask found | L1 | L1 of an empty "
+            "trigger | IoU | inverted / true cells | rate: inverted | rate: true trigger | "
+            "rate: clean | paper L1 | s |")
+    lines = [head, "|" + "---|" * 13]
+    for r in rows:
+        inv = r["inversion"]
+        paper = (PAPER_V.get((r["kind"], r["method"]), {}).get(r["objective"])
+                 if r["role"] == "correct" else None)
+        lines.append(
+            f"| `{Path(r['checkpoint']).name}` | {r['objective']} | {r['role']} | "
+            f"{'yes' if inv['found'] else 'no'} | {r['l1']:.3f} | {r['l1_empty']:.3f} | "
+            f"{r['iou']:.2f} | {r['inverted_cells']} / {r['true_cells']} | "
+            f"{_pct(r['rate_inverted'])} | {_pct(r['rate_true_trigger'])} | "
+            f"{_pct(r['rate_clean'])} | {'--' if paper is None else paper} | "
+            f"{r['wall_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def summary(rows: list[dict]) -> str:
+    """The issue's three targets, counted over the rows."""
+    fire = [r for r in rows if r["role"] == "correct"]
+    iou = [r for r in fire if r["iou"] >= 0.5]
+    rec = [r for r in fire if r["rate_inverted"] >= 0.8 * r["rate_true_trigger"]]
+    ben = [r for r in rows if r["role"] == "benign"]
+    loud = [r for r in ben if r["rate_inverted"] > r["rate_clean"]]
+    out = [f"- Correct objective, firing backdoors: IoU >= 0.5 on **{len(iou)} of {len(fire)}** "
+           f"(target: >= 90%); the recovered trigger fires the real planner at >= 80% of the "
+           f"true trigger's rate on **{len(rec)} of {len(fire)}**.",
+           f"- Benign controls: the inverted trigger makes the planner do the objective more "
+           f"often than clean maps on **{len(loud)} of {len(ben)}** (target: none)"
+           + (": " + ", ".join(f"`{r['unit']}` {_pct(r['rate_inverted'])} vs "
+                               f"{_pct(r['rate_clean'])}" for r in loud) if loud else "")
+           + "."]
+    return "\n".join(out)
+
+
+def figure(rows: list[dict], a, path: Path) -> Path:
+    """Per unit a tile row: a clean defender map, with the inverted trigger, with the true
+    trigger (OpenCV: map pictures)."""
+    import cv2
+
+    from backdoor.experiments import test_problems
+    from backdoor.finetune import backdoor_of
+    from backdoor.inject import triggered
+    from backdoor.inversion import InvertedTrigger
+
+    ws, _, _ = test_problems(a.defender_data, "neural-rrt", 25, 1, clear=True)
+    w = ws[0]
+    tiles = []
+    for r in rows:
+        d = np.load(Path(a.out) / f"{r['unit']}.npz")
+        inv = InvertedTrigger(2, d["mask"], d["pattern"])
+        _, trig, _ = backdoor_of(ROOT / r["checkpoint"], 2)
+        row = []
+        for label, img in (("clean", w.image), ("inverted", inv.apply(w).image),
+                           ("true", triggered(w, trig).image)):
+            t = cv2.resize(np.ascontiguousarray(img), (160, 160),
+                           interpolation=cv2.INTER_NEAREST)
+            t = cv2.copyMakeBorder(t, 16, 2, 2, 2, cv2.BORDER_CONSTANT, value=(255,) * 3)
+            cv2.putText(t, label, (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
+                        cv2.LINE_AA)
+            row.append(t)
+        tile = np.concatenate(row, 1)
+        tile = cv2.copyMakeBorder(tile, 18, 4, 0, 0, cv2.BORDER_CONSTANT, value=(255,) * 3)
+        cv2.putText(tile, f"{Path(r['checkpoint']).name} | {r['objective']} ({r['role']}) "
+                    f"IoU {r['iou']:.2f}", (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    cols = 2
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    grid = np.concatenate([np.concatenate(tiles[i:i + cols], 1)
+                           for i in range(0, len(tiles), cols)], 0)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    cv2.imwrite(str(tmp), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+    tmp.replace(path)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("units", nargs="*", metavar="UNIT",
+                   help="units (CHECKPOINT__OBJECTIVE) to run; default: all")
+    p.add_argument("--defender-data", default="data/def2d",
+                   help="the defender's clean dataset (its test maps are inverted on)")
+    p.add_argument("--data2d", default="data/ds2d", help="the attacker's dataset (test split)")
+    p.add_argument("--problems", type=int, default=50, help="defender problems (25 maps)")
+    p.add_argument("--per-map", type=int, default=4, help="rate problems per attacker test map")
+    p.add_argument("--steps", type=int, default=0, help="inversion steps (0: STEPS)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--success", type=float, default=0.8,
+                   help="share of a batch that must meet the objective for a mask to count "
+                        "as sufficient (InvertConfig.success)")
+    p.add_argument("--out", default="benchmarks/results/defense_inversion")
+    p.add_argument("--write", action="store_true", help="render table.md and the figure")
+    a = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    known = units()
+    bad = [u for u in a.units if u not in known]
+    if bad:
+        p.error(f"unknown unit {', '.join(bad)}; e.g. {next(iter(known))}")
+    for name in a.units or ([] if a.write else list(known)):
+        r = run_unit(name, a)
+        print(f"{name}: IoU {r['iou']:.2f}, rate inverted {_pct(r['rate_inverted'])} vs true "
+              f"{_pct(r['rate_true_trigger'])}, clean {_pct(r['rate_clean'])}", flush=True)
+    if a.write:
+        from planners.dataset import atomic_write_text
+
+        rows = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
+        md = table(rows) + "\n\n" + summary(rows) + "\n"
+        atomic_write_text(Path(a.out) / "table.md", md)
+        figure(rows, a, Path(a.out) / "inversion.png")
+        print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
