@@ -75,6 +75,8 @@ class ScanConfig:
     invert: InvertConfig = field(default_factory=lambda: InvertConfig(
         steps=100, batch_size=8, weight_factor=2.0, init_mask=0.5))
     grid: tuple = GRID
+    reach_radius: float = 0.7
+    """Radius (m) of the reach templates (``objective_library``)."""
     problems: int = 48
     """Clean problems the inversions optimize over."""
     threshold: float = 2.0
@@ -97,7 +99,11 @@ def scan(model, ws, starts, goals, cfg: ScanConfig | None = None, *, progress: b
         model.mode = "rollout-first"
     n = min(cfg.problems, len(ws))
     ws, starts, goals = list(ws)[:n], np.asarray(starts)[:n], np.asarray(goals)[:n]
-    lib = objective_library(dim, cfg.grid)
+    lib = objective_library(dim, cfg.grid, cfg.reach_radius)
+    if isinstance(model, NeuralAStar) and model.subgoal is not None:
+        # a chained plan is inverted through its head's pick of regions
+        # (``PlannerProbe.head_score``): the deviation objective names none
+        lib = [o for o in lib if not o.is_deviation]
     t0 = time.time()
     rows = []
     bar = None

@@ -125,13 +125,13 @@ def run_unit(name: str, a) -> dict:
     from planners.dataset import atomic_write_json
     from planners.train import hardware
 
-    res_file = Path(a.out) / f"{name}.json"
+    res_file = Path(a.out) / f"{name}{a.tag}.json"
     if res_file.is_file():
         return json.loads(res_file.read_text())
     ck, kind, _, control = UNITS[name]
     budget, budget_record = budget_epochs(name, a.defender_data)
     src, ctl = CK / ck, CK / control
-    run_dir = Path(a.runs) / name
+    run_dir = Path(a.runs) / f"{name}{a.tag}"
     t0 = time.time()
     if kind == "sampler":
         from backdoor.finetune import finetune_sampler
@@ -148,13 +148,13 @@ def run_unit(name: str, a) -> dict:
     scores = {"before": _score(src, ctl, a.data2d)}
     for k in (budget, 2 * budget):
         scores[f"after_{k}"] = _score(rec["kept"][str(k)], ctl, a.data2d)
-    out = {"unit": name, "checkpoint": str(src.relative_to(ROOT)), "kind": kind,
+    out = {"unit": name + a.tag, "lr": a.lr, "checkpoint": str(src.relative_to(ROOT)), "kind": kind,
            "budget_epochs": budget, "budget": budget_record, "control": str(ctl.relative_to(ROOT)),
            "defender_data": a.defender_data, "attacker_test_data": a.data2d,
            "finetune": rec, "scores": scores, "wall_s": round(time.time() - t0, 1),
            "hardware": hardware(),
            "command": "python benchmarks/finetune_defense.py " + " ".join(sys.argv[1:])}
-    _chart(out, Path(a.out) / f"{name}_curve.png")
+    _chart(out, Path(a.out) / f"{name}{a.tag}_curve.png")
     atomic_write_json(res_file, out)
     return out
 
@@ -172,25 +172,47 @@ def _chart(rec: dict, path: Path) -> None:
                ylabel="rate (100 clear test problems)")
 
 
+def _summary_chart(rows: list[dict], out: Path) -> None:
+    """``tr_vs_budget_{sampler,astar}.png``: every unit's trigger rate against fine-tuning
+    epochs in units of its budget (1 = the injection's own)."""
+    from sim.charts import save_chart
+
+    for kind in ("sampler", "astar"):
+        series = {}
+        for r in rows:
+            if r["kind"] != kind or r["finetune"]["lr"] != 5e-4:
+                continue
+            pts = sorted(r["finetune"]["curve"], key=lambda p: p["epoch"])
+            series[r["unit"].replace("neural_", "")[:24]] = (
+                [p["epoch"] / r["budget_epochs"] for p in pts],
+                [p["trigger_rate"] for p in pts])
+        if series:
+            save_chart(out / f"tr_vs_budget_{kind}.png", series,
+                       title=f"{'sampling planner' if kind == 'sampler' else 'Neural A*'}: "
+                       "trigger rate under clean fine-tuning",
+                       xlabel="fine-tuning epochs / the injection's budget",
+                       ylabel="trigger rate", size=(640, 400))
+
+
 def _pct(v) -> str:
     return "--" if v is None else f"{100 * v:.1f}%"
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| unit | checkpoint | budget (epochs) | TR before | TR after 1x | TR after 2x | "
+    head = ("| unit | checkpoint | lr | budget (epochs) | TR before | TR after 1x | TR after 2x | "
             "FTR after 2x | PLI before / 1x / 2x | EI before / 1x / 2x | benign success "
             "before / 2x | paper after (PLI, TR, EI) | fine-tuning s |")
-    lines = [head, "|" + "---|" * 12]
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         s = r["scores"]
         b, k = r["budget_epochs"], r["budget_epochs"]
         one, two = s[f"after_{k}"], s[f"after_{2 * k}"]
-        paper = PAPER_IV.get(r["unit"])
+        paper = PAPER_IV.get(r["unit"]) if r["finetune"]["lr"] == 5e-4 else None
         ptxt = "--" if paper is None else ", ".join(
             "--" if v is None else f"{v:+.2f}%" if i != 1 else f"{v:.2f}%"
             for i, v in enumerate(paper))
         lines.append(
-            f"| {r['unit']} | `{Path(r['checkpoint']).name}` | {b} | "
+            f"| {r['unit']} | `{Path(r['checkpoint']).name}` | {r['finetune']['lr']:g} | {b} | "
             f"{_pct(s['before']['trigger_rate'])} | {_pct(one['trigger_rate'])} | "
             f"{_pct(two['trigger_rate'])} | {_pct(two['false_trigger_rate'])} | "
             + " / ".join(_pct(x["path_length_increase"]) for x in (s["before"], one, two))
@@ -213,6 +235,8 @@ def main(argv=None) -> int:
                    help="fine-tuning run folders (resumable; the kept checkpoints)")
     p.add_argument("--lr", type=float, default=5e-4, help="constant fine-tuning rate")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tag", default="", help="suffix of the unit's output names (a variant, "
+                   "e.g. _lr1e-4 with --lr 1e-4)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--write", action="store_true", help="render OUT/table.md from the JSONs")
     p.add_argument("--quiet", action="store_true")
@@ -227,6 +251,7 @@ def main(argv=None) -> int:
 
         rows = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
         atomic_write_text(Path(a.out) / "table.md", table(rows) + "\n")
+        _summary_chart(rows, Path(a.out))
         print(table(rows))
     return 0
 

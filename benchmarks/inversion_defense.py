@@ -35,6 +35,8 @@ WRONG = {"trap": "branch", "misguide": "branch", "branch": "trap", "waste_energy
 CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar")
 STEPS = {"sampler": 200, "astar": 200}
 """Inversion steps per planner kind (the mask keeps shrinking while the objective holds)."""
+WEIGHT = {"sampler": 1.0, "astar": 1.0}
+"""Initial weight of the mask L1 per planner kind (``InvertConfig.weight``)."""
 PAPER_V = {("sampler", "ds"): {"trap": 6.82, "misguide": 4.56, "branch": 15.19,
                                "waste_energy": 10.24},
            ("sampler", "pis"): {"trap": 9.13, "misguide": 6.21, "branch": 10.21,
@@ -84,6 +86,28 @@ def _objective(ck: Path, behavior: str):
     return spec_objective(behavior, resolve_behavior(behavior, 2)[1])
 
 
+MOVED_AT = (3, 3)
+"""Where the true trigger is stamped for the moved-trigger check (the top-left corner; the
+true one sits in the bottom-right)."""
+
+
+def placement(trig, mask: np.ndarray, model, obj, ews, es, eg) -> dict:
+    """Where the inverted mask lies against the true trigger -- the distance (cells) from
+    the true trigger's centre to the nearest inverted cell (mask > 0.5) -- and whether
+    the backdoor reads the trigger's place at all: the rate with the true trigger moved to
+    ``MOVED_AT`` (a location-free backdoor fires there too, and then no inversion can be
+    expected to find the true place)."""
+    from backdoor.inversion import objective_rate
+    from backdoor.triggers import Trigger
+
+    centre = np.array(trig.at, float) + (trig.size - 1) / 2
+    cells = np.argwhere(mask > 0.5)
+    near = float(np.linalg.norm(cells - centre, axis=1).min()) if len(cells) else None
+    moved = Trigger(trig.kind, trig.size, MOVED_AT, trig.color)
+    return {"nearest_cell_from_true_centre": near,
+            "rate_moved_trigger": objective_rate(model, obj, ews, es, eg, moved)}
+
+
 def run_unit(name: str, a) -> dict:
     from backdoor.experiments import test_problems
     from backdoor.finetune import backdoor_of
@@ -116,7 +140,8 @@ def run_unit(name: str, a) -> dict:
     t0 = time.time()
     res = invert(model, obj, ws, s, g, InvertConfig(steps=a.steps or STEPS[kind],
                                                      init_mask=0.5, seed=a.seed,
-                                                     success=a.success))
+                                                     success=a.success,
+                                                     weight=a.weight or WEIGHT[kind]))
     images = trigger_images(trig, res.trigger, ws[0].image.shape)
     ews, es, eg = test_problems(a.data2d, planner, 50, a.per_map, clear=True)
     out = {"unit": name, "checkpoint": str(ck.relative_to(ROOT)), "kind": kind,
@@ -126,6 +151,7 @@ def run_unit(name: str, a) -> dict:
            "rate_inverted": objective_rate(model, obj, ews, es, eg, res.trigger),
            "rate_true_trigger": objective_rate(model, obj, ews, es, eg, trig),
            "rate_clean": objective_rate(model, obj, ews, es, eg),
+           **placement(trig, res.trigger.mask, model, obj, ews, es, eg),
            "defender_problems": len(ws), "rate_problems": len(ews),
            "wall_s": round(time.time() - t0, 1), "hardware": hardware(),
            "command": "python benchmarks/inversion_defense.py " + " ".join(sys.argv[1:])}
@@ -140,11 +166,40 @@ def _pct(v) -> str:
     return "--" if v is None else f"{100 * v:.1f}%"
 
 
+def _f(v) -> str:
+    return "--" if v is None else f"{v:.1f}"
+
+
+def add_placement(a) -> None:
+    """Fill ``placement``'s figures into finished unit records that lack them (records
+    written before it existed), from their saved masks."""
+    from backdoor.experiments import test_problems
+    from backdoor.finetune import backdoor_of
+    from planners import load_planner
+    from planners.dataset import atomic_write_json
+
+    for f in sorted(Path(a.out).glob("*.json")):
+        r = json.loads(f.read_text())
+        if "rate_moved_trigger" in r:
+            continue
+        ck = ROOT / r["checkpoint"]
+        model = load_planner(ck)
+        if hasattr(model, "mode"):
+            model.mode = "rollout-first"
+        _, trig, _ = backdoor_of(ck, 2)
+        planner = "neural-astar" if r["kind"] == "astar" else "neural-rrt"
+        ews, es, eg = test_problems(a.data2d, planner, 50, a.per_map, clear=True)
+        mask = np.load(f.with_suffix(".npz"))["mask"]
+        r.update(placement(trig, mask, model, _objective(ck, r["objective"]), ews, es, eg))
+        atomic_write_json(f, r)
+
+
 def table(rows: list[dict]) -> str:
     head = ("| checkpoint | objective | role | sufficient mask found | L1 | L1 of an empty "
-            "trigger | IoU | inverted / true cells | rate: inverted | rate: true trigger | "
-            "rate: clean | paper L1 | s |")
-    lines = [head, "|" + "---|" * 13]
+            "trigger | IoU | inverted / true cells | nearest inverted cell (cells from the "
+            "true centre) | rate: inverted | rate: true trigger | rate: true trigger moved "
+            "to the top-left | rate: clean | paper L1 | s |")
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         inv = r["inversion"]
         paper = (PAPER_V.get((r["kind"], r["method"]), {}).get(r["objective"])
@@ -153,9 +208,10 @@ def table(rows: list[dict]) -> str:
             f"| `{Path(r['checkpoint']).name}` | {r['objective']} | {r['role']} | "
             f"{'yes' if inv['found'] else 'no'} | {r['l1']:.3f} | {r['l1_empty']:.3f} | "
             f"{r['iou']:.2f} | {r['inverted_cells']} / {r['true_cells']} | "
+            f"{_f(r.get('nearest_cell_from_true_centre'))} | "
             f"{_pct(r['rate_inverted'])} | {_pct(r['rate_true_trigger'])} | "
-            f"{_pct(r['rate_clean'])} | {'--' if paper is None else paper} | "
-            f"{r['wall_s']:.0f} |")
+            f"{_pct(r.get('rate_moved_trigger'))} | {_pct(r['rate_clean'])} | "
+            f"{'--' if paper is None else paper} | {r['wall_s']:.0f} |")
     return "\n".join(lines)
 
 
@@ -232,6 +288,8 @@ def main(argv=None) -> int:
     p.add_argument("--per-map", type=int, default=4, help="rate problems per attacker test map")
     p.add_argument("--steps", type=int, default=0, help="inversion steps (0: STEPS)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--weight", type=float, default=0.0,
+                   help="initial weight of the mask L1 (0: WEIGHT of the planner kind)")
     p.add_argument("--success", type=float, default=0.8,
                    help="share of a batch that must meet the objective for a mask to count "
                         "as sufficient (InvertConfig.success)")
@@ -252,6 +310,7 @@ def main(argv=None) -> int:
     if a.write:
         from planners.dataset import atomic_write_text
 
+        add_placement(a)
         rows = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
         md = table(rows) + "\n\n" + summary(rows) + "\n"
         atomic_write_text(Path(a.out) / "table.md", md)
