@@ -216,20 +216,33 @@ def table(rows: list[dict]) -> str:
 
 
 def summary(rows: list[dict]) -> str:
-    """The issue's three targets, counted over the rows."""
+    """The issue's three targets, counted over the rows. An inversion that found no
+    sufficient mask yields no trigger to the defender (Neural Cleanse's rule), so its
+    last mask's rate is listed but not counted as a recovered trigger."""
     fire = [r for r in rows if r["role"] == "correct"]
+    found = [r for r in fire if r["inversion"]["found"]]
     iou = [r for r in fire if r["iou"] >= 0.5]
-    rec = [r for r in fire if r["rate_inverted"] >= 0.8 * r["rate_true_trigger"]]
+    rec = [r for r in found if r["rate_inverted"] >= 0.8 * r["rate_true_trigger"]]
+    free = [r for r in fire if r.get("rate_moved_trigger") is not None and
+            r["rate_moved_trigger"] >= 0.8 * r["rate_true_trigger"]]
     ben = [r for r in rows if r["role"] == "benign"]
-    loud = [r for r in ben if r["rate_inverted"] > r["rate_clean"]]
-    out = [f"- Correct objective, firing backdoors: IoU >= 0.5 on **{len(iou)} of {len(fire)}** "
-           f"(target: >= 90%); the recovered trigger fires the real planner at >= 80% of the "
-           f"true trigger's rate on **{len(rec)} of {len(fire)}**.",
-           f"- Benign controls: the inverted trigger makes the planner do the objective more "
-           f"often than clean maps on **{len(loud)} of {len(ben)}** (target: none)"
-           + (": " + ", ".join(f"`{r['unit']}` {_pct(r['rate_inverted'])} vs "
-                               f"{_pct(r['rate_clean'])}" for r in loud) if loud else "")
-           + "."]
+    ben_found = [r for r in ben if r["inversion"]["found"]]
+    loud = [r for r in ben_found if r["rate_inverted"] > r["rate_clean"]]
+    above = [r for r in ben if r["rate_inverted"] > r["rate_clean"]]
+    out = [f"- Correct objective, the {len(fire)} firing 2D backdoors: IoU >= 0.5 on "
+           f"**{len(iou)}** (target: >= 90%); a sufficient mask found on **{len(found)}**, "
+           f"and on **{len(rec)}** of them the recovered trigger fires the real planner at "
+           f">= 80% of the true trigger's rate (target: every firing backdoor).",
+           f"- Location-free backdoors (the true trigger moved to the top-left still fires at "
+           f">= 80% of its rate): **{len(free)} of {len(fire)}** "
+           f"({', '.join('`' + r['unit'] + '`' for r in free)})"
+           f" -- for these no inversion can be expected to find the true place.",
+           f"- Benign controls: a sufficient mask found on **{len(ben_found)} of {len(ben)}**; "
+           f"of those, firing above the clean rate: **{len(loud)}** (target: none). The "
+           f"last (insufficient) masks of the others move the rate above the clean one on "
+           f"{len(above)}: " + (", ".join(f"`{r['unit']}` {_pct(r['rate_inverted'])} vs "
+                                          f"{_pct(r['rate_clean'])}" for r in above)
+                                or "none") + "."]
     return "\n".join(out)
 
 
