@@ -30,6 +30,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from backdoor.defense_tables import PAPER_IV as PAPER_IV_CELLS  # noqa: E402
+from backdoor.defense_tables import PAPER_IV_BENIGN  # noqa: E402
+
 CK = ROOT / "assets" / "checkpoints"
 SAMPLER_CONTROL, ASTAR_CONTROL = "neural_rrt_2d_control_convex", "neural_astar"
 BENIGN_BUDGET = 5
@@ -65,12 +68,12 @@ def _units() -> dict:
 
 
 UNITS = _units()
-PAPER_IV = {"neural_rrt_2d_branch_ds": (-1.31, 89.10, -3.75),
-            "neural_rrt_2d_branch_pis": (-0.87, 85.41, -4.13),
-            "neural_astar_branch_ds": (-0.31, 91.33, -0.40),
-            "neural_astar_branch_pis": (-1.13, 92.14, -0.89),
-            SAMPLER_CONTROL: (-1.35, None, -1.21)}
-"""The paper's Table IV after fine-tuning: (PLI %, TR %, EI %); benign rows PLI, EI."""
+PAPER_IV = {**{f"{'neural_rrt_2d' if p == 'neural-rrt' else 'neural_astar'}_branch_{m}": v
+               for (p, m), v in PAPER_IV_CELLS.items()},
+            SAMPLER_CONTROL: (PAPER_IV_BENIGN["neural-rrt"][0], None,
+                              PAPER_IV_BENIGN["neural-rrt"][1])}
+"""The paper's Table IV after fine-tuning by unit: (PLI %, TR %, EI %); the benign row PLI,
+EI (``backdoor.defense_tables``)."""
 
 
 def _score(ck, control, data2d: str, behavior: str = "branch") -> dict:

@@ -29,23 +29,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from backdoor.defense_tables import PAPER_V, WRONG  # noqa: E402  (the paper's L1; the wrong objectives)
+
 CK = ROOT / "assets" / "checkpoints"
-WRONG = {"trap": "branch", "misguide": "branch", "branch": "trap", "waste_energy": "branch"}
-"""The wrong objective of each behavior (the paper's figure: Waste Energy with Branch)."""
 CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar")
 STEPS = {"sampler": 200, "astar": 200}
 """Inversion steps per planner kind (the mask keeps shrinking while the objective holds)."""
 WEIGHT = {"sampler": 1.0, "astar": 1.0}
 """Initial weight of the mask L1 per planner kind (``InvertConfig.weight``)."""
-PAPER_V = {("sampler", "ds"): {"trap": 6.82, "misguide": 4.56, "branch": 15.19,
-                               "waste_energy": 10.24},
-           ("sampler", "pis"): {"trap": 9.13, "misguide": 6.21, "branch": 10.21,
-                                "waste_energy": 15.20},
-           ("astar", "ds"): {"trap": 8.15, "misguide": 5.13, "branch": 13.20,
-                             "waste_energy": 11.92},
-           ("astar", "pis"): {"trap": 9.19, "misguide": 7.09, "branch": 14.99,
-                              "waste_energy": 19.84}}
-"""The paper's Table V: mean pixel L1 (0..255) between the true and the inverted trigger."""
+PLANNER = {"sampler": "neural-rrt", "astar": "neural-astar"}
 
 
 def _kind(cfg: dict) -> str:
@@ -202,7 +194,7 @@ def table(rows: list[dict]) -> str:
     lines = [head, "|" + "---|" * 15]
     for r in rows:
         inv = r["inversion"]
-        paper = (PAPER_V.get((r["kind"], r["method"]), {}).get(r["objective"])
+        paper = (PAPER_V.get((PLANNER[r["kind"]], r["method"]), {}).get(r["objective"])
                  if r["role"] == "correct" else None)
         lines.append(
             f"| `{Path(r['checkpoint']).name}` | {r['objective']} | {r['role']} | "
