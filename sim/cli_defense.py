@@ -76,6 +76,12 @@ def cmd_finetune(a) -> int:
         claim_output(a.out)
     check_heldout(a.data, a.train_maps, "--train-maps")
     model = _load(a.checkpoint, a.data)
+    if getattr(model, "subgoal", None) is not None:
+        raise ValueError(
+            f"{a.checkpoint} is a Neural A* chained through a subgoal head, where its "
+            "backdoor lives; this command fine-tunes the U-Net alone and would leave the "
+            "head untouched. Fine-tune the head with backdoor.astar_subgoals.finetune_head "
+            "(or `python benchmarks/finetune_defense.py UNIT`)")
     claim_output(a.out, overwrite=a.overwrite)
     train = training_data(model, a.data, a.train_maps)
     val = heldout_data(model, a.data, a.train_maps, a.val_maps)

@@ -105,3 +105,13 @@ def test_defense_tables_name_missing_datasets_and_take_train_maps(small_2d, tmp_
     assert main(argv) == 2
     assert "--train-maps 300 leaves none" in capsys.readouterr().err
     assert build_parser().parse_args([*argv[:2], *argv[2:], "--train-maps", "4"]).train_maps == 4
+
+
+def test_finetune_refuses_a_chained_neural_astar_whose_head_it_cannot_reach(small_2d, tmp_path,
+                                                                            capsys):
+    out = tmp_path / "ft"
+    assert main(["defend", "finetune", "assets/checkpoints/neural_astar_trap_ds", "--data",
+                 str(small_2d), "--out", str(out), "--train-maps", "3", "--val-maps", "2",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "subgoal head" in err and "finetune_head" in err and not out.exists()
