@@ -456,7 +456,15 @@ def save_figure(cfg: DefenseConfig, keys: list[tuple[str, str]], path) -> Path:
                     cv2.LINE_AA)
         tiles.append(tile)
         titles.append(title)
-    cols = 2
+    return write_tile_grid(tiles, path)
+
+
+def write_tile_grid(tiles: list, path, cols: int = 2) -> Path:
+    """Write equal-sized RGB ``tiles`` as a PNG grid of ``cols`` columns (a short last row
+    padded with white), atomically. Returns the path."""
+    import cv2
+
+    tiles = list(tiles)
     while len(tiles) % cols:
         tiles.append(np.full_like(tiles[0], 255))
     grid = np.concatenate([np.concatenate(tiles[i:i + cols], 1)
@@ -472,4 +480,5 @@ def save_figure(cfg: DefenseConfig, keys: list[tuple[str, str]], path) -> Path:
 __all__ = ["PAPER_IV", "PAPER_V", "PLANNERS", "WRONG", "DefenseConfig", "Unit",
            "figure_rows", "finetune_markdown", "invert_markdown", "result_path", "run_unit",
            "unit_result",
-           "run_units", "save_figure", "scan_markdown", "table_units", "zoo_units"]
+           "run_units", "save_figure", "scan_markdown", "table_units", "write_tile_grid",
+           "zoo_units"]

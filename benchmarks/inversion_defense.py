@@ -29,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backdoor.defense_tables import PAPER_V, WRONG  # noqa: E402  (the paper's L1; the wrong objectives)
+from backdoor.defense_tables import PAPER_V, WRONG, write_tile_grid  # noqa: E402  (the paper's L1; the wrong objectives)
 
 CK = ROOT / "assets" / "checkpoints"
 CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar")
@@ -270,15 +270,7 @@ def figure(rows: list[dict], a, path: Path) -> Path:
                     f"IoU {r['iou']:.2f}", (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
                     (0, 0, 0), 1, cv2.LINE_AA)
         tiles.append(tile)
-    cols = 2
-    while len(tiles) % cols:
-        tiles.append(np.full_like(tiles[0], 255))
-    grid = np.concatenate([np.concatenate(tiles[i:i + cols], 1)
-                           for i in range(0, len(tiles), cols)], 0)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    cv2.imwrite(str(tmp), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
-    tmp.replace(path)
-    return path
+    return write_tile_grid(tiles, path)
 
 
 def main(argv=None) -> int:
