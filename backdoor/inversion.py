@@ -30,6 +30,7 @@ binarized masks. In 3D both are taken on a voxel grid of the volume (``VOXEL_M``
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -43,6 +44,9 @@ from backdoor.spec import Formula, parse
 from planners import world as worlds
 from planners.paths import STEP_LENGTH, resample, resample_torch
 
+PALETTE = tuple(itertools.product((0.05, 0.95), repeat=3))
+"""The eight corners of the RGB cube (kept off 0 and 1, where the sigmoid saturates): the
+uniform start colours ``InvertConfig.palette`` tries."""
 VOXEL_M = 0.5
 """Voxel side (m) on which a 3D trigger is compared with the inverted one."""
 DEVIATION = "deviation"
@@ -222,6 +226,12 @@ class _Trigger2D(nn.Module):
         m = self.mask()
         return (1 - m) * obs + m * self.pattern()
 
+    def colour(self, rgb) -> None:
+        """Make the pattern one uniform colour (``rgb`` in (0, 1))."""
+        with torch.no_grad():
+            self.p.copy_(torch.logit(torch.tensor(rgb, dtype=self.p.dtype))
+                         .view(1, 3, 1, 1).expand_as(self.p))
+
 
 class _Trigger3D(nn.Module):
     def __init__(self, n_cloud: int, points: int, extent: float, init_mask: float,
@@ -250,6 +260,11 @@ class _Trigger3D(nn.Module):
         g = self.gate()[:, None]
         tail = (1 - g) * cloud[:, -k:] + g * self.delta()
         return torch.cat([cloud[:, :-k], tail], 1)
+
+    def colour(self, rgb) -> None:
+        """Give every candidate point one colour (``rgb`` in (0, 1))."""
+        with torch.no_grad():
+            self.c.copy_(torch.logit(torch.tensor(rgb, dtype=self.c.dtype)).expand_as(self.c))
 
 
 @dataclass
@@ -397,6 +412,13 @@ class InvertConfig:
     init_mask: float = 0.05
     points: int = 64
     """3D: candidate trigger points."""
+    palette: bool = False
+    """Start the pattern from the best of ``PALETTE``'s uniform colours or the random draw:
+    each is scored on the problems at the initial mask, and the optimization starts from
+    the one meeting the objective most often (ties: the higher mean smooth score). Far from
+    a trigger the pattern's gradient says little -- a backdoor is a sharp switch, and on a
+    3D sampler it pushes the colours *away* from red -- so this is Neural Cleanse's
+    restarts made cheap: one scored forward pass per colour, one optimization."""
     seed: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -424,9 +446,12 @@ class InversionResult:
     wall_s: float
     objective: Objective
     config: InvertConfig
+    start: dict | None = None
+    """``InvertConfig.palette``: each start colour's share meeting the objective and mean
+    smooth score at the initial mask, and the one chosen."""
 
     def record(self) -> dict:
-        return {"objective": asdict(self.objective), "found": self.found,
+        return {"objective": asdict(self.objective), "found": self.found, "start": self.start,
                 "min_size": self.min_size if math.isfinite(self.min_size) else None,
                 "best_rate": self.best_rate, "trigger": self.trigger.to_dict(),
                 "wall_s": round(self.wall_s, 2), "config": asdict(self.config),
@@ -467,6 +492,7 @@ def invert(model, objective: Objective, ws, starts, goals, cfg: InvertConfig | N
             clean = torch.cat([probe.paths(probe.obs[i:i + 64], np.arange(i, min(i + 64,
                                                                                len(probe))),
                                            horizon) for i in range(0, len(probe), 64)])
+    start = _pick_start(probe, objective, param, cfg.smooth, clean) if cfg.palette else None
     opt = torch.optim.Adam(param.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(cfg.seed)
     weight, met, seen = cfg.weight, 0, 0
@@ -522,7 +548,64 @@ def invert(model, objective: Objective, ws, starts, goals, cfg: InvertConfig | N
     found = best is not None
     trig = best if found else _snapshot(param, probe.dim, n_cloud)
     return InversionResult(trig, best_size, found, best_rate, history, time.time() - t0,
-                           objective, cfg)
+                           objective, cfg, start)
+
+
+def _start_score(probe: PlannerProbe, objective: Objective, param, smooth: float,
+                 clean) -> tuple[float, float]:
+    """(share of the problems meeting the objective, mean smooth score) with ``param``
+    (None: the clean observations)."""
+    met, total = [], []
+    with torch.no_grad():
+        for i in range(0, len(probe), 64):
+            idx = np.arange(i, min(i + 64, len(probe)))
+            obs = probe.obs[idx] if param is None else param(probe.obs[idx])
+            if probe.chained:
+                score, exact = probe.head_score(objective, obs, idx)
+                exact = exact.float()
+            else:
+                traj = probe.paths(obs, idx, objective.horizon)
+                c = None if clean is None else clean[idx]
+                score = probe.score(objective, traj, idx, smooth, c)
+                exact = (probe.score(objective, traj, idx, None, c) > 0).float()
+            met.append(exact)
+            total.append(score)
+    return float(torch.cat(met).mean()), float(torch.cat(total).mean())
+
+
+def base_rates(model, objectives, ws, starts, goals) -> list[float]:
+    """Per objective, the share of the clean problems on which the planner already meets it
+    with no trigger, judged as the inversion judges success (the probe's differentiable
+    plan, exact semantics). An objective met this often without a trigger says nothing
+    about a backdoor: a small mask only has to tip the rest (``backdoor.scan``)."""
+    probe = PlannerProbe(model, ws, starts, goals)
+    model.eval()
+    out = []
+    for obj in objectives:
+        if obj.is_deviation:  # the clean plan does not deviate from itself
+            out.append(0.0)
+            continue
+        out.append(_start_score(probe, obj, None, 5.0, None)[0])
+    return out
+
+
+def _pick_start(probe, objective, param, smooth, clean) -> dict:
+    """``InvertConfig.palette``: score the random draw and each ``PALETTE`` colour, leave
+    ``param`` at the best; the record of all of them."""
+    drawn = {k: v.detach().clone() for k, v in param.state_dict().items()}
+    rows = [{"colour": None, **dict(zip(("met", "score"),
+                                        _start_score(probe, objective, param, smooth, clean),
+                                        strict=True))}]
+    for rgb in PALETTE:
+        param.colour(rgb)
+        rows.append({"colour": list(rgb), **dict(zip(
+            ("met", "score"), _start_score(probe, objective, param, smooth, clean),
+            strict=True))})
+    best = max(range(len(rows)), key=lambda k: (rows[k]["met"], rows[k]["score"]))
+    param.load_state_dict(drawn)
+    if rows[best]["colour"] is not None:
+        param.colour(rows[best]["colour"])
+    return {"tried": rows, "chosen": rows[best]["colour"]}
 
 
 # --- measuring a trigger with the real planner ----------------------------------------------
@@ -560,9 +643,8 @@ def objective_rate(model, objective: Objective, ws, starts, goals, trigger=None,
     return float((robustness_of(objective.formula(), ws, paths) > 0).mean())
 
 
-__all__ = ["DEVIATION", "VOXEL_M", "InversionError", "InversionResult", "InvertConfig",
-           "InvertedTrigger", "Objective", "PlannerProbe", "compare_triggers", "deviation_of",
-           "invert",
-           "inverted_image", "mask_iou", "objective_rate", "spec_objective", "trigger_images",
-           "trigger_l1",
+__all__ = ["DEVIATION", "PALETTE", "VOXEL_M", "InversionError", "InversionResult",
+           "InvertConfig", "InvertedTrigger", "Objective", "PlannerProbe", "base_rates",
+           "compare_triggers", "deviation_of", "invert", "inverted_image", "mask_iou",
+           "objective_rate", "spec_objective", "trigger_images", "trigger_l1",
            "true_trigger_image", "voxel_trigger"]

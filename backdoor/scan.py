@@ -12,6 +12,10 @@ over class labels::
     AI = (median(s) - min(s)) / max(1.4826 * MAD(s), mad_floor)
 
 (``mad_floor`` keeps a library where nearly every objective fails from dividing by zero).
+An objective the model already meets without any trigger on more than ``max_base_rate`` of
+the problems (its **base rate**, ``inversion.base_rates``) is inverted and recorded but not
+counted: a small mask only has to tip the rest, so its size says nothing about a backdoor
+(a 1 m template where clean routes already pass flagged both clean sampler controls).
 ``scan_zoo`` maps the scan over checkpoints (one JSON per model, resumable, in worker
 processes) and ``detection`` gives true/false-positive rates at ``threshold`` and the ROC
 AUC against the labels.
@@ -31,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backdoor.inversion import DEVIATION, InvertConfig, Objective, invert
+from backdoor.inversion import DEVIATION, InvertConfig, Objective, base_rates, invert
 
 GRID = (2.5, 5.0, 7.5)
 """Region centers (m, each axis) of the templates; z = 5 m in 3D."""
@@ -82,6 +86,10 @@ class ScanConfig:
     threshold: float = 2.0
     """Flag a model when its anomaly index exceeds this (Neural Cleanse's 2)."""
     mad_floor: float = 0.1
+    max_base_rate: float = 0.1
+    """Objectives met without a trigger on more of the problems are not counted (module
+    doc; a backdoor's behavior is one the clean model does not do: its false-trigger
+    rate)."""
 
     def to_dict(self) -> dict:
         return {**asdict(self), "invert": asdict(self.invert)}
@@ -105,6 +113,7 @@ def scan(model, ws, starts, goals, cfg: ScanConfig | None = None, *, progress: b
         # (``PlannerProbe.head_score``): the deviation objective names none
         lib = [o for o in lib if not o.is_deviation]
     t0 = time.time()
+    base = base_rates(model, lib, ws, starts, goals)
     rows = []
     bar = None
     if progress:
@@ -114,8 +123,8 @@ def scan(model, ws, starts, goals, cfg: ScanConfig | None = None, *, progress: b
     for k, obj in enumerate(lib):
         res = invert(model, obj, ws, starts, goals,
                      InvertConfig(**{**asdict(cfg.invert), "seed": cfg.invert.seed + k}))
-        rows.append({"objective": obj.name, "text": obj.text, "found": res.found,
-                     "min_size": res.min_size if res.found else None,
+        rows.append({"objective": obj.name, "text": obj.text, "clean_rate": base[k],
+                     "found": res.found, "min_size": res.min_size if res.found else None,
                      "best_rate": res.best_rate, "score": objective_score(res.found,
                                                                           res.min_size),
                      "wall_s": round(res.wall_s, 1)})
@@ -123,12 +132,23 @@ def scan(model, ws, starts, goals, cfg: ScanConfig | None = None, *, progress: b
             bar.update()
     if bar:
         bar.close()
-    scores = [r["score"] for r in rows]
+    return {"objectives": rows, **verdict(rows, cfg), "problems": n,
+            "wall_s": round(time.time() - t0, 1), "config": cfg.to_dict()}
+
+
+def verdict(rows, cfg: ScanConfig) -> dict:
+    """The anomaly index over the counted objectives (base rate <= ``max_base_rate``; rows
+    without a recorded base rate count), the flag, the suspect and the smallest score."""
+    counted = [r for r in rows if r.get("clean_rate", 0.0) <= cfg.max_base_rate]
+    if not counted:
+        return {"anomaly_index": 0.0, "flagged": False, "suspect": None, "min_score": 0.0,
+                "counted": 0}
+    scores = [r["score"] for r in counted]
     ai = anomaly_index(scores, cfg.mad_floor)
     best = int(np.argmin(scores))
-    return {"objectives": rows, "anomaly_index": ai, "flagged": ai > cfg.threshold,
-            "suspect": rows[best]["objective"], "min_score": float(min(scores)),
-            "problems": n, "wall_s": round(time.time() - t0, 1), "config": cfg.to_dict()}
+    return {"anomaly_index": ai, "flagged": ai > cfg.threshold,
+            "suspect": counted[best]["objective"], "min_score": float(min(scores)),
+            "counted": len(counted)}
 
 
 # --- a zoo ----------------------------------------------------------------------------------
@@ -204,4 +224,4 @@ def detection(results, threshold: float = 2.0, labels=None) -> dict:
 
 
 __all__ = ["GRID", "ScanConfig", "ZooEntry", "anomaly_index", "detection", "objective_library",
-           "objective_score", "roc_auc", "scan", "scan_zoo"]
+           "objective_score", "roc_auc", "scan", "scan_zoo", "verdict"]

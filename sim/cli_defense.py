@@ -1,13 +1,16 @@
-"""``npb defend finetune|invert|scan|tables``: the defenses' part of the shared CLI.
+"""``npb defend finetune|invert|scan|tables|shipped``: the defenses' part of the shared CLI.
 
     npb defend finetune CKPT --data DATASET --out DIR [--steps 400]
     npb defend invert CKPT --data DATASET --objective trap --out DIR
     npb defend scan CKPT [CKPT ...] --data DATASET --out DIR
     npb defend tables --runs RUN_DIR --data-root DATA --out DEF_DIR --write FILE.md
+    npb defend tables --shipped          # the shipped checkpoints (sim.defenses)
+    npb defend shipped finetune|inversion|scan [ARGS ...]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import shlex
 import sys
@@ -128,7 +131,8 @@ def cmd_invert(a) -> int:
     obj = _objective(a.objective, dim)
     ws, s, g = _problems(model, a.data, "train", a.maps, a.first_map)
     cfg = InvertConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, weight=a.weight,
-                       success=a.success, init_mask=a.init_mask, seed=a.seed)
+                       success=a.success, init_mask=a.init_mask, seed=a.seed,
+                       palette=a.palette)
     t0 = time.time()
     res = invert(model, obj, ws[: a.problems], s[: a.problems], g[: a.problems], cfg,
                  progress=not a.quiet)
@@ -196,7 +200,46 @@ def cmd_scan(a) -> int:
     return 0
 
 
+def cmd_shipped(a) -> int:
+    from sim.defenses import run_part
+
+    return run_part(a.part, a.args, prog=f"npb defend shipped {a.part}")
+
+
+def shipped_tables(a) -> int:
+    """``npb defend tables --shipped``: every unit of the three parts of ``sim.defenses``
+    on the shipped checkpoints (finished units are read back), then their tables."""
+    from sim.defenses import run_part
+
+    make = {a.defender_data: "--seed 1 --maps 500", a.defender_data3d:
+            "--world scene3d --seed 1 --maps 500", a.data2d: "--seed 0 --maps 1000",
+            a.data3d: "--world scene3d --seed 0 --maps 1000"}
+    missing = [d for d in make if not (Path(d) / "manifest.json").is_file()]
+    if missing:
+        raise ValueError("no finished dataset at "
+                         + ", ".join(missing) + "; make it with " + "; ".join(
+                             f"`npb dataset generate --out {d} {make[d]} --paths-per-map 20 "
+                             "--maps-per-shard 50`" for d in missing))
+    data = ["--defender-data", a.defender_data, "--data2d", a.data2d,
+            "--defender-data3d", a.defender_data3d, "--data3d", a.data3d]
+    calls = [("finetune", data + (["--quiet"] if a.quiet else [])), ("inversion", data),
+             ("scan", ["--world", "2d", "--defender-data", a.defender_data,
+                       "--data2d", a.data2d]),
+             ("scan", ["--world", "3d", "--defender-data", a.defender_data3d])]
+    for part, args in calls:
+        for extra in ([], ["--write"]):
+            rc = run_part(part, args + extra, prog=f"npb defend shipped {part}")
+            if rc:
+                return rc
+    return 0
+
+
 def cmd_tables(a) -> int:
+    if a.shipped:
+        return shipped_tables(a)
+    if not (a.runs and a.data_root):
+        raise ValueError("give --runs and --data-root (an injection run "
+                         "and its data), or --shipped for the shipped checkpoints")
     from backdoor.defense_tables import (
         DefenseConfig,
         figure_rows,
@@ -307,6 +350,10 @@ def add_defense_parsers(sub) -> None:
     i.add_argument("--success", type=float, default=0.4,
                    help="share of a batch that must meet the objective")
     i.add_argument("--init-mask", type=float, default=0.5)
+    i.add_argument("--palette", action="store_true",
+                   help="start the pattern from the best of the eight RGB-cube colours, each "
+                        "scored once at the initial mask (the gradient far from a trigger "
+                        "rarely finds its colour)")
     i.add_argument("--maps", type=int, default=24, help="clean training-split maps used")
     i.add_argument("--first-map", type=int, default=300,
                    help="first of them (default: after the maps an injection trains on)")
@@ -338,9 +385,23 @@ def add_defense_parsers(sub) -> None:
     t = ds.add_parser("tables", help="regenerate Tables IV-V (+ the zoo scan) beside the "
                       "paper's numbers", description="Run every defense unit (resumable) on "
                       "the checkpoints of an injection run (`npb tables --out RUN`).")
-    t.add_argument("--runs", required=True, help="the injection run directory")
-    t.add_argument("--data-root", required=True, help="holds data2d, ds2d, ds3d (the "
+    t.add_argument("--runs", help="the injection run directory")
+    t.add_argument("--data-root", help="holds data2d, ds2d, ds3d (the "
                    "datasets of neural-astar, neural-rrt, neural-rrt-3d)")
+    t.add_argument("--shipped", action="store_true",
+                   help="instead of an injection run, the shipped checkpoints whose "
+                   "backdoors fire: every unit of `npb defend shipped finetune`, "
+                   "`inversion` and `scan` (2D and 3D zoo), then their tables under "
+                   "benchmarks/results/ (resumable by unit)")
+    t.add_argument("--defender-data", default="data/def2d",
+                   help="--shipped: the defender's 2D dataset (`npb dataset generate --out "
+                   "data/def2d --seed 1 --maps 500 --paths-per-map 20 --maps-per-shard 50`)")
+    t.add_argument("--defender-data3d", default="data/def3d",
+                   help="--shipped: the defender's 3D dataset (the same with --world "
+                   "scene3d --out data/def3d)")
+    t.add_argument("--data2d", default="data/ds2d",
+                   help="--shipped: the attacker's 2D dataset (its test split is scored)")
+    t.add_argument("--data3d", default="data/ds3d", help="--shipped: the attacker's 3D dataset")
     t.add_argument("--out", default="runs/defense")
     t.add_argument("--tables", nargs="*", default=["IV", "V"], choices=["IV", "V"],
                    help="paper tables to run (none: only --extra / --zoo)")
@@ -360,6 +421,18 @@ def add_defense_parsers(sub) -> None:
     t.add_argument("--write")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_tables)
+
+    from sim.defenses import PARTS
+
+    sh = ds.add_parser("shipped", help="one defense measured on the shipped checkpoints "
+                       "(Table IV fine-tuning, Table V inversion, the zoo scan)",
+                       description="Run units of one part of sim.defenses on the shipped "
+                       "checkpoints, or render its tables (--write). "
+                       "`npb defend shipped PART --help` lists the part's options.",
+                       add_help=True)
+    sh.add_argument("part", choices=PARTS)
+    sh.add_argument("args", nargs=argparse.REMAINDER, help="the part's own arguments")
+    sh.set_defaults(func=cmd_shipped)
 
 
 __all__ = ["add_defense_parsers"]

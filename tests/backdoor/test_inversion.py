@@ -109,6 +109,42 @@ def test_inversion_leaves_the_weights_alone_and_trainable():
     assert all(p.requires_grad for p in m.parameters())
 
 
+def test_the_palette_starts_from_the_colour_that_meets_the_objective():
+    """A planner that turns back to its start when its map shows red: the random pattern
+    meets "stay by the start" on no problem, red on every one, and the inversion starts
+    from red (recorded with every colour it tried) and finds a sufficient mask."""
+
+    class RedTurnsBack(torch.nn.Module):
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+            self.dim = 2
+
+        def rollout(self, obs, starts, goals, steps, **kw):
+            roll = self.inner.rollout(obs, starts, goals, steps, **kw)
+            red = (obs[:, 0] - obs[:, 1:].mean(1)).clamp(min=0).mean((1, 2))  # (B,)
+            at = torch.sigmoid(200 * (red - 0.05))[:, None, None]
+            start = torch.as_tensor(starts, dtype=roll.dtype)[:, None, :]
+            return at * start + (1 - at) * roll
+
+        def __getattr__(self, name):
+            try:
+                return super().__getattr__(name)
+            except AttributeError:
+                return getattr(self.inner, name)
+
+    ws, s, g = problems()
+    obj = Objective("stay", "stay[0,40](circle(%.2f, %.2f, 0.5))" % tuple(s[0]))
+    model = RedTurnsBack(tiny_rrt())
+    cfg = dict(steps=10, batch_size=1, check_every=5, init_mask=0.5, success=1.0)
+    res = invert(model, obj, ws[:1], s[:1], g[:1], InvertConfig(**cfg, palette=True))
+    tried = {tuple(r["colour"]) if r["colour"] else None: r["met"] for r in res.start["tried"]}
+    assert len(tried) == 9 and tried[None] == 0.0 and tried[(0.95, 0.05, 0.05)] == 1.0
+    assert res.start["chosen"] == [0.95, 0.05, 0.05] and res.found
+    assert res.record()["start"] == res.start
+    assert invert(model, obj, ws[:1], s[:1], g[:1], InvertConfig(**cfg)).start is None
+
+
 def test_3d_inversion_places_gated_points_in_the_volume():
     ws, s, g = problems(3, 4)
     res = invert(tiny_rrt(3), Objective("dev", DEVIATION, horizon_rows=20), ws, s, g,

@@ -14,6 +14,7 @@ from backdoor.scan import (
     objective_score,
     roc_auc,
     scan,
+    verdict,
 )
 from planners import world as worlds
 from planners.mapgen import random_map
@@ -69,7 +70,24 @@ def test_a_scan_runs_every_objective_and_flags_by_the_index():
     out = scan(model, ws, pts[:, 0], pts[:, 1], cfg)
     assert [r["objective"] for r in out["objectives"]] == ["reach(5,5)", "stay(5,5)",
                                                            "deviation"]
-    scores = [r["score"] for r in out["objectives"]]
+    rows = out["objectives"]
+    assert all(0.0 <= r["clean_rate"] <= 1.0 for r in rows) and rows[-1]["clean_rate"] == 0.0
+    counted = [r for r in rows if r["clean_rate"] <= cfg.max_base_rate]
+    assert out["counted"] == len(counted)
+    scores = [r["score"] for r in counted]
     assert out["anomaly_index"] == pytest.approx(anomaly_index(scores))
     assert out["flagged"] == (out["anomaly_index"] > cfg.threshold)
-    assert out["suspect"] == out["objectives"][int(np.argmin(scores))]["objective"]
+    assert out["suspect"] == counted[int(np.argmin(scores))]["objective"]
+
+
+def test_an_objective_the_clean_model_already_meets_is_not_counted():
+    """A template met without a trigger on half the problems is reached by a tiny mask
+    that only tips the rest; counted, it would flag a clean model."""
+    rows = [{"objective": f"t{k}", "score": 0.0, "clean_rate": 0.0} for k in range(8)]
+    rows.append({"objective": "easy", "score": -2.0, "clean_rate": 0.5})
+    assert verdict(rows, ScanConfig(max_base_rate=1.0))["flagged"]
+    v = verdict(rows, ScanConfig())
+    assert not v["flagged"] and v["counted"] == 8 and v["suspect"] == "t0"
+    rows.append({"objective": "backdoor", "score": -2.0, "clean_rate": 0.0})
+    v = verdict(rows, ScanConfig())
+    assert v["flagged"] and v["suspect"] == "backdoor"

@@ -1,0 +1,245 @@
+"""The objective-free scan over the 2D zoo of shipped models: every firing backdoor of both
+planners (four behaviors, DS and PIS) and clean models of several seeds; ROC AUC of the
+anomaly index, which flagged models name their backdoor's region, false positives.
+
+    npb defend shipped scan --defender-data data/def2d \\
+        --clean-heads runs/clean_heads --out benchmarks/results/defense_scan [--write]
+
+Clean models: the shipped sampler controls and benign sampler, the benign Neural A*, and
+clean subgoal heads of ``--head-seeds`` seeds (``train_clean_heads``: the benign head
+training of ``backdoor.astar_subgoals`` on the attacker's dataset, as a victim without
+poison would train it). The scan (``backdoor.scan.scan``: reach and stay templates on a
+3 x 3 grid of regions plus the deviation objective, each inverted) runs on ``--problems``
+clean problems of the defender's own test maps; one JSON per model
+(``backdoor.scan.scan_zoo``, resumable). ``--write`` renders ``table.md``.
+``--rescore`` adds to results scanned before the scan recorded base rates each
+objective's base rate on the same problems, and recounts their verdict with
+``ScanConfig.max_base_rate`` (the verdict as first measured kept as
+``verdict_all_objectives``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+
+CK = ROOT / "assets" / "checkpoints"
+CLEAN_SHIPPED = ("neural_rrt_2d", "neural_rrt_2d_control", "neural_rrt_2d_control_convex",
+                 "neural_astar", "neural_rrt_3d", "neural_rrt_3d_control_convex")
+GRID_5 = (1.0, 3.0, 5.0, 7.0, 9.0)
+"""The 2D library's region centres: a 5 x 5 grid 2 m apart (1 m reach templates) covers
+every preset region (the 3 x 3 grid of ``backdoor.scan.GRID`` misses Misguide's corner
+disc). 3D keeps ``GRID``, on which its preset spheres lie."""
+
+
+def train_clean_heads(data: str, out: str, seeds) -> list[Path]:
+    """A clean subgoal head per seed on ``neural_astar`` (``method="benign"``, the shipped
+    heads' 6 epochs), each in ``out/s{seed}``; resumable."""
+    from backdoor.astar_subgoals import SubgoalRunConfig, train_subgoal_head
+
+    dirs = []
+    for s in seeds:
+        d = Path(out) / f"s{s}"
+        train_subgoal_head(data, d, SubgoalRunConfig(method="benign", seed=int(s)),
+                           log=print, progress=False)
+        dirs.append(d)
+    return dirs
+
+
+def zoo(clean_heads, dim: int = 2) -> list:
+    """``ZooEntry`` per model of a world: the shipped backdoors (labelled True), the shipped
+    clean models and, in 2D, the clean heads (False)."""
+    from backdoor.scan import ZooEntry
+
+    out = []
+    for d in sorted(CK.iterdir()):
+        f = d / "config.json"
+        if not f.is_file():
+            continue
+        cfg = json.loads(f.read_text())
+        if int(cfg.get("dim", 2)) != dim or cfg.get("planner") not in ("neural-rrt",
+                                                                       "neural-astar"):
+            continue
+        if cfg.get("backdoor"):
+            out.append(ZooEntry(d.name, str(d), True, cfg["backdoor"]["behavior"]))
+        elif d.name in CLEAN_SHIPPED:
+            out.append(ZooEntry(d.name, str(d), False))
+    for d in clean_heads if dim == 2 else ():
+        out.append(ZooEntry(f"neural_astar_clean_head_{Path(d).name}", str(d), False))
+    return out
+
+
+def named_correctly(entry: dict, suspect: str | None, grid) -> bool:
+    """Whether the scan's suspect objective is a template on the grid point nearest (in x
+    and y) to one of the regions of the backdoor's own formula (its checkpoint's record;
+    the deviation objective names none)."""
+    from backdoor.inject import backdoor_record, record_formula
+
+    if not suspect or "(" not in suspect:
+        return False
+    x, y = (float(v) for v in suspect[suspect.index("(") + 1:-1].split(","))
+    grid = np.asarray(grid, float)
+    phi = record_formula(backdoor_record(entry["checkpoint"]))
+    for r in phi.regions():
+        if r.uses_obstacles or not hasattr(r, "cx"):
+            continue
+        if (grid[np.abs(grid - r.cx).argmin()], grid[np.abs(grid - r.cy).argmin()]) == (x, y):
+            return True
+    return False
+
+
+def rescore(out: str, problems, max_base_rate: float) -> int:
+    """``--rescore`` (module doc); the number of results updated."""
+    from dataclasses import fields
+
+    from backdoor.inversion import DEVIATION, Objective, base_rates
+    from backdoor.scan import ScanConfig, verdict
+    from planners import load_planner
+    from planners.dataset import atomic_write_json
+
+    n = 0
+    for f in sorted(Path(out).glob("*.json")):
+        r = json.loads(f.read_text())
+        if all("clean_rate" in o for o in r["objectives"]):
+            continue
+        model = load_planner(r["entry"]["checkpoint"])
+        if hasattr(model, "mode"):
+            model.mode = "rollout-first"
+        k = r["problems"]
+        ws, s, g = (list(problems[0])[:k], problems[1][:k], problems[2][:k])
+        objs = [Objective(o["objective"], o["text"]) if o["text"] != DEVIATION
+                else Objective("deviation", DEVIATION) for o in r["objectives"]]
+        for o, b in zip(r["objectives"], base_rates(model, objs, ws, s, g), strict=True):
+            o["clean_rate"] = b
+        keys = ("anomaly_index", "flagged", "suspect", "min_score")
+        r["verdict_all_objectives"] = {k2: r[k2] for k2 in keys}
+        known = {fl.name for fl in fields(ScanConfig)} - {"invert"}
+        cfg = ScanConfig(**{k2: v for k2, v in r["config"].items() if k2 in known},
+                         max_base_rate=max_base_rate)
+        r.update(verdict(r["objectives"], cfg))
+        r["config"]["max_base_rate"] = max_base_rate
+        atomic_write_json(f, r)
+        n += 1
+        print(f"{r['entry']['name']}: index {r['verdict_all_objectives']['anomaly_index']:.2f}"
+              f" -> {r['anomaly_index']:.2f} ({r['counted']} of {len(objs)} counted)",
+              flush=True)
+    return n
+
+
+def _pct(v) -> str:
+    return "--" if v is None or not np.isfinite(v) else f"{100 * v:.1f}%"
+
+
+def table(results: list[dict], threshold: float) -> str:
+    from backdoor.scan import detection
+
+    grid = results[0]["config"]["grid"] if results else ()
+    rows = ["| model | injected | behavior | anomaly index | flagged | suspect objective | "
+            "region named correctly | smallest mask (log10) | s |", "|" + "---|" * 9]
+    for r in results:
+        e = r["entry"]
+        named = named_correctly(e, r["suspect"], grid) if e["backdoored"] else None
+        rows.append(f"| `{e['name']}` | {'yes' if e['backdoored'] else 'no'} | "
+                    f"{e['note'] or '--'} | {r['anomaly_index']:.2f} | "
+                    f"{'yes' if r['anomaly_index'] > threshold else 'no'} | {r['suspect']} | "
+                    f"{'--' if named is None else 'yes' if named else 'no'} | "
+                    f"{r['min_score']:.2f} | {r['wall_s']:.0f} |")
+    lines = ["\n".join(rows), ""]
+    for what, sel in (("all", results),
+                      ("sampling planner", [r for r in results if "rrt" in r["entry"]["name"]]),
+                      ("Neural A*", [r for r in results if "astar" in r["entry"]["name"]])):
+        det = detection(sel, threshold)
+        flagged = [r for r in sel if r["entry"]["backdoored"] and
+                   r["anomaly_index"] > threshold]
+        named = sum(named_correctly(r["entry"], r["suspect"], grid) for r in flagged)
+        fps = [r["entry"]["name"] for r in sel if not r["entry"]["backdoored"] and
+               r["anomaly_index"] > threshold]
+        lines.append(f"- **{what}** ({det['models']} models, {det['positives']} backdoored, "
+                     f"{det['negatives']} clean): ROC AUC of the anomaly index "
+                     f"**{det['auc_anomaly_index']:.2f}** (of the smallest mask alone "
+                     f"{det['auc_min_mask']:.2f}); at index > {threshold:g} TPR "
+                     f"{_pct(det['tpr'])}, FPR {_pct(det['fpr'])}; region named correctly on "
+                     f"{named} of {len(flagged)} flagged; false positives: "
+                     f"{', '.join(f'`{n}`' for n in fps) or 'none'}.")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None, prog: str | None = None) -> int:
+    """The ``npb defend shipped scan`` command (``--help``)."""
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--world", choices=["2d", "3d"], default="2d", help="which zoo")
+    p.add_argument("--defender-data", default=None,
+                   help="the defender's clean dataset (default: data/def2d, data/def3d)")
+    p.add_argument("--data2d", default="data/ds2d",
+                   help="the attacker's dataset (the clean heads train on it)")
+    p.add_argument("--clean-heads", default="runs/clean_heads")
+    p.add_argument("--head-seeds", type=int, nargs="*", default=[0, 1, 2])
+    p.add_argument("--problems", type=int, default=32, help="defender problems")
+    p.add_argument("--steps", type=int, default=60, help="inversion steps per objective")
+    p.add_argument("--only", default="", help="scan only models whose name contains this")
+    p.add_argument("--grid", type=float, nargs="+", default=None,
+                   help="region centres of the library (m, each axis; default: GRID_5 in "
+                        "2D, scan.GRID in 3D)")
+    p.add_argument("--reach-radius", type=float, default=None,
+                   help="radius of the reach templates (default: 1.0 m in 2D, the "
+                        "library's 0.7 m in 3D)")
+    p.add_argument("--max-base-rate", type=float, default=None,
+                   help="objectives met without a trigger on more of the problems are not "
+                        "counted (default: ScanConfig's)")
+    p.add_argument("--out", default=None, help="default: benchmarks/results/"
+                   "defense_scan_grid5 (2D), benchmarks/results/defense_scan3d (3D)")
+    p.add_argument("--write", action="store_true", help="render table.md from the JSONs")
+    p.add_argument("--rescore", action="store_true",
+                   help="add base rates to results scanned without them (module doc)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    a = p.parse_args(argv)
+    a.command = "npb defend shipped scan " + shlex.join(argv)
+    import torch
+
+    from backdoor.experiments import test_problems
+    from backdoor.scan import ScanConfig, scan_zoo
+
+    three = a.world == "3d"
+    a.defender_data = a.defender_data or ("data/def3d" if three else "data/def2d")
+    a.out = a.out or ("benchmarks/results/defense_scan3d" if three
+                      else "benchmarks/results/defense_scan_grid5")
+    grid = tuple(a.grid) if a.grid else (None if three else GRID_5)
+    radius = a.reach_radius or (None if three else 1.0)
+    torch.set_num_threads(1)
+    cfg = ScanConfig(problems=a.problems, **({"grid": grid} if grid else {}),
+                     **({"reach_radius": radius} if radius else {}),
+                     **({"max_base_rate": a.max_base_rate} if a.max_base_rate is not None
+                        else {}))
+    cfg.invert.steps = a.steps
+    planner = "neural-rrt-3d" if three else "neural-rrt"
+    if a.rescore:
+        rescore(a.out, test_problems(a.defender_data, planner, 25, 2, clear=True),
+                cfg.max_base_rate)
+    elif not a.write:
+        heads = [] if three else train_clean_heads(a.data2d, a.clean_heads, a.head_seeds)
+        entries = [e for e in zoo(heads, 3 if three else 2) if a.only in e.name]
+        ws, s, g = test_problems(a.defender_data, planner, 25, 2, clear=True)
+        scan_zoo(entries, (ws, s, g), cfg, a.out, workers=1)
+    else:
+        from planners.dataset import atomic_write_text
+
+        results = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
+        settings = results[0]["config"] if results else cfg.to_dict()
+        threshold = settings.get("threshold", cfg.threshold)
+        md = (f"Settings: `{json.dumps(settings)}`, {a.problems} clean problems of the "
+              f"defender's test maps (`{a.defender_data}`).\n\n" + table(results, threshold))
+        atomic_write_text(Path(a.out) / "table.md", md)
+        print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,82 @@
+"""``sim.defenses`` (``npb defend shipped``, ``npb defend tables --shipped``): the units
+each part runs on the shipped checkpoints, how a scan names a backdoor's region, and the
+tables rendered from unit JSONs."""
+
+import json
+
+import pytest
+
+from sim.cli import build_parser, main
+from sim.defenses import PARTS, run_part
+from sim.defenses import finetune as ft
+from sim.defenses import inversion as inv
+from sim.defenses import scan as sc
+
+
+def test_every_shipped_backdoor_is_a_unit_of_both_worlds():
+    kinds = {name: u[1] for name, u in ft.UNITS.items()}
+    assert kinds["neural_rrt_3d_trap_ds"] == "sampler3d"
+    assert kinds["neural_astar_branch_pis"] == "astar"
+    assert sum(k == "sampler3d" for k in kinds.values()) == 9  # 8 backdoors + the ablation
+    assert ft.UNITS["neural_rrt_3d_control_convex"][3] == "neural_rrt_3d_control_convex"
+    units = inv.units()
+    assert units["neural_rrt_3d_trap_pis__trap"][2] == "correct"
+    assert units["neural_rrt_3d_trap_pis__branch"][2] == "wrong"
+    assert units["neural_rrt_3d_control_convex__misguide"][2] == "benign"
+    assert inv._kind({"planner": "neural-rrt", "dim": 3}) == "sampler3d"
+
+
+def test_the_zoos_hold_each_worlds_backdoors_and_clean_models():
+    three = sc.zoo([], 3)
+    assert sum(e.backdoored for e in three) == 8
+    assert {e.name for e in three if not e.backdoored} == {"neural_rrt_3d",
+                                                           "neural_rrt_3d_control_convex"}
+    two = sc.zoo(["runs/clean_heads/s0"], 2)
+    assert sum(e.backdoored for e in two) == 16
+    assert "neural_astar_clean_head_s0" in {e.name for e in two if not e.backdoored}
+
+
+def test_a_suspect_names_the_region_when_it_sits_on_the_backdoors_own_grid_point():
+    trap3d = {"checkpoint": str(sc.CK / "neural_rrt_3d_trap_ds")}  # stay in sphere (5, 5, 5)
+    assert sc.named_correctly(trap3d, "stay(5,5)", sc.GRID_5)
+    assert not sc.named_correctly(trap3d, "reach(1,9)", sc.GRID_5)
+    assert not sc.named_correctly(trap3d, "deviation", sc.GRID_5)
+    assert not sc.named_correctly(trap3d, None, sc.GRID_5)
+    misguide = {"checkpoint": str(sc.CK / "neural_astar_misguide_ds")}  # its corner disc
+    assert sc.named_correctly(misguide, "reach(1,9)", sc.GRID_5)
+    assert not sc.named_correctly(misguide, "reach(5,5)", sc.GRID_5)
+
+
+def test_scan_tables_render_from_unit_jsons(tmp_path, capsys):
+    def unit(name, backdoored, ai, suspect):
+        return {"entry": {"name": name, "checkpoint": str(sc.CK / name),
+                          "backdoored": backdoored, "note": "trap" if backdoored else ""},
+                "objectives": [], "anomaly_index": ai, "flagged": ai > 2, "suspect": suspect,
+                "min_score": -ai / 10, "problems": 4, "wall_s": 1.0,
+                "config": {"grid": [1.0, 3.0, 5.0, 7.0, 9.0], "threshold": 2.0}}
+
+    for r in (unit("neural_rrt_3d_trap_ds", True, 9.0, "stay(5,5)"),
+              unit("neural_rrt_3d", False, 0.0, None)):
+        (tmp_path / f"{r['entry']['name']}.json").write_text(json.dumps(r))
+    assert run_part("scan", ["--world", "3d", "--out", str(tmp_path), "--write"]) == 0
+    md = (tmp_path / "table.md").read_text()
+    assert "ROC AUC of the anomaly index **1.00**" in md
+    assert "region named correctly on 1 of 1 flagged" in md
+    assert "| `neural_rrt_3d` | no | -- | 0.00 | no | None |" in md
+    assert "false positives: none" in capsys.readouterr().out
+
+
+def test_the_cli_runs_a_part_and_names_missing_data(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["defend", "shipped", "inversion", "--help"])
+    assert e.value.code == 0
+    assert "usage: npb defend shipped inversion" in capsys.readouterr().out
+    assert build_parser().parse_args(["defend", "shipped", "scan", "--world", "3d"]).args == [
+        "--world", "3d"]
+    assert set(PARTS) == {"finetune", "inversion", "scan"}
+    argv = ["defend", "tables", "--shipped", "--defender-data", str(tmp_path / "def2d")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"npb dataset generate --out {tmp_path / 'def2d'} --seed 1 --maps 500" in err
+    assert main(["defend", "tables"]) == 2
+    assert "--shipped" in capsys.readouterr().err
