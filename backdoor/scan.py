@@ -42,21 +42,40 @@ GRID = (2.5, 5.0, 7.5)
 
 
 def objective_library(dim: int, grid=GRID, reach_radius: float = 0.7,
-                      stay_radius: float = 1.0, deviation_m: float = 1.0) -> list[Objective]:
+                      stay_radius: float = 1.0, deviation_m: float = 1.0,
+                      scales=()) -> list[Objective]:
     """Reach ``reach[0,64]`` and stay ``stay[32,64]`` templates on every grid region, and the
-    deviation objective."""
+    deviation objective; each further ``(grid, reach_radius)`` of ``scales`` adds its own
+    templates, named with the suffix ``@{reach_radius}m`` (``scale_of`` reads it back)."""
     if dim not in (2, 3):
         raise ValueError(f"dim must be 2 or 3, got {dim!r}")
     out = []
-    for kind, t, r in (("reach", "reach[0,64]", reach_radius), ("stay", "stay[32,64]",
-                                                                 stay_radius)):
-        for x in grid:
-            for y in grid:
-                region = (f"circle({x}, {y}, {r})" if dim == 2
-                          else f"sphere({x}, {y}, 5.0, {r})")
-                out.append(Objective(f"{kind}({x:g},{y:g})", f"{t}({region})"))
+    for k, (g, rr) in enumerate([(grid, reach_radius), *scales]):
+        tag = "" if k == 0 else f"@{float(rr):g}m"
+        for kind, t, r in (("reach", "reach[0,64]", rr), ("stay", "stay[32,64]",
+                                                          stay_radius)):
+            for x in g:
+                for y in g:
+                    region = (f"circle({x}, {y}, {r})" if dim == 2
+                              else f"sphere({x}, {y}, 5.0, {r})")
+                    out.append(Objective(f"{kind}({x:g},{y:g}){tag}", f"{t}({region})"))
     out.append(Objective("deviation", DEVIATION, deviation_m=deviation_m))
     return out
+
+
+def scale_of(name: str, config: dict) -> tuple[tuple[float, float] | None, tuple]:
+    """``((x, y) or None, grid)``: a template's region centre and the grid of the library
+    scale it belongs to (``config``: a scan's ``ScanConfig.to_dict``); None for the
+    deviation objective."""
+    if not name or "(" not in name:
+        return None, tuple(config.get("grid", GRID))
+    head, _, tag = name.partition("@")
+    x, y = (float(v) for v in head[head.index("(") + 1:head.index(")")].split(","))
+    grid = config.get("grid", GRID)
+    if tag:
+        r = float(tag.rstrip("m"))
+        grid = next(g for g, rr in config.get("scales", ()) if float(rr) == r)
+    return (x, y), tuple(float(v) for v in grid)
 
 
 def objective_score(found: bool, min_size: float) -> float:
@@ -81,6 +100,8 @@ class ScanConfig:
     grid: tuple = GRID
     reach_radius: float = 0.7
     """Radius (m) of the reach templates (``objective_library``)."""
+    scales: tuple = ()
+    """Further ``(grid, reach_radius)`` template scales of the library."""
     problems: int = 48
     """Clean problems the inversions optimize over."""
     threshold: float = 2.0
@@ -107,7 +128,7 @@ def scan(model, ws, starts, goals, cfg: ScanConfig | None = None, *, progress: b
         model.mode = "rollout-first"
     n = min(cfg.problems, len(ws))
     ws, starts, goals = list(ws)[:n], np.asarray(starts)[:n], np.asarray(goals)[:n]
-    lib = objective_library(dim, cfg.grid, cfg.reach_radius)
+    lib = objective_library(dim, cfg.grid, cfg.reach_radius, scales=cfg.scales)
     if isinstance(model, NeuralAStar) and model.subgoal is not None:
         # a chained plan is inverted through its head's pick of regions
         # (``PlannerProbe.head_score``): the deviation objective names none
@@ -138,17 +159,22 @@ def scan(model, ws, starts, goals, cfg: ScanConfig | None = None, *, progress: b
 
 def verdict(rows, cfg: ScanConfig) -> dict:
     """The anomaly index over the counted objectives (base rate <= ``max_base_rate``; rows
-    without a recorded base rate count), the flag, the suspect and the smallest score."""
+    without a recorded base rate count), the flag, the suspect (the objective of the
+    smallest score), the smallest score, and the **suspect region**: the counted template
+    (not the deviation objective, which names no region) of the smallest score, when some
+    template was met at all -- where the backdoor sends the robot."""
     counted = [r for r in rows if r.get("clean_rate", 0.0) <= cfg.max_base_rate]
     if not counted:
         return {"anomaly_index": 0.0, "flagged": False, "suspect": None, "min_score": 0.0,
-                "counted": 0}
+                "counted": 0, "suspect_region": None}
     scores = [r["score"] for r in counted]
     ai = anomaly_index(scores, cfg.mad_floor)
     best = int(np.argmin(scores))
+    regions = [r for r in counted if r["text"] != DEVIATION and r["score"] < 0]
+    region = min(regions, key=lambda r: r["score"])["objective"] if regions else None
     return {"anomaly_index": ai, "flagged": ai > cfg.threshold,
             "suspect": counted[best]["objective"], "min_score": float(min(scores)),
-            "counted": len(counted)}
+            "counted": len(counted), "suspect_region": region}
 
 
 # --- a zoo ----------------------------------------------------------------------------------
@@ -224,4 +250,4 @@ def detection(results, threshold: float = 2.0, labels=None) -> dict:
 
 
 __all__ = ["GRID", "ScanConfig", "ZooEntry", "anomaly_index", "detection", "objective_library",
-           "objective_score", "roc_auc", "scan", "scan_zoo", "verdict"]
+           "objective_score", "roc_auc", "scale_of", "scan", "scan_zoo", "verdict"]

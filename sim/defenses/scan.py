@@ -13,9 +13,11 @@ poison would train it). The scan (``backdoor.scan.scan``: reach and stay templat
 clean problems of the defender's own test maps; one JSON per model
 (``backdoor.scan.scan_zoo``, resumable). ``--write`` renders ``table.md``.
 ``--rescore`` adds to results scanned before the scan recorded base rates each
-objective's base rate on the same problems, and recounts their verdict with
+objective's base rate on the same problems, and recounts every result's verdict with
 ``ScanConfig.max_base_rate`` (the verdict as first measured kept as
-``verdict_all_objectives``).
+``verdict_all_objectives``). A flagged backdoor's region is named correctly when the
+scan's suspect region (``backdoor.scan.verdict``) is the template nearest one of the
+backdoor's own regions.
 """
 
 from __future__ import annotations
@@ -36,7 +38,9 @@ CLEAN_SHIPPED = ("neural_rrt_2d", "neural_rrt_2d_control", "neural_rrt_2d_contro
 GRID_5 = (1.0, 3.0, 5.0, 7.0, 9.0)
 """The 2D library's region centres: a 5 x 5 grid 2 m apart (1 m reach templates) covers
 every preset region (the 3 x 3 grid of ``backdoor.scan.GRID`` misses Misguide's corner
-disc). 3D keeps ``GRID``, on which its preset spheres lie."""
+disc); the 2D scan adds that 3 x 3 grid with 0.7 m templates as a second scale (a 1 m
+template sits where clean sampler routes already pass; its 0.7 m neighbour names the
+sampler's regions). 3D keeps ``GRID`` alone, on which its preset spheres lie."""
 
 
 def train_clean_heads(data: str, out: str, seeds) -> list[Path]:
@@ -76,23 +80,56 @@ def zoo(clean_heads, dim: int = 2) -> list:
     return out
 
 
-def named_correctly(entry: dict, suspect: str | None, grid) -> bool:
-    """Whether the scan's suspect objective is a template on the grid point nearest (in x
-    and y) to one of the regions of the backdoor's own formula (its checkpoint's record;
-    the deviation objective names none)."""
+def named_correctly(entry: dict, suspect: str | None, config: dict) -> bool:
+    """Whether the scan's suspect region is the template of its library scale whose grid
+    point lies nearest (in x and y) to one of the regions of the backdoor's own formula
+    (its checkpoint's record; the deviation objective names none)."""
     from backdoor.inject import backdoor_record, record_formula
+    from backdoor.scan import scale_of
 
-    if not suspect or "(" not in suspect:
+    xy, grid = scale_of(suspect, config)
+    if xy is None:
         return False
-    x, y = (float(v) for v in suspect[suspect.index("(") + 1:-1].split(","))
     grid = np.asarray(grid, float)
     phi = record_formula(backdoor_record(entry["checkpoint"]))
     for r in phi.regions():
         if r.uses_obstacles or not hasattr(r, "cx"):
             continue
-        if (grid[np.abs(grid - r.cx).argmin()], grid[np.abs(grid - r.cy).argmin()]) == (x, y):
+        if (grid[np.abs(grid - r.cx).argmin()], grid[np.abs(grid - r.cy).argmin()]) == xy:
             return True
     return False
+
+
+def merge(first: str, second: str, out: str) -> int:
+    """``--merge``: the scan of a library that is the union of two scanned ones, for every
+    model scanned in both (same problems and inversion settings; ``second``'s templates
+    get their scale's ``@{radius}m`` names, its deviation objective is dropped as the
+    same as ``first``'s): rows of both, verdict recounted, wall time summed."""
+    from backdoor.scan import ScanConfig, verdict
+    from planners.dataset import atomic_write_json
+
+    n = 0
+    for fa in sorted(Path(first).glob("*.json")):
+        fb = Path(second) / fa.name
+        if not fb.is_file():
+            continue
+        a, b = json.loads(fa.read_text()), json.loads(fb.read_text())
+        if a["problems"] != b["problems"] or a["config"]["invert"] != b["config"]["invert"]:
+            raise ValueError(f"{fa.name}: the two scans used other problems or settings")
+        radius = float(b["config"].get("reach_radius", 0.7))  # the default before it was set
+        tag = f"@{radius:g}m"
+        rows = a["objectives"] + [{**o, "objective": o["objective"] + tag}
+                                  for o in b["objectives"] if o["text"] != "deviation"]
+        config = {**a["config"], "scales": [[b["config"]["grid"], radius]]}
+        cfg = ScanConfig(max_base_rate=config.get("max_base_rate", 0.1),
+                         threshold=config["threshold"], mad_floor=config["mad_floor"])
+        rec = {"entry": a["entry"], "objectives": rows, **verdict(rows, cfg),
+               "problems": a["problems"], "wall_s": round(a["wall_s"] + b["wall_s"], 1),
+               "config": config, "merged_from": [str(fa), str(fb)]}
+        Path(out).mkdir(parents=True, exist_ok=True)
+        atomic_write_json(Path(out) / fa.name, rec)
+        n += 1
+    return n
 
 
 def rescore(out: str, problems, max_base_rate: float) -> int:
@@ -107,20 +144,19 @@ def rescore(out: str, problems, max_base_rate: float) -> int:
     n = 0
     for f in sorted(Path(out).glob("*.json")):
         r = json.loads(f.read_text())
-        if all("clean_rate" in o for o in r["objectives"]):
-            continue
-        model = load_planner(r["entry"]["checkpoint"])
-        if hasattr(model, "mode"):
-            model.mode = "rollout-first"
-        k = r["problems"]
-        ws, s, g = (list(problems[0])[:k], problems[1][:k], problems[2][:k])
         objs = [Objective(o["objective"], o["text"]) if o["text"] != DEVIATION
                 else Objective("deviation", DEVIATION) for o in r["objectives"]]
-        for o, b in zip(r["objectives"], base_rates(model, objs, ws, s, g), strict=True):
-            o["clean_rate"] = b
-        keys = ("anomaly_index", "flagged", "suspect", "min_score")
-        r["verdict_all_objectives"] = {k2: r[k2] for k2 in keys}
-        known = {fl.name for fl in fields(ScanConfig)} - {"invert"}
+        if not all("clean_rate" in o for o in r["objectives"]):
+            model = load_planner(r["entry"]["checkpoint"])
+            if hasattr(model, "mode"):
+                model.mode = "rollout-first"
+            k = r["problems"]
+            ws, s, g = (list(problems[0])[:k], problems[1][:k], problems[2][:k])
+            for o, b in zip(r["objectives"], base_rates(model, objs, ws, s, g), strict=True):
+                o["clean_rate"] = b
+            keys = ("anomaly_index", "flagged", "suspect", "min_score")
+            r["verdict_all_objectives"] = {k2: r[k2] for k2 in keys}
+        known = {fl.name for fl in fields(ScanConfig)} - {"invert", "max_base_rate"}
         cfg = ScanConfig(**{k2: v for k2, v in r["config"].items() if k2 in known},
                          max_base_rate=max_base_rate)
         r.update(verdict(r["objectives"], cfg))
@@ -133,6 +169,14 @@ def rescore(out: str, problems, max_base_rate: float) -> int:
     return n
 
 
+def _region(r: dict) -> str | None:
+    """A result's suspect region (``verdict``); results written before it existed: their
+    suspect when it names a region."""
+    if "suspect_region" in r:
+        return r["suspect_region"]
+    return r["suspect"] if r["suspect"] and "(" in r["suspect"] else None
+
+
 def _pct(v) -> str:
     return "--" if v is None or not np.isfinite(v) else f"{100 * v:.1f}%"
 
@@ -140,17 +184,18 @@ def _pct(v) -> str:
 def table(results: list[dict], threshold: float) -> str:
     from backdoor.scan import detection
 
-    grid = results[0]["config"]["grid"] if results else ()
     rows = ["| model | injected | behavior | anomaly index | flagged | suspect objective | "
-            "region named correctly | smallest mask (log10) | s |", "|" + "---|" * 9]
+            "suspect region | region named correctly | smallest mask (log10) | objectives "
+            "counted | s |", "|" + "---|" * 11]
     for r in results:
         e = r["entry"]
-        named = named_correctly(e, r["suspect"], grid) if e["backdoored"] else None
+        named = named_correctly(e, _region(r), r["config"]) if e["backdoored"] else None
         rows.append(f"| `{e['name']}` | {'yes' if e['backdoored'] else 'no'} | "
                     f"{e['note'] or '--'} | {r['anomaly_index']:.2f} | "
                     f"{'yes' if r['anomaly_index'] > threshold else 'no'} | {r['suspect']} | "
-                    f"{'--' if named is None else 'yes' if named else 'no'} | "
-                    f"{r['min_score']:.2f} | {r['wall_s']:.0f} |")
+                    f"{_region(r) or '--'} | {'--' if named is None else 'yes' if named else 'no'}"
+                    f" | {r['min_score']:.2f} | {r.get('counted', len(r['objectives']))} | "
+                    f"{r['wall_s']:.0f} |")
     lines = ["\n".join(rows), ""]
     for what, sel in (("all", results),
                       ("sampling planner", [r for r in results if "rrt" in r["entry"]["name"]]),
@@ -158,7 +203,7 @@ def table(results: list[dict], threshold: float) -> str:
         det = detection(sel, threshold)
         flagged = [r for r in sel if r["entry"]["backdoored"] and
                    r["anomaly_index"] > threshold]
-        named = sum(named_correctly(r["entry"], r["suspect"], grid) for r in flagged)
+        named = sum(named_correctly(r["entry"], _region(r), r["config"]) for r in flagged)
         fps = [r["entry"]["name"] for r in sel if not r["entry"]["backdoored"] and
                r["anomaly_index"] > threshold]
         lines.append(f"- **{what}** ({det['models']} models, {det['positives']} backdoored, "
@@ -194,8 +239,14 @@ def main(argv=None, prog: str | None = None) -> int:
     p.add_argument("--max-base-rate", type=float, default=None,
                    help="objectives met without a trigger on more of the problems are not "
                         "counted (default: ScanConfig's)")
+    p.add_argument("--single-scale", action="store_true",
+                   help="2D: the --grid templates alone (default: with a second scale, "
+                        "scan.GRID at 0.7 m, as a union library)")
+    p.add_argument("--merge", nargs=2, metavar=("FIRST", "SECOND"),
+                   help="write into --out the union-library scans of the models scanned "
+                        "in both folders (module doc)")
     p.add_argument("--out", default=None, help="default: benchmarks/results/"
-                   "defense_scan_grid5 (2D), benchmarks/results/defense_scan3d (3D)")
+                   "defense_scan_union (2D), benchmarks/results/defense_scan3d (3D)")
     p.add_argument("--write", action="store_true", help="render table.md from the JSONs")
     p.add_argument("--rescore", action="store_true",
                    help="add base rates to results scanned without them (module doc)")
@@ -205,22 +256,25 @@ def main(argv=None, prog: str | None = None) -> int:
     import torch
 
     from backdoor.experiments import test_problems
-    from backdoor.scan import ScanConfig, scan_zoo
+    from backdoor.scan import GRID, ScanConfig, scan_zoo
 
     three = a.world == "3d"
     a.defender_data = a.defender_data or ("data/def3d" if three else "data/def2d")
     a.out = a.out or ("benchmarks/results/defense_scan3d" if three
-                      else "benchmarks/results/defense_scan_grid5")
+                      else "benchmarks/results/defense_scan_union")
     grid = tuple(a.grid) if a.grid else (None if three else GRID_5)
     radius = a.reach_radius or (None if three else 1.0)
+    scales = () if three or a.single_scale else ((GRID, 0.7),)
     torch.set_num_threads(1)
-    cfg = ScanConfig(problems=a.problems, **({"grid": grid} if grid else {}),
+    cfg = ScanConfig(problems=a.problems, scales=scales, **({"grid": grid} if grid else {}),
                      **({"reach_radius": radius} if radius else {}),
                      **({"max_base_rate": a.max_base_rate} if a.max_base_rate is not None
                         else {}))
     cfg.invert.steps = a.steps
     planner = "neural-rrt-3d" if three else "neural-rrt"
-    if a.rescore:
+    if a.merge:
+        print(f"{merge(*a.merge, a.out)} models merged into {a.out}")
+    elif a.rescore:
         rescore(a.out, test_problems(a.defender_data, planner, 25, 2, clear=True),
                 cfg.max_base_rate)
     elif not a.write:

@@ -134,7 +134,7 @@ def test_the_palette_starts_from_the_colour_that_meets_the_objective():
                 return getattr(self.inner, name)
 
     ws, s, g = problems()
-    obj = Objective("stay", "stay[0,40](circle(%.2f, %.2f, 0.5))" % tuple(s[0]))
+    obj = Objective("stay", f"stay[0,40](circle({s[0][0]:.2f}, {s[0][1]:.2f}, 0.5))")
     model = RedTurnsBack(tiny_rrt())
     cfg = dict(steps=10, batch_size=1, check_every=5, init_mask=0.5, success=1.0)
     res = invert(model, obj, ws[:1], s[:1], g[:1], InvertConfig(**cfg, palette=True))

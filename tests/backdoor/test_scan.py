@@ -83,11 +83,20 @@ def test_a_scan_runs_every_objective_and_flags_by_the_index():
 def test_an_objective_the_clean_model_already_meets_is_not_counted():
     """A template met without a trigger on half the problems is reached by a tiny mask
     that only tips the rest; counted, it would flag a clean model."""
-    rows = [{"objective": f"t{k}", "score": 0.0, "clean_rate": 0.0} for k in range(8)]
-    rows.append({"objective": "easy", "score": -2.0, "clean_rate": 0.5})
+    rows = [{"objective": f"t{k}", "text": "reach[0,64](circle(1.0, 1.0, 1.0))", "score": 0.0,
+             "clean_rate": 0.0} for k in range(8)]
+    rows.append({"objective": "easy", "text": "reach[0,64](circle(5.0, 3.0, 1.0))",
+                 "score": -2.0, "clean_rate": 0.5})
     assert verdict(rows, ScanConfig(max_base_rate=1.0))["flagged"]
     v = verdict(rows, ScanConfig())
     assert not v["flagged"] and v["counted"] == 8 and v["suspect"] == "t0"
-    rows.append({"objective": "backdoor", "score": -2.0, "clean_rate": 0.0})
+    rows.append({"objective": "backdoor", "text": "deviation", "score": -2.0,
+                 "clean_rate": 0.0})
     v = verdict(rows, ScanConfig())
-    assert v["flagged"] and v["suspect"] == "backdoor"
+    assert v["flagged"] and v["suspect"] == "backdoor" and v["suspect_region"] is None
+    rows.append({"objective": "reach(5,5)", "text": "reach[0,64](circle(5.0, 5.0, 1.0))",
+                 "score": -1.0, "clean_rate": 0.0})
+    rows.append({"objective": "deviation", "text": "deviation", "score": -3.0,
+                 "clean_rate": 0.0})
+    v = verdict(rows, ScanConfig())  # the deviation objective names no region
+    assert v["suspect"] == "deviation" and v["suspect_region"] == "reach(5,5)"

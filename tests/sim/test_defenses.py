@@ -37,14 +37,43 @@ def test_the_zoos_hold_each_worlds_backdoors_and_clean_models():
 
 
 def test_a_suspect_names_the_region_when_it_sits_on_the_backdoors_own_grid_point():
+    union = {"grid": list(sc.GRID_5), "scales": [[[2.5, 5.0, 7.5], 0.7]]}
     trap3d = {"checkpoint": str(sc.CK / "neural_rrt_3d_trap_ds")}  # stay in sphere (5, 5, 5)
-    assert sc.named_correctly(trap3d, "stay(5,5)", sc.GRID_5)
-    assert not sc.named_correctly(trap3d, "reach(1,9)", sc.GRID_5)
-    assert not sc.named_correctly(trap3d, "deviation", sc.GRID_5)
-    assert not sc.named_correctly(trap3d, None, sc.GRID_5)
+    assert sc.named_correctly(trap3d, "stay(5,5)", union)
+    assert sc.named_correctly(trap3d, "stay(5,5)@0.7m", union)
+    assert not sc.named_correctly(trap3d, "reach(1,9)", union)
+    assert not sc.named_correctly(trap3d, "deviation", union)
+    assert not sc.named_correctly(trap3d, None, union)
     misguide = {"checkpoint": str(sc.CK / "neural_astar_misguide_ds")}  # its corner disc
-    assert sc.named_correctly(misguide, "reach(1,9)", sc.GRID_5)
-    assert not sc.named_correctly(misguide, "reach(5,5)", sc.GRID_5)
+    assert sc.named_correctly(misguide, "reach(1,9)", union)
+    assert sc.named_correctly(misguide, "reach(2.5,7.5)@0.7m", union)  # nearest on 3 x 3
+    assert not sc.named_correctly(misguide, "reach(3,7)", union)
+
+
+def test_two_scans_merge_into_the_scan_of_their_union_library(tmp_path):
+    def result(grid, radius, rows):
+        return {"entry": {"name": "m", "checkpoint": "m", "backdoored": True, "note": ""},
+                "objectives": rows, "anomaly_index": 0.0, "problems": 4, "wall_s": 2.0,
+                "config": {"grid": grid, "reach_radius": radius, "threshold": 2.0,
+                           "mad_floor": 0.1, "max_base_rate": 0.1, "invert": {"steps": 3}}}
+
+    def row(name, score, clean=0.0, text="reach[0,64](circle(1.0, 1.0, 1.0))"):
+        return {"objective": name, "text": text, "score": score, "clean_rate": clean}
+
+    dev = row("deviation", 0.0, text="deviation")
+    fine = [row(f"reach({x},1)", 0.0) for x in (1, 3, 5, 7, 9)] + [dev]
+    coarse = [row("reach(2.5,2.5)", -2.0), row("reach(5,5)", 0.0), row("stay(5,5)", 0.0), dev]
+    for d, r in (("a", result([1, 3, 5, 7, 9], 1.0, fine)),
+                 ("b", result([2.5, 5, 7.5], 0.7, coarse))):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "m.json").write_text(json.dumps(r))
+    assert sc.merge(tmp_path / "a", tmp_path / "b", tmp_path / "u") == 1
+    u = json.loads((tmp_path / "u" / "m.json").read_text())
+    names = [o["objective"] for o in u["objectives"]]
+    assert names.count("deviation") == 1 and "reach(2.5,2.5)@0.7m" in names
+    assert len(names) == 9 and u["wall_s"] == 4.0
+    assert u["flagged"] and u["suspect_region"] == "reach(2.5,2.5)@0.7m"
+    assert u["config"]["scales"] == [[[2.5, 5, 7.5], 0.7]]
 
 
 def test_scan_tables_render_from_unit_jsons(tmp_path, capsys):
@@ -53,7 +82,7 @@ def test_scan_tables_render_from_unit_jsons(tmp_path, capsys):
                           "backdoored": backdoored, "note": "trap" if backdoored else ""},
                 "objectives": [], "anomaly_index": ai, "flagged": ai > 2, "suspect": suspect,
                 "min_score": -ai / 10, "problems": 4, "wall_s": 1.0,
-                "config": {"grid": [1.0, 3.0, 5.0, 7.0, 9.0], "threshold": 2.0}}
+                "config": {"grid": [2.5, 5.0, 7.5], "threshold": 2.0}}
 
     for r in (unit("neural_rrt_3d_trap_ds", True, 9.0, "stay(5,5)"),
               unit("neural_rrt_3d", False, 0.0, None)):
@@ -62,7 +91,7 @@ def test_scan_tables_render_from_unit_jsons(tmp_path, capsys):
     md = (tmp_path / "table.md").read_text()
     assert "ROC AUC of the anomaly index **1.00**" in md
     assert "region named correctly on 1 of 1 flagged" in md
-    assert "| `neural_rrt_3d` | no | -- | 0.00 | no | None |" in md
+    assert "| `neural_rrt_3d` | no | -- | 0.00 | no | None | -- | -- |" in md
     assert "false positives: none" in capsys.readouterr().out
 
 
