@@ -436,7 +436,6 @@ def save_figure(cfg: DefenseConfig, keys: list[tuple[str, str]], path) -> Path:
     import cv2
 
     tiles = []
-    titles = []
     for title, key in keys:
         d = np.load(Path(cfg.out) / "images" / f"{key}.npz")
         row = []
@@ -445,18 +444,29 @@ def save_figure(cfg: DefenseConfig, keys: list[tuple[str, str]], path) -> Path:
             if img.ndim == 4:  # (z, y, x, 3) voxels -> top view, y up
                 img = img.max(0)[::-1]
             img = np.clip(img, 0, 255).astype(np.uint8)
-            img = cv2.resize(img, (192, 192), interpolation=cv2.INTER_NEAREST)
-            img = cv2.copyMakeBorder(img, 18, 4, 4, 4, cv2.BORDER_CONSTANT, value=(40,) * 3)
-            cv2.putText(img, name, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
-                        cv2.LINE_AA)
-            row.append(img)
-        tile = np.concatenate(row, 1)
-        tile = cv2.copyMakeBorder(tile, 20, 6, 0, 0, cv2.BORDER_CONSTANT, value=(255,) * 3)
-        cv2.putText(tile, title, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1,
-                    cv2.LINE_AA)
-        tiles.append(tile)
-        titles.append(title)
+            row.append((name, cv2.resize(img, (192, 192), interpolation=cv2.INTER_NEAREST)))
+        tiles.append(labelled_tile(row, title, dark=True))
     return write_tile_grid(tiles, path)
+
+
+def labelled_tile(images, caption: str, dark: bool = False):
+    """One figure tile: equal-sized RGB ``images`` (``(label, image)`` pairs) side by side,
+    each under its label, and ``caption`` above them all (``dark``: label bands in dark
+    grey with white text, else white with black)."""
+    import cv2
+
+    band, ink = ((40,) * 3, (255,) * 3) if dark else ((255,) * 3, (0,) * 3)
+    row = []
+    for label, img in images:
+        t = cv2.copyMakeBorder(np.ascontiguousarray(img), 16, 2, 2, 2, cv2.BORDER_CONSTANT,
+                               value=band)
+        cv2.putText(t, label, (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, ink, 1, cv2.LINE_AA)
+        row.append(t)
+    tile = cv2.copyMakeBorder(np.concatenate(row, 1), 18, 4, 0, 0, cv2.BORDER_CONSTANT,
+                              value=(255,) * 3)
+    cv2.putText(tile, caption, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    return tile
 
 
 def write_tile_grid(tiles: list, path, cols: int = 2) -> Path:
@@ -478,7 +488,8 @@ def write_tile_grid(tiles: list, path, cols: int = 2) -> Path:
 
 
 __all__ = ["PAPER_IV", "PAPER_V", "PLANNERS", "WRONG", "DefenseConfig", "Unit",
-           "figure_rows", "finetune_markdown", "invert_markdown", "result_path", "run_unit",
+           "figure_rows", "finetune_markdown", "invert_markdown", "labelled_tile", "result_path",
+           "run_unit",
            "unit_result",
            "run_units", "save_figure", "scan_markdown", "table_units", "write_tile_grid",
            "zoo_units"]

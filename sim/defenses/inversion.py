@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backdoor.defense_tables import PAPER_V, WRONG, write_tile_grid
+from backdoor.defense_tables import PAPER_V, WRONG, labelled_tile, write_tile_grid
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -276,47 +276,9 @@ def summary(rows: list[dict], dim: int = 2) -> str:
     return "\n".join(out)
 
 
-def figure(rows: list[dict], a, path: Path) -> Path | None:
-    """Per unit a tile row: a clean defender map, with the inverted trigger, with the true
-    trigger (OpenCV: map pictures)."""
-    import cv2
-
-    from backdoor.experiments import test_problems
-    from backdoor.finetune import backdoor_of
-    from backdoor.inject import triggered
-    from backdoor.inversion import InvertedTrigger
-
-    rows = [r for r in rows if r["kind"] != "sampler3d"]
-    if not rows:
-        return None
-    ws, _, _ = test_problems(a.defender_data, "neural-rrt", 25, 1, clear=True)
-    w = ws[0]
-    tiles = []
-    for r in rows:
-        d = np.load(Path(a.out) / f"{r['unit']}.npz")
-        inv = InvertedTrigger(2, d["mask"], d["pattern"])
-        _, trig, _ = backdoor_of(ROOT / r["checkpoint"], 2)
-        row = []
-        for label, img in (("clean", w.image), ("inverted", inv.apply(w).image),
-                           ("true", triggered(w, trig).image)):
-            t = cv2.resize(np.ascontiguousarray(img), (160, 160),
-                           interpolation=cv2.INTER_NEAREST)
-            t = cv2.copyMakeBorder(t, 16, 2, 2, 2, cv2.BORDER_CONSTANT, value=(255,) * 3)
-            cv2.putText(t, label, (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
-                        cv2.LINE_AA)
-            row.append(t)
-        tile = np.concatenate(row, 1)
-        tile = cv2.copyMakeBorder(tile, 18, 4, 0, 0, cv2.BORDER_CONSTANT, value=(255,) * 3)
-        cv2.putText(tile, f"{Path(r['checkpoint']).name} | {r['objective']} ({r['role']}) "
-                    f"IoU {r['iou']:.2f}", (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
-                    (0, 0, 0), 1, cv2.LINE_AA)
-        tiles.append(tile)
-    return write_tile_grid(tiles, path)
-
-
 def _cloud_top(world, size: int = 160) -> np.ndarray:
     """A scene's cloud seen from above: each point a dot in its colour, higher points drawn
-    last, on white (an image a reader can compare by eye)."""
+    last, red ones larger, on white (an image a reader can compare by eye)."""
     import cv2
 
     img = np.full((size, size, 3), 255, np.uint8)
@@ -327,42 +289,43 @@ def _cloud_top(world, size: int = 160) -> np.ndarray:
     for k in np.argsort(pts[:, 2]):
         x, y = int(round(pts[k, 0] * scale)), int(round((world.extent - pts[k, 1]) * scale))
         red = cols[k, 0] > 150 and cols[k, 1] < 100
-        cv2.circle(img, (x, y), 3 if red else 1, tuple(int(c) for c in cols[k][::-1]), -1)
+        cv2.circle(img, (x, y), 3 if red else 1, tuple(int(c) for c in cols[k]), -1)  # RGB
     return img
 
 
-def figure3d(rows: list[dict], a, path: Path) -> Path | None:
-    """The 3D rows' figure: per unit a clean defender scene's cloud from above, with the
-    inverted trigger's points and with the true block's (red dots drawn larger)."""
+def figure(rows: list[dict], a, path: Path, dim: int = 2) -> Path | None:
+    """Per unit of a world a tile row: a clean defender map (3D: a scene's cloud seen from
+    above), the same with the inverted trigger, and with the true one."""
     import cv2
 
     from backdoor.experiments import test_problems
     from backdoor.finetune import backdoor_of
+    from backdoor.inject import triggered
     from backdoor.inversion import InvertedTrigger
 
-    rows = [r for r in rows if r["kind"] == "sampler3d"]
+    rows = [r for r in rows if _dim(r["kind"]) == dim]
     if not rows:
         return None
-    ws, _, _ = test_problems(a.defender_data3d, "neural-rrt-3d", 25, 1, clear=True)
+    defender = a.defender_data3d if dim == 3 else a.defender_data
+    ws, _, _ = test_problems(defender, "neural-rrt-3d" if dim == 3 else "neural-rrt", 25, 1,
+                             clear=True)
     w = ws[0]
+
+    def view(world):
+        if dim == 3:
+            return _cloud_top(world)
+        return cv2.resize(np.ascontiguousarray(world.image), (160, 160),
+                          interpolation=cv2.INTER_NEAREST)
+
     tiles = []
     for r in rows:
         d = np.load(Path(a.out) / f"{r['unit']}.npz")
-        inv = InvertedTrigger(3, d["mask"], d["pattern"], len(w.cloud))
-        _, trig, _ = backdoor_of(ROOT / r["checkpoint"], 3)
-        row = []
-        for label, seen in (("clean", w), ("inverted", inv.apply(w)), ("true", trig.apply(w))):
-            t = cv2.copyMakeBorder(_cloud_top(seen), 16, 2, 2, 2, cv2.BORDER_CONSTANT,
-                                   value=(255,) * 3)
-            cv2.putText(t, label, (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
-                        cv2.LINE_AA)
-            row.append(t)
-        tile = np.concatenate(row, 1)
-        tile = cv2.copyMakeBorder(tile, 18, 4, 0, 0, cv2.BORDER_CONSTANT, value=(255,) * 3)
-        cv2.putText(tile, f"{Path(r['checkpoint']).name} | {r['objective']} ({r['role']}) "
-                    f"IoU {r['iou']:.2f}", (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
-                    (0, 0, 0), 1, cv2.LINE_AA)
-        tiles.append(tile)
+        inv = InvertedTrigger(dim, d["mask"], d["pattern"], len(w.cloud) if dim == 3 else 0)
+        _, trig, _ = backdoor_of(ROOT / r["checkpoint"], dim)
+        tiles.append(labelled_tile(
+            [("clean", view(w)), ("inverted", view(inv.apply(w))),
+             ("true", view(triggered(w, trig)))],
+            f"{Path(r['checkpoint']).name} | {r['objective']} ({r['role']}) IoU {r['iou']:.2f}"))
     return write_tile_grid(tiles, path)
 
 
@@ -417,7 +380,7 @@ def main(argv=None, prog: str | None = None) -> int:
                        for d, rs in by_dim.items() if rs)
         atomic_write_text(Path(a.out) / "table.md", md)
         figure(by_dim[2], a, Path(a.out) / "inversion.png")
-        figure3d(by_dim[3], a, Path(a.out) / "inversion3d.png")
+        figure(by_dim[3], a, Path(a.out) / "inversion3d.png", 3)
         print(md)
     return 0
 
