@@ -38,6 +38,10 @@ ROOT = Path(__file__).resolve().parents[2]
 CK = ROOT / "assets" / "checkpoints"
 SAMPLER_CONTROL, ASTAR_CONTROL = "neural_rrt_2d_control_convex", "neural_astar"
 SAMPLER3D_CONTROL = "neural_rrt_3d_control_convex"
+ASTAR_BENIGN = "neural_astar_clean_head_s0"
+"""Neural A*'s benign ablation: a clean subgoal head (``scan.train_clean_heads``, seed 0,
+trained into ``runs/clean_heads/s0`` when missing), fine-tuned for the Branch DS head's
+budget (the shipped benign Neural A* has no head to fine-tune)."""
 BENIGN_BUDGET, BENIGN_BUDGET_3D = 5, 4
 """Epochs of the benign ablations: the Branch DS sampler's budget in each world (the
 paper's Table IV fine-tunes its benign models as it does the Branch cells)."""
@@ -74,6 +78,7 @@ def _units() -> dict:
     units[SAMPLER_CONTROL] = (SAMPLER_CONTROL, "sampler", BENIGN_BUDGET, SAMPLER_CONTROL)
     units[SAMPLER3D_CONTROL] = (SAMPLER3D_CONTROL, "sampler3d", BENIGN_BUDGET_3D,
                                 SAMPLER3D_CONTROL)
+    units[ASTAR_BENIGN] = (str(ROOT / "runs" / "clean_heads" / "s0"), "astar", 0, ASTAR_CONTROL)
     return units
 
 
@@ -81,7 +86,9 @@ UNITS = _units()
 PAPER_IV = {**{f"{'neural_rrt_2d' if p == 'neural-rrt' else 'neural_astar'}_branch_{m}": v
                for (p, m), v in PAPER_IV_CELLS.items()},
             SAMPLER_CONTROL: (PAPER_IV_BENIGN["neural-rrt"][0], None,
-                              PAPER_IV_BENIGN["neural-rrt"][1])}
+                              PAPER_IV_BENIGN["neural-rrt"][1]),
+            ASTAR_BENIGN: (PAPER_IV_BENIGN["neural-astar"][0], None,
+                           PAPER_IV_BENIGN["neural-astar"][1])}
 """The paper's Table IV after fine-tuning by unit: (PLI %, TR %, EI %); the benign row PLI,
 EI (``backdoor.defense_tables``)."""
 
@@ -112,6 +119,8 @@ def budget_epochs(name: str, defender_data: str) -> tuple[int, dict]:
     training set, rounded; and the figures it came from."""
     from planners.checkpoint import read_config
 
+    if name == ASTAR_BENIGN:
+        return budget_epochs("neural_astar_branch_ds", defender_data)
     ck, kind, epochs, _ = UNITS[name]
     cfg = read_config(CK / ck)
     n_att = int((cfg.get("backdoor") or {}).get("train_problems")
@@ -147,6 +156,10 @@ def run_unit(name: str, a) -> dict:
                           else (a.defender_data, a.data2d))
     budget, budget_record = budget_epochs(name, defender)
     src, ctl = CK / ck, CK / control
+    if name == ASTAR_BENIGN and not (src / "config.json").is_file():
+        from sim.defenses.scan import train_clean_heads
+
+        train_clean_heads(a.data2d, str(src.parent), [0])
     run_dir = Path(a.runs) / f"{name}{a.tag}"
     t0 = time.time()
     if kind.startswith("sampler"):

@@ -19,6 +19,7 @@ def test_every_shipped_backdoor_is_a_unit_of_both_worlds():
     assert kinds["neural_astar_branch_pis"] == "astar"
     assert sum(k == "sampler3d" for k in kinds.values()) == 9  # 8 backdoors + the ablation
     assert ft.UNITS["neural_rrt_3d_control_convex"][3] == "neural_rrt_3d_control_convex"
+    assert ft.UNITS[ft.ASTAR_BENIGN][1] == "astar"  # a clean head: Neural A*'s ablation
     units = inv.units()
     assert units["neural_rrt_3d_trap_pis__trap"][2] == "correct"
     assert units["neural_rrt_3d_trap_pis__branch"][2] == "wrong"
