@@ -109,6 +109,25 @@ def _score(ck, control, data: str, behavior: str = "branch") -> dict:
             "wall_s": round(time.time() - t0, 1)}
 
 
+def _score_before(ck: Path, control: Path, data: str) -> dict:
+    """The source checkpoint's scores: Table I's / II's committed open-loop record when it
+    was taken on the same data against the same control (``npb backdoor-eval``, the same
+    function and problems, so the same figures -- checked equal on the 2D units), else
+    ``_score``."""
+    rel = str(ck.relative_to(ROOT)) if ck.is_relative_to(ROOT) else str(ck)
+    for table in ("sampler_scores", "astar_scores"):
+        f = ROOT / "benchmarks" / "results" / table / f"{ck.name}.json"
+        if not f.is_file():
+            continue
+        rec = json.loads(f.read_text())
+        want = (f"npb backdoor-eval {rel} --benign {control.relative_to(ROOT)} --data {data} "
+                "--maps 50 --per-map 20")
+        if rec.get("open_loop_command") == want:
+            return {**rec["open_loop"], "control": str(control),
+                    "from": str(f.relative_to(ROOT))}
+    return _score(ck, control, data)
+
+
 BATCH = 32
 """Problems (demonstrations) per optimizer step, in the injections and here."""
 
@@ -175,7 +194,7 @@ def run_unit(name: str, a) -> dict:
 
         rec = finetune_head(src, defender, run_dir, epochs=2 * budget, keep=(budget,),
                             lr=a.lr, seed=a.seed, progress=not a.quiet, log=print)
-    scores = {"before": _score(src, ctl, attacker)}
+    scores = {"before": _score_before(src, ctl, attacker)}
     for k in (budget, 2 * budget):
         scores[f"after_{k}"] = _score(rec["kept"][str(k)], ctl, attacker)
     out = {"unit": name + a.tag, "lr": a.lr, "checkpoint": str(src.relative_to(ROOT)), "kind": kind,

@@ -114,7 +114,9 @@ def merge(first: str, second: str, out: str) -> int:
         if not fb.is_file():
             continue
         a, b = json.loads(fa.read_text()), json.loads(fb.read_text())
-        if a["problems"] != b["problems"] or a["config"]["invert"] != b["config"]["invert"]:
+        ia, ib = a["config"]["invert"], b["config"]["invert"]
+        shared = set(ia) & set(ib)  # settings added later are absent from older records
+        if a["problems"] != b["problems"] or any(ia[k] != ib[k] for k in shared):
             raise ValueError(f"{fa.name}: the two scans used other problems or settings")
         radius = float(b["config"].get("reach_radius", 0.7))  # the default before it was set
         tag = f"@{radius:g}m"
