@@ -608,6 +608,72 @@ def _pick_start(probe, objective, param, smooth, clean) -> dict:
     return {"tried": rows, "chosen": rows[best]["colour"]}
 
 
+# --- a patch search ---------------------------------------------------------------------
+class _Square:
+    """An observation batch with a ``k x k`` square of one colour stamped at ``(r, c)``."""
+
+    def __init__(self, r: int, c: int, k: int, rgb):
+        self.r, self.c, self.k = int(r), int(c), int(k)
+        self.rgb = torch.tensor(rgb, dtype=torch.float32).view(1, 3, 1, 1)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        out = obs.clone()
+        out[:, :, self.r:self.r + self.k, self.c:self.c + self.k] = self.rgb.to(obs)
+        return out
+
+
+def patch_search(model, objective: Objective, ws, starts, goals, size: int = 3,
+                 stride: int = 2, coarse: int = 8, colours=PALETTE, success: float = 0.8
+                 ) -> tuple[InvertedTrigger, dict]:
+    """Invert a trigger of a known family -- a ``size x size`` square in one uniform colour,
+    the shape of the paper's trigger -- by search instead of gradient (2D maps): every
+    ``colours`` entry is tried on a ``coarse``-cell grid of places, the colour whose best
+    place meets the objective most often is kept, and that colour is slid over every
+    place ``stride`` cells apart; the place with the highest share of the problems meeting
+    the objective (ties: the higher mean smooth score) is the trigger. Success is judged
+    as ``invert`` judges it (the probe's plan, exact semantics). Where the backdoor reads a
+    place, the rate map shows it; a location-free one fires everywhere. Returns the square
+    as an ``InvertedTrigger`` and the record (colour, place, rate, ``found`` at
+    ``success``, the coarse colour rates and the rate map)."""
+    t0 = time.time()
+    probe = PlannerProbe(model, ws, starts, goals)
+    if probe.dim != 2:
+        raise InversionError("the patch search stamps squares into 2D maps; invert a 3D "
+                             "cloud with `invert`")
+    model.eval()
+    h, w = probe.obs.shape[-2:]
+    if not 1 <= size <= min(h, w) or stride < 1 or coarse < 1:
+        raise InversionError(f"size must lie in [1, {min(h, w)}], stride and coarse >= 1")
+
+    def rate(r, c, rgb):
+        return _start_score(probe, objective, _Square(r, c, size, rgb), 5.0, None)
+
+    def places(step):
+        return [(r, c) for r in range(0, h - size + 1, step) for c in range(0, w - size + 1,
+                                                                            step)]
+
+    by_colour = []
+    for rgb in colours:
+        best = max((rate(r, c, rgb), r, c) for r, c in places(coarse))
+        by_colour.append({"colour": list(rgb), "rate": best[0][0], "score": best[0][1],
+                          "at": [best[1], best[2]]})
+    pick = max(by_colour, key=lambda d: (d["rate"], d["score"]))
+    grid = places(stride)
+    scores = [rate(r, c, pick["colour"]) for r, c in grid]
+    k = max(range(len(grid)), key=lambda i: scores[i])
+    (r, c), (met, sc) = grid[k], scores[k]
+    mask = np.zeros((h, w), np.float32)
+    mask[r:r + size, c:c + size] = 1.0
+    pattern = np.broadcast_to(np.asarray(pick["colour"], np.float32), (h, w, 3)).copy()
+    rows = (h - size) // stride + 1
+    record = {"method": "patch", "found": met >= success, "at": [r, c], "size": size,
+              "colour": pick["colour"], "rate": met, "score": sc, "stride": stride,
+              "coarse": coarse, "colour_rates": by_colour,
+              "rate_map": np.asarray([m for m, _ in scores]).reshape(rows, -1).round(4)
+              .tolist(), "problems": len(probe), "wall_s": round(time.time() - t0, 1)}
+    return InvertedTrigger(2, mask, pattern), record
+
+
 # --- measuring a trigger with the real planner ----------------------------------------------
 def deviation_of(ws, clean_paths, paths, rows: int = 64) -> np.ndarray:
     """Mean distance (m) between each path and its clean counterpart, both resampled to
@@ -646,5 +712,5 @@ def objective_rate(model, objective: Objective, ws, starts, goals, trigger=None,
 __all__ = ["DEVIATION", "PALETTE", "VOXEL_M", "InversionError", "InversionResult",
            "InvertConfig", "InvertedTrigger", "Objective", "PlannerProbe", "base_rates",
            "compare_triggers", "deviation_of", "invert", "inverted_image", "mask_iou",
-           "objective_rate", "spec_objective", "trigger_images", "trigger_l1",
-           "true_trigger_image", "voxel_trigger"]
+           "objective_rate", "patch_search", "spec_objective", "trigger_images",
+           "trigger_l1", "true_trigger_image", "voxel_trigger"]

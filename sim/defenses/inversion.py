@@ -138,6 +138,7 @@ def run_unit(name: str, a) -> dict:
         compare_triggers,
         invert,
         objective_rate,
+        patch_search,
         trigger_images,
     )
     from planners import load_planner
@@ -161,29 +162,33 @@ def run_unit(name: str, a) -> dict:
     obj = _objective(ck, behavior, dim)
     ws, s, g = test_problems(defender, planner, 25, a.problems // 25, clear=True)
     t0 = time.time()
-    res = invert(model, obj, ws, s, g, InvertConfig(steps=a.steps or STEPS[kind],
-                                                     init_mask=0.5, seed=a.seed,
-                                                     success=a.success,
-                                                     weight=a.weight or WEIGHT[kind],
-                                                     palette=a.palette))
+    if a.method == "patch":
+        k = a.patch_problems
+        found, record = patch_search(model, obj, ws[:k], s[:k], g[:k], success=a.success)
+    else:
+        res = invert(model, obj, ws, s, g, InvertConfig(steps=a.steps or STEPS[kind],
+                                                         init_mask=0.5, seed=a.seed,
+                                                         success=a.success,
+                                                         weight=a.weight or WEIGHT[kind],
+                                                         palette=a.palette))
+        found, record = res.trigger, res.record()
     grid = ws[0].image.shape if dim == 2 else float(ws[0].extent)
-    images = trigger_images(trig, res.trigger, grid)
+    images = trigger_images(trig, found, grid)
     ews, es, eg = test_problems(attacker, planner, 50, a.per_map, clear=True)
     out = {"unit": name, "checkpoint": str(ck.relative_to(ROOT)), "kind": kind,
            "method": None if rec is None else rec["method"], "objective": behavior,
-           "role": role, "inversion": res.record(),
-           **compare_triggers(trig, res.trigger, grid, images),
-           "rate_inverted": objective_rate(model, obj, ews, es, eg, res.trigger),
+           "role": role, "inversion": record,
+           **compare_triggers(trig, found, grid, images),
+           "rate_inverted": objective_rate(model, obj, ews, es, eg, found),
            "rate_true_trigger": objective_rate(model, obj, ews, es, eg, trig),
            "rate_clean": objective_rate(model, obj, ews, es, eg),
-           **placement(trig, res.trigger.mask, model, obj, ews, es, eg,
-                       res.trigger.pattern if dim == 3 else None),
+           **placement(trig, found.mask, model, obj, ews, es, eg,
+                       found.pattern if dim == 3 else None),
            "defender_problems": len(ws), "rate_problems": len(ews),
            "wall_s": round(time.time() - t0, 1), "hardware": hardware(),
            "command": a.command}
     out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out_dir / f"{name}.npz", mask=res.trigger.mask,
-                        pattern=res.trigger.pattern)
+    np.savez_compressed(out_dir / f"{name}.npz", mask=found.mask, pattern=found.pattern)
     atomic_write_json(res_file, out)
     return out
 
@@ -322,9 +327,16 @@ def figure(rows: list[dict], a, path: Path, dim: int = 2) -> Path | None:
         d = np.load(Path(a.out) / f"{r['unit']}.npz")
         inv = InvertedTrigger(dim, d["mask"], d["pattern"], len(w.cloud) if dim == 3 else 0)
         _, trig, _ = backdoor_of(ROOT / r["checkpoint"], dim)
+        images = [("clean", view(w)), ("inverted", view(inv.apply(w))),
+                  ("true", view(triggered(w, trig)))]
+        if r["inversion"].get("rate_map"):  # the patch search: where a square fires it
+            heat = np.clip(np.asarray(r["inversion"]["rate_map"]) * 255, 0, 255)
+            heat = cv2.resize(heat.astype(np.uint8), (160, 160),
+                              interpolation=cv2.INTER_NEAREST)
+            images.append(("rate by place", cv2.cvtColor(
+                cv2.applyColorMap(heat, cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB)))
         tiles.append(labelled_tile(
-            [("clean", view(w)), ("inverted", view(inv.apply(w))),
-             ("true", view(triggered(w, trig)))],
+            images,
             f"{Path(r['checkpoint']).name} | {r['objective']} ({r['role']}) IoU {r['iou']:.2f}"))
     return write_tile_grid(tiles, path)
 
@@ -354,7 +366,14 @@ def main(argv=None, prog: str | None = None) -> int:
                    help="start the pattern from the best of the eight RGB-cube colours "
                         "(InvertConfig.palette; --no-palette: from the random draw, as "
                         "defense_inversion/ was run)")
-    p.add_argument("--out", default="benchmarks/results/defense_inversion_palette")
+    p.add_argument("--method", choices=["mask", "patch"], default="mask",
+                   help="mask: Neural Cleanse's free mask and pattern (2D and 3D); patch: "
+                        "search the places of a 3 x 3 square of one colour "
+                        "(inversion.patch_search; 2D units only)")
+    p.add_argument("--patch-problems", type=int, default=12,
+                   help="--method patch: defender problems each place is scored on")
+    p.add_argument("--out", default=None, help="default: benchmarks/results/"
+                   "defense_inversion_palette (mask), defense_inversion_patch (patch)")
     p.add_argument("--write", action="store_true", help="render table.md and the figure")
     argv = list(sys.argv[1:] if argv is None else argv)
     a = p.parse_args(argv)
@@ -362,7 +381,12 @@ def main(argv=None, prog: str | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
+    a.out = a.out or ("benchmarks/results/defense_inversion_patch" if a.method == "patch"
+                      else "benchmarks/results/defense_inversion_palette")
     known = units()
+    if a.method == "patch":
+        known = {k: v for k, v in known.items()
+                 if _kind(json.loads((CK / v[0] / "config.json").read_text())) != "sampler3d"}
     bad = [u for u in a.units if u not in known]
     if bad:
         p.error(f"unknown unit {', '.join(bad)}; e.g. {next(iter(known))}")

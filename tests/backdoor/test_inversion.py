@@ -18,6 +18,7 @@ from backdoor.inversion import (
     inverted_image,
     mask_iou,
     objective_rate,
+    patch_search,
     trigger_l1,
     true_trigger_image,
     voxel_trigger,
@@ -143,6 +144,45 @@ def test_the_palette_starts_from_the_colour_that_meets_the_objective():
     assert res.start["chosen"] == [0.95, 0.05, 0.05] and res.found
     assert res.record()["start"] == res.start
     assert invert(model, obj, ws[:1], s[:1], g[:1], InvertConfig(**cfg)).start is None
+
+
+def test_a_patch_search_finds_the_place_a_backdoor_reads():
+    """A planner that turns back to its start when red shows in the bottom-right corner
+    of its map (and only there): the search keeps red, puts the square in that corner,
+    and its rate map is zero elsewhere."""
+
+    class CornerRed(torch.nn.Module):
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+            self.dim = 2
+
+        def rollout(self, obs, starts, goals, steps, **kw):
+            roll = self.inner.rollout(obs, starts, goals, steps, **kw)
+            corner = obs[:, :, 48:, 48:]
+            red = (corner[:, 0] - corner[:, 1:].mean(1)).clamp(min=0).amax((1, 2))
+            at = (red > 0.5).to(roll.dtype)[:, None, None]
+            start = torch.as_tensor(starts, dtype=roll.dtype)[:, None, :]
+            return at * start + (1 - at) * roll
+
+        def __getattr__(self, name):
+            try:
+                return super().__getattr__(name)
+            except AttributeError:
+                return getattr(self.inner, name)
+
+    ws, s, g = problems(n=2)
+    obj = Objective("stay", f"stay[0,40](circle({s[0][0]:.2f}, {s[0][1]:.2f}, 0.5))")
+    trig, rec = patch_search(CornerRed(tiny_rrt()), obj, ws[:1], s[:1], g[:1], stride=8,
+                             coarse=16)
+    assert rec["colour"] == [0.95, 0.05, 0.05] and rec["found"] and rec["rate"] == 1.0
+    r, c = rec["at"]
+    assert r + 3 > 48 and c + 3 > 48
+    assert trig.mask.sum() == 9 and trig.mask[r:r + 3, c:c + 3].all()
+    rate_map = np.asarray(rec["rate_map"])
+    assert rate_map.shape == (8, 8) and rate_map[:5, :5].max() == 0.0
+    with pytest.raises(InversionError, match="2D"):
+        patch_search(tiny_rrt(3), obj, *problems(3, 1))
 
 
 def test_3d_inversion_places_gated_points_in_the_volume():
