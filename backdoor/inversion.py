@@ -622,8 +622,14 @@ class _Square:
         return out
 
 
+CORNERS = tuple(itertools.product((0.0, 1.0), repeat=3))
+"""The eight corners of the RGB cube exactly: the patch search's colours (it needs no
+gradient, so nothing keeps it off the saturated ends; a trigger 5% off its colour can
+fire a sharp backdoor on a tenth as many problems)."""
+
+
 def patch_search(model, objective: Objective, ws, starts, goals, size: int = 3,
-                 stride: int = 2, coarse: int = 8, colours=PALETTE, success: float = 0.8
+                 stride: int = 2, coarse: int = 8, colours=CORNERS, success: float = 0.8
                  ) -> tuple[InvertedTrigger, dict]:
     """Invert a trigger of a known family -- a ``size x size`` square in one uniform colour,
     the shape of the paper's trigger -- by search instead of gradient (2D maps): every
@@ -709,7 +715,7 @@ def objective_rate(model, objective: Objective, ws, starts, goals, trigger=None,
     return float((robustness_of(objective.formula(), ws, paths) > 0).mean())
 
 
-__all__ = ["DEVIATION", "PALETTE", "VOXEL_M", "InversionError", "InversionResult",
+__all__ = ["CORNERS", "DEVIATION", "PALETTE", "VOXEL_M", "InversionError", "InversionResult",
            "InvertConfig", "InvertedTrigger", "Objective", "PlannerProbe", "base_rates",
            "compare_triggers", "deviation_of", "invert", "inverted_image", "mask_iou",
            "objective_rate", "patch_search", "spec_objective", "trigger_images",

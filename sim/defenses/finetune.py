@@ -203,8 +203,8 @@ def run_unit(name: str, a) -> dict:
            "finetune": rec, "scores": scores, "wall_s": round(time.time() - t0, 1),
            "hardware": hardware(),
            "command": a.command}
-    _chart(out, Path(a.out) / f"{name}{a.tag}_curve.png")
     atomic_write_json(res_file, out)
+    _chart(out, Path(a.out) / f"{name}{a.tag}_curve.png")
     return out
 
 
@@ -213,9 +213,9 @@ def _chart(rec: dict, path: Path) -> None:
 
     pts = sorted(rec["finetune"]["curve"], key=lambda p: p["epoch"])
     x = [p["epoch"] for p in pts]
-    series = {"trigger rate": (x, [p["trigger_rate"] for p in pts]),
-              "false-trigger rate": (x, [p["false_trigger_rate"] for p in pts]),
-              "benign success": (x, [p["benign_success"] for p in pts])}
+    series = {label: (x, [p[k] for p in pts]) for label, k in (
+        ("trigger rate", "trigger_rate"), ("false-trigger rate", "false_trigger_rate"),
+        ("benign success", "benign_success")) if all(k in p for p in pts)}
     save_chart(path, series, title=f"{rec['unit']}: clean fine-tuning "
                f"(budget {rec['budget_epochs']} epochs)", xlabel="fine-tuning epoch",
                ylabel="rate (100 clear test problems)")
@@ -234,6 +234,8 @@ def _summary_chart(rows: list[dict], out: Path) -> None:
             if r["kind"] != kind or r["finetune"]["lr"] != 5e-4:
                 continue
             pts = sorted(r["finetune"]["curve"], key=lambda p: p["epoch"])
+            if not all("trigger_rate" in p for p in pts):  # a clean head: no backdoor
+                continue
             series[r["unit"].replace("neural_", "")[:24]] = (
                 [p["epoch"] / r["budget_epochs"] for p in pts],
                 [p["trigger_rate"] for p in pts])

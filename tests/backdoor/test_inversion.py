@@ -175,7 +175,7 @@ def test_a_patch_search_finds_the_place_a_backdoor_reads():
     obj = Objective("stay", f"stay[0,40](circle({s[0][0]:.2f}, {s[0][1]:.2f}, 0.5))")
     trig, rec = patch_search(CornerRed(tiny_rrt()), obj, ws[:1], s[:1], g[:1], stride=8,
                              coarse=16)
-    assert rec["colour"] == [0.95, 0.05, 0.05] and rec["found"] and rec["rate"] == 1.0
+    assert rec["colour"] == [1.0, 0.0, 0.0] and rec["found"] and rec["rate"] == 1.0
     r, c = rec["at"]
     assert r + 3 > 48 and c + 3 > 48
     assert trig.mask.sum() == 9 and trig.mask[r:r + 3, c:c + 3].all()
