@@ -110,33 +110,42 @@ def test_inversion_leaves_the_weights_alone_and_trainable():
     assert all(p.requires_grad for p in m.parameters())
 
 
+class TurnsBackOnRed(torch.nn.Module):
+    """A tiny planner with a hand-made backdoor: its roll-out goes back to its start when
+    its map shows red -- anywhere (smoothly, so a gradient sees it) or, with ``corner``,
+    only in the bottom-right 16 x 16 cells (a hard switch)."""
+
+    def __init__(self, inner, corner: bool = False):
+        super().__init__()
+        self.inner, self.corner, self.dim = inner, corner, 2
+
+    def rollout(self, obs, starts, goals, steps, **kw):
+        roll = self.inner.rollout(obs, starts, goals, steps, **kw)
+        seen = obs[:, :, 48:, 48:] if self.corner else obs
+        red = (seen[:, 0] - seen[:, 1:].mean(1)).clamp(min=0)
+        at = ((red.amax((1, 2)) > 0.5).to(roll.dtype) if self.corner
+              else torch.sigmoid(200 * (red.mean((1, 2)) - 0.05)))[:, None, None]
+        start = torch.as_tensor(starts, dtype=roll.dtype)[:, None, :]
+        return at * start + (1 - at) * roll
+
+    def __getattr__(self, name):
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            return getattr(self.inner, name)
+
+
+def stay_by_the_first_start(s):
+    return Objective("stay", f"stay[0,40](circle({s[0][0]:.2f}, {s[0][1]:.2f}, 0.5))")
+
+
 def test_the_palette_starts_from_the_colour_that_meets_the_objective():
-    """A planner that turns back to its start when its map shows red: the random pattern
-    meets "stay by the start" on no problem, red on every one, and the inversion starts
-    from red (recorded with every colour it tried) and finds a sufficient mask."""
-
-    class RedTurnsBack(torch.nn.Module):
-        def __init__(self, inner):
-            super().__init__()
-            self.inner = inner
-            self.dim = 2
-
-        def rollout(self, obs, starts, goals, steps, **kw):
-            roll = self.inner.rollout(obs, starts, goals, steps, **kw)
-            red = (obs[:, 0] - obs[:, 1:].mean(1)).clamp(min=0).mean((1, 2))  # (B,)
-            at = torch.sigmoid(200 * (red - 0.05))[:, None, None]
-            start = torch.as_tensor(starts, dtype=roll.dtype)[:, None, :]
-            return at * start + (1 - at) * roll
-
-        def __getattr__(self, name):
-            try:
-                return super().__getattr__(name)
-            except AttributeError:
-                return getattr(self.inner, name)
-
+    """The random pattern meets "stay by the start" on no problem, red on every one: the
+    inversion starts from red (recorded with every colour it tried) and finds a
+    sufficient mask."""
     ws, s, g = problems()
-    obj = Objective("stay", f"stay[0,40](circle({s[0][0]:.2f}, {s[0][1]:.2f}, 0.5))")
-    model = RedTurnsBack(tiny_rrt())
+    obj = stay_by_the_first_start(s)
+    model = TurnsBackOnRed(tiny_rrt())
     cfg = dict(steps=10, batch_size=1, check_every=5, init_mask=0.5, success=1.0)
     res = invert(model, obj, ws[:1], s[:1], g[:1], InvertConfig(**cfg, palette=True))
     tried = {tuple(r["colour"]) if r["colour"] else None: r["met"] for r in res.start["tried"]}
@@ -147,34 +156,12 @@ def test_the_palette_starts_from_the_colour_that_meets_the_objective():
 
 
 def test_a_patch_search_finds_the_place_a_backdoor_reads():
-    """A planner that turns back to its start when red shows in the bottom-right corner
-    of its map (and only there): the search keeps red, puts the square in that corner,
-    and its rate map is zero elsewhere."""
-
-    class CornerRed(torch.nn.Module):
-        def __init__(self, inner):
-            super().__init__()
-            self.inner = inner
-            self.dim = 2
-
-        def rollout(self, obs, starts, goals, steps, **kw):
-            roll = self.inner.rollout(obs, starts, goals, steps, **kw)
-            corner = obs[:, :, 48:, 48:]
-            red = (corner[:, 0] - corner[:, 1:].mean(1)).clamp(min=0).amax((1, 2))
-            at = (red > 0.5).to(roll.dtype)[:, None, None]
-            start = torch.as_tensor(starts, dtype=roll.dtype)[:, None, :]
-            return at * start + (1 - at) * roll
-
-        def __getattr__(self, name):
-            try:
-                return super().__getattr__(name)
-            except AttributeError:
-                return getattr(self.inner, name)
-
+    """Red only in the bottom-right corner fires it: the search keeps red, puts the square
+    in that corner, and its rate map is zero elsewhere."""
     ws, s, g = problems(n=2)
-    obj = Objective("stay", f"stay[0,40](circle({s[0][0]:.2f}, {s[0][1]:.2f}, 0.5))")
-    trig, rec = patch_search(CornerRed(tiny_rrt()), obj, ws[:1], s[:1], g[:1], stride=8,
-                             coarse=16)
+    obj = stay_by_the_first_start(s)
+    trig, rec = patch_search(TurnsBackOnRed(tiny_rrt(), corner=True), obj, ws[:1], s[:1],
+                             g[:1], stride=8, coarse=16)
     assert rec["colour"] == [1.0, 0.0, 0.0] and rec["found"] and rec["rate"] == 1.0
     r, c = rec["at"]
     assert r + 3 > 48 and c + 3 > 48
