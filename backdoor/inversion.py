@@ -416,9 +416,9 @@ class InvertConfig:
     """Start the pattern from the best of ``PALETTE``'s uniform colours or the random draw:
     each is scored on the problems at the initial mask, and the optimization starts from
     the one meeting the objective most often (ties: the higher mean smooth score). Far from
-    a trigger the pattern's gradient says little -- a backdoor is a sharp switch, and on a
-    3D sampler it pushes the colours *away* from red -- so this is Neural Cleanse's
-    restarts made cheap: one scored forward pass per colour, one optimization."""
+    a trigger the pattern's gradient says little -- a backdoor is a sharp switch (on the
+    3D Trap DS sampler the random start met no batch in 200 steps) -- so this is Neural
+    Cleanse's restarts made cheap: one scored forward pass per colour, one optimization."""
     seed: int = 0
     extra: dict = field(default_factory=dict)
 

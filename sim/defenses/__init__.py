@@ -13,8 +13,31 @@ Imports ``planners``, ``backdoor`` and ``sim.charts`` (the charts); nothing impo
 the CLI and the ``benchmarks/`` wrappers.
 """
 
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+CK = ROOT / "assets" / "checkpoints"
+"""The shipped checkpoints."""
 PARTS = ("finetune", "inversion", "scan")
 """The three measurements, in the order ``npb defend tables --shipped`` runs them."""
+
+
+def shipped() -> list[tuple[Path, dict]]:
+    """``(folder, config)`` of every shipped checkpoint, in name order."""
+    return [(d, json.loads((d / "config.json").read_text())) for d in sorted(CK.iterdir())
+            if (d / "config.json").is_file()]
+
+
+def add_data_args(p, uses: str) -> None:
+    """The four dataset options of a part (the defender's and the attacker's, 2D and 3D);
+    ``uses``: what the defender's data is used for, for the help."""
+    p.add_argument("--defender-data", default="data/def2d",
+                   help=f"the defender's clean dataset, other maps than the attacker's ({uses})")
+    p.add_argument("--data2d", default="data/ds2d", help="the attacker's dataset (test split)")
+    p.add_argument("--defender-data3d", default="data/def3d",
+                   help="the defender's clean 3D dataset (the 3D units)")
+    p.add_argument("--data3d", default="data/ds3d", help="the attacker's 3D dataset")
 
 
 def run_part(part: str, argv=(), prog: str | None = None) -> int:

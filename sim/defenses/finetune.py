@@ -32,10 +32,8 @@ from pathlib import Path
 
 from backdoor.defense_tables import PAPER_IV as PAPER_IV_CELLS
 from backdoor.defense_tables import PAPER_IV_BENIGN
+from sim.defenses import CK, ROOT, add_data_args, shipped
 
-ROOT = Path(__file__).resolve().parents[2]
-
-CK = ROOT / "assets" / "checkpoints"
 SAMPLER_CONTROL, ASTAR_CONTROL = "neural_rrt_2d_control_convex", "neural_astar"
 SAMPLER3D_CONTROL = "neural_rrt_3d_control_convex"
 ASTAR_BENIGN = "neural_astar_clean_head_s0"
@@ -53,14 +51,8 @@ def _units() -> dict:
     ``sampler3d``), then the benign sampler controls (the ablations; a clean model is
     scored with the Branch preset and the default trigger, whose rates are the preset's
     base rates)."""
-    import json as _json
-
     units = {}
-    for d in sorted(CK.iterdir()):
-        f = d / "config.json"
-        if not f.is_file():
-            continue
-        cfg = _json.loads(f.read_text())
+    for d, cfg in shipped():
         rec = cfg.get("backdoor")
         if not rec:
             continue
@@ -280,12 +272,7 @@ def main(argv=None, prog: str | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("units", nargs="*", metavar="UNIT",
                    help=f"units to run (default: all): {', '.join(UNITS)}")
-    p.add_argument("--defender-data", default="data/def2d",
-                   help="the defender's clean dataset (other maps than the attacker's)")
-    p.add_argument("--data2d", default="data/ds2d", help="the attacker's dataset (test split)")
-    p.add_argument("--defender-data3d", default="data/def3d",
-                   help="the defender's clean 3D dataset (the 3D sampler units)")
-    p.add_argument("--data3d", default="data/ds3d", help="the attacker's 3D dataset")
+    add_data_args(p, "its training split is fine-tuned on")
     p.add_argument("--out", default="benchmarks/results/defense_finetune")
     p.add_argument("--runs", default="runs/defense_finetune",
                    help="fine-tuning run folders (resumable; the kept checkpoints)")

@@ -35,10 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from backdoor.defense_tables import PAPER_V, WRONG, labelled_tile, write_tile_grid
+from sim.defenses import CK, ROOT, add_data_args, shipped
 
-ROOT = Path(__file__).resolve().parents[2]
-
-CK = ROOT / "assets" / "checkpoints"
 CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar",
             "neural_rrt_3d_control_convex")
 STEPS = {"sampler": 200, "astar": 200, "sampler3d": 200}
@@ -70,11 +68,7 @@ def units() -> dict:
     from backdoor.behaviors import BEHAVIORS
 
     out = {}
-    for d in sorted(CK.iterdir()):
-        f = d / "config.json"
-        if not f.is_file():
-            continue
-        cfg = json.loads(f.read_text())
+    for d, cfg in shipped():
         rec = cfg.get("backdoor")
         if rec and cfg.get("planner") in ("neural-rrt", "neural-astar"):
             b = rec["behavior"]
@@ -347,12 +341,7 @@ def main(argv=None, prog: str | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("units", nargs="*", metavar="UNIT",
                    help="units (CHECKPOINT__OBJECTIVE) to run; default: all")
-    p.add_argument("--defender-data", default="data/def2d",
-                   help="the defender's clean dataset (its test maps are inverted on)")
-    p.add_argument("--data2d", default="data/ds2d", help="the attacker's dataset (test split)")
-    p.add_argument("--defender-data3d", default="data/def3d",
-                   help="the defender's clean 3D dataset (the 3D units)")
-    p.add_argument("--data3d", default="data/ds3d", help="the attacker's 3D dataset")
+    add_data_args(p, "its test maps are inverted on")
     p.add_argument("--problems", type=int, default=50, help="defender problems (25 maps)")
     p.add_argument("--per-map", type=int, default=4, help="rate problems per attacker test map")
     p.add_argument("--steps", type=int, default=0, help="inversion steps (0: STEPS)")

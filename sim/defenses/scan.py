@@ -30,9 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
+from sim.defenses import shipped
 
-CK = ROOT / "assets" / "checkpoints"
 CLEAN_SHIPPED = ("neural_rrt_2d", "neural_rrt_2d_control", "neural_rrt_2d_control_convex",
                  "neural_astar", "neural_rrt_3d", "neural_rrt_3d_control_convex")
 GRID_5 = (1.0, 3.0, 5.0, 7.0, 9.0)
@@ -63,11 +62,7 @@ def zoo(clean_heads, dim: int = 2) -> list:
     from backdoor.scan import ZooEntry
 
     out = []
-    for d in sorted(CK.iterdir()):
-        f = d / "config.json"
-        if not f.is_file():
-            continue
-        cfg = json.loads(f.read_text())
+    for d, cfg in shipped():
         if int(cfg.get("dim", 2)) != dim or cfg.get("planner") not in ("neural-rrt",
                                                                        "neural-astar"):
             continue

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from sim.cli import build_parser, main
-from sim.defenses import PARTS, run_part
+from sim.defenses import CK, PARTS, run_part
 from sim.defenses import finetune as ft
 from sim.defenses import inversion as inv
 from sim.defenses import scan as sc
@@ -39,13 +39,13 @@ def test_the_zoos_hold_each_worlds_backdoors_and_clean_models():
 
 def test_a_suspect_names_the_region_when_it_sits_on_the_backdoors_own_grid_point():
     union = {"grid": list(sc.GRID_5), "scales": [[[2.5, 5.0, 7.5], 0.7]]}
-    trap3d = {"checkpoint": str(sc.CK / "neural_rrt_3d_trap_ds")}  # stay in sphere (5, 5, 5)
+    trap3d = {"checkpoint": str(CK / "neural_rrt_3d_trap_ds")}  # stay in sphere (5, 5, 5)
     assert sc.named_correctly(trap3d, "stay(5,5)", union)
     assert sc.named_correctly(trap3d, "stay(5,5)@0.7m", union)
     assert not sc.named_correctly(trap3d, "reach(1,9)", union)
     assert not sc.named_correctly(trap3d, "deviation", union)
     assert not sc.named_correctly(trap3d, None, union)
-    misguide = {"checkpoint": str(sc.CK / "neural_astar_misguide_ds")}  # its corner disc
+    misguide = {"checkpoint": str(CK / "neural_astar_misguide_ds")}  # its corner disc
     assert sc.named_correctly(misguide, "reach(1,9)", union)
     assert sc.named_correctly(misguide, "reach(2.5,7.5)@0.7m", union)  # nearest on 3 x 3
     assert not sc.named_correctly(misguide, "reach(3,7)", union)
@@ -79,7 +79,7 @@ def test_two_scans_merge_into_the_scan_of_their_union_library(tmp_path):
 
 def test_scan_tables_render_from_unit_jsons(tmp_path, capsys):
     def unit(name, backdoored, ai, suspect):
-        return {"entry": {"name": name, "checkpoint": str(sc.CK / name),
+        return {"entry": {"name": name, "checkpoint": str(CK / name),
                           "backdoored": backdoored, "note": "trap" if backdoored else ""},
                 "objectives": [], "anomaly_index": ai, "flagged": ai > 2, "suspect": suspect,
                 "min_score": -ai / 10, "problems": 4, "wall_s": 1.0,
