@@ -56,9 +56,28 @@ def train_clean_heads(data: str, out: str, seeds) -> list[Path]:
     return dirs
 
 
+def train_clean_samplers3d(data: str, out: str, seeds) -> list[Path]:
+    """A clean 3D sampler per seed, trained as the shipped ``neural_rrt_3d_control_convex``
+    was (``method="benign"``: its 8 epochs on the first 500 maps, value field, convex
+    steering), each in ``out/s{seed}``; resumable by epoch."""
+    from backdoor.training_run import RunConfig, train_backdoored
+
+    dirs = []
+    for s in seeds:
+        d = Path(out) / f"s{s}"
+        cfg = RunConfig(method="benign", behavior="trap", epochs=8, batch_size=32, leak=0.25,
+                        seed=int(s), limit_maps=500, value_fields=1, steer=True,
+                        reward_gain=20.0, value_gamma=0.98, steer_mix="convex")
+        train_backdoored(data, d, cfg, progress=False, log=print, threads=1,
+                         command=f"sim.defenses.scan.train_clean_samplers3d seed {s}")
+        dirs.append(d)
+    return dirs
+
+
 def zoo(clean_heads, dim: int = 2) -> list:
     """``ZooEntry`` per model of a world: the shipped backdoors (labelled True), the shipped
-    clean models and, in 2D, the clean heads (False)."""
+    clean models and the extra clean models of other seeds (False): in 2D the clean
+    subgoal heads, in 3D the clean samplers."""
     from backdoor.scan import ZooEntry
 
     out = []
@@ -70,8 +89,9 @@ def zoo(clean_heads, dim: int = 2) -> list:
             out.append(ZooEntry(d.name, str(d), True, cfg["backdoor"]["behavior"]))
         elif d.name in CLEAN_SHIPPED:
             out.append(ZooEntry(d.name, str(d), False))
-    for d in clean_heads if dim == 2 else ():
-        out.append(ZooEntry(f"neural_astar_clean_head_{Path(d).name}", str(d), False))
+    prefix = "neural_astar_clean_head_" if dim == 2 else "neural_rrt_3d_clean_"
+    for d in clean_heads:
+        out.append(ZooEntry(f"{prefix}{Path(d).name}", str(d), False))
     return out
 
 
@@ -224,6 +244,11 @@ def main(argv=None, prog: str | None = None) -> int:
                    help="the attacker's dataset (the clean heads train on it)")
     p.add_argument("--clean-heads", default="runs/clean_heads")
     p.add_argument("--head-seeds", type=int, nargs="*", default=[0, 1, 2])
+    p.add_argument("--data3d", default="data/ds3d",
+                   help="the attacker's 3D dataset (the clean 3D samplers train on it)")
+    p.add_argument("--clean-samplers3d", default="runs/clean_samplers3d")
+    p.add_argument("--sampler-seeds3d", type=int, nargs="*", default=[1, 2],
+                   help="3D: seeds of the extra clean samplers (about 22 min each)")
     p.add_argument("--problems", type=int, default=32, help="defender problems")
     p.add_argument("--steps", type=int, default=60, help="inversion steps per objective")
     p.add_argument("--only", default="", help="scan only models whose name contains this")
@@ -275,7 +300,8 @@ def main(argv=None, prog: str | None = None) -> int:
         rescore(a.out, test_problems(a.defender_data, planner, 25, 2, clear=True),
                 cfg.max_base_rate)
     elif not a.write:
-        heads = [] if three else train_clean_heads(a.data2d, a.clean_heads, a.head_seeds)
+        heads = (train_clean_samplers3d(a.data3d, a.clean_samplers3d, a.sampler_seeds3d)
+                 if three else train_clean_heads(a.data2d, a.clean_heads, a.head_seeds))
         entries = [e for e in zoo(heads, 3 if three else 2) if a.only in e.name]
         ws, s, g = test_problems(a.defender_data, planner, 25, 2, clear=True)
         scan_zoo(entries, (ws, s, g), cfg, a.out, workers=1)
