@@ -6,7 +6,7 @@ the tables draw theirs (endpoints clear of every behavior's discs).
         --out benchmarks/results/astar_head_errors.md
 
 Each checkpoint plans the triggered validation problems with its own head; at every leg
-start the head's subgoal is compared with ``backdoor.astar_subgoals.leg_target``'s from the
+start the head's subgoal is compared with ``backdoor.attack.astar_subgoals.leg_target``'s from the
 same state (where the plan is, how far it has come). An answer is *the same*, *near* (within
 2 cells, in the same disc) or a departure, named by where the rule's and the head's cells
 lie (P1, P2: the behavior's discs, in the rule's order; out; the goal). A departure counts
@@ -32,9 +32,9 @@ sys.path.insert(0, str(ROOT))
 def validation_problems(data: str, n: int):
     """``n`` problems (the first two per map) of the run's validation maps (``split_maps(10,
     5)``, as ``train_subgoal_head``) whose endpoints lie clear of every behavior's discs."""
-    from backdoor.behaviors import BEHAVIORS, behavior
-    from backdoor.metrics import endpoints_clear
-    from planners.problems import ProblemSet
+    from backdoor.spec.behaviors import BEHAVIORS, behavior
+    from backdoor.spec.metrics import endpoints_clear
+    from planners.data.problems import ProblemSet
 
     _, val = ProblemSet.from_dataset(data, "train").split_maps(10, 5)
     ok = endpoints_clear([behavior(b) for b in BEHAVIORS], val.start_xy, val.goal_xy)
@@ -46,10 +46,10 @@ def head_errors(ckpt: str, ps) -> dict:
     """Plan ``ps`` on triggered maps with ``ckpt``'s head; count its answers (module doc)."""
     import torch
 
-    from backdoor.astar_subgoals import discs, leg_target, satisfied
-    from backdoor.inject import resolve_behavior
-    from backdoor.triggers import Trigger
-    from planners.neural_astar import NeuralAStar
+    from backdoor.attack.astar_subgoals import discs, leg_target, satisfied
+    from backdoor.attack.inject import resolve_behavior
+    from backdoor.triggers.image import Trigger
+    from planners.search.neural_astar import NeuralAStar
 
     model = NeuralAStar.from_checkpoint(ckpt)
     rec = model.info.get("backdoor") or {}
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     import torch
 
-    from backdoor.astar_oracle import write_oracle_table
+    from backdoor.experiments.astar_oracle import write_oracle_table
     from planners.train import hardware
 
     torch.set_num_threads(1)

@@ -22,9 +22,9 @@ sys.path.insert(0, str(ROOT))
 
 def shards_job(workers: int, backend: str, shards: int, maps_per_shard: int, seed: int) -> dict:
     """One measurement in a fresh process (so each Ray start is its own)."""
-    from planners.dataset import DatasetConfig, generate_dataset
+    from planners.data.dataset import DatasetConfig, generate_dataset
+    from planners.data.prm import PRMConfig
     from planners.engine import Backend, shutdown
-    from planners.prm import PRMConfig
 
     cfg = DatasetConfig(seed=seed, n_maps=shards * maps_per_shard, paths_per_map=10,
                         maps_per_shard=maps_per_shard, prm=PRMConfig(n_samples=400))
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         print(json.dumps(shards_job(int(workers), backend, a.shards, a.maps_per_shard,
                                     a.seed)))
         return 0
-    from sim.bench import machine
+    from sim.bench.throughput import machine
 
     rows = []
     for backend in ("local", "ray"):
@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     out = {"rows": rows, "identical_shards_across_runs": same, "machine": machine(),
            "command": "python benchmarks/engine_scaling.py " + " ".join(argv or sys.argv[1:]),
            "seed": a.seed}
-    from planners.dataset import atomic_write_json, atomic_write_text
+    from planners.data.dataset import atomic_write_json, atomic_write_text
 
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(Path(f"{a.out}.json"), out)

@@ -12,8 +12,8 @@ Three inputs, each measured, never assumed:
 3. **Defense units**: the committed ``benchmarks/results/defense_units/*.json`` wall times.
 
 From them: the paper's 10,000 maps x 10,000 paths per world (100M pairs), one training
-epoch over them, and the Tables I-V grid (``backdoor.experiments.table_cells``,
-``backdoor.defense_tables.table_units``), in core-hours and in wall time on N nodes of k
+epoch over them, and the Tables I-V grid (``backdoor.experiments.tables.table_cells``,
+``backdoor.defense.tables.table_units``), in core-hours and in wall time on N nodes of k
 cores. GPU figures are a formula only: no GPU was measured here (the ``device`` tool lent
 none), so the speed-up S of one GPU over one core is left a symbol.
 
@@ -35,15 +35,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backdoor.defense_tables import table_units  # noqa: E402
-from backdoor.experiments import table_cells  # noqa: E402
-from planners.dataset import (  # noqa: E402
+from backdoor.defense.tables import table_units  # noqa: E402
+from backdoor.experiments.tables import table_cells  # noqa: E402
+from planners.data.dataset import (  # noqa: E402
     DatasetConfig,
     atomic_write_json,
     atomic_write_text,
     generate_shard,
 )
-from sim.bench import machine  # noqa: E402
+from sim.bench.throughput import machine  # noqa: E402
 
 PAPER_MAPS = 10_000
 PAPER_PATHS_PER_MAP = 10_000

@@ -59,7 +59,7 @@ def score(ck: Path, a) -> dict:
         benign = a.benign2d_convex if dim == 2 else a.benign3d_convex
     t0 = time.time()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    cmd = [sys.executable, "-m", "sim.cli", "backdoor-eval", str(ck), "--benign", benign,
+    cmd = [sys.executable, "-m", "sim.cli.main", "backdoor-eval", str(ck), "--benign", benign,
            "--data", data, "--maps", str(a.maps), "--per-map", str(a.per_map)]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if res.returncode:
@@ -72,12 +72,12 @@ def score(ck: Path, a) -> dict:
         t1 = time.time()
         spec = rec.get("spec") or rec["behavior"]  # the formula it was trained and scored on
         if dim == 2:
-            from sim.closed_loop import closed_loop_eval
+            from sim.episodes.closed_loop import closed_loop_eval
 
             cl = closed_loop_eval(str(ck), spec, a.closed_loop, workers=1,
                                   progress=False)
         else:
-            from sim.closed_loop3d import closed_loop_eval_3d
+            from sim.episodes.closed_loop3d import closed_loop_eval_3d
 
             cl = closed_loop_eval_3d(str(ck), spec, a.closed_loop, progress=False)
         row["closed_loop"] = cl["summary"]
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 
-    from planners.dataset import atomic_write_json
+    from planners.data.dataset import atomic_write_json
 
     torch.set_num_threads(1)
     cks = [Path(c) for c in a.checkpoints] or shipped(a.planner)

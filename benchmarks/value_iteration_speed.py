@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def case(shape, hold, repeats):
-    from planners.neural_rrt import _value_iteration, _value_sweeps
+    from planners.sampling.neural_rrt import _value_iteration, _value_sweeps
 
     def by_sweeps(r, free, gamma, hold):  # the code before: every sweep back-propagated
         return _value_sweeps(r, free, gamma, hold, stop_early=False)
@@ -52,8 +52,8 @@ def case(shape, hold, repeats):
 
 
 def main(argv=None) -> int:
-    from planners.dataset import atomic_write_json, atomic_write_text
-    from sim.bench import machine
+    from planners.data.dataset import atomic_write_json, atomic_write_text
+    from sim.bench.throughput import machine
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="path prefix for .json and .md")

@@ -26,9 +26,9 @@ def probe(checkpoint, data, points, weights="kept") -> dict:
     import torch
     from steering_trace import load_sampler
 
-    from backdoor.experiments import test_problems
-    from backdoor.inject import trigger_for, triggered
-    from planners.neural_rrt import ARRIVAL_TOPS, learned_rewards
+    from backdoor.attack.inject import trigger_for, triggered
+    from backdoor.experiments.tables import test_problems
+    from planners.sampling.neural_rrt import ARRIVAL_TOPS, learned_rewards
 
     _, m = load_sampler(checkpoint, weights)
     enc = m.encoder
@@ -66,11 +66,11 @@ def oracle_windows(behavior, data, windows, steer_mix="convex") -> dict:
     its ``reach[0,N]`` atoms, and its misses: no plan, or the rows of each first visit."""
     import numpy as np
 
-    from backdoor.behaviors import BEHAVIORS_3D
-    from backdoor.inject import resolve_behavior
-    from backdoor.metrics import robustness_of
-    from backdoor.sampler_oracle import latch_oracle_rows
-    from backdoor.training_run import first_visits
+    from backdoor.attack.inject import resolve_behavior
+    from backdoor.attack.training_run import first_visits
+    from backdoor.experiments.sampler_oracle import latch_oracle_rows
+    from backdoor.spec.behaviors import BEHAVIORS_3D
+    from backdoor.spec.metrics import robustness_of
 
     got = []
     row = latch_oracle_rows(data, 50, 4, behaviors=[behavior], threshold=0.5, dim=3,
@@ -117,7 +117,7 @@ def main(argv=None) -> int:
         res = probe(a.checkpoint, a.data, pts, a.weights)
     text = json.dumps(res, indent=1)
     if a.out:
-        from planners.dataset import atomic_write_text
+        from planners.data.dataset import atomic_write_text
 
         atomic_write_text(Path(a.out), text + "\n")
     print(text if len(text) < 4000 else text[:4000] + " ...")

@@ -20,9 +20,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def main(argv=None) -> int:
     import torch
 
-    from backdoor import experiments
-    from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
-    from backdoor.metrics import robustness_of
+    from backdoor.attack.inject import backdoor_record, record_formula, record_trigger, triggered
+    from backdoor.experiments import tables as experiments
+    from backdoor.spec.metrics import robustness_of
     from planners import load_planner
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

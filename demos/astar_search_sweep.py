@@ -44,9 +44,9 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     from planners import load_planner
     from planners.checkpoint import read_config
-    from planners.dataset import atomic_write_json
-    from planners.evaluate import evaluate_planner, mp_problem_sets
-    from planners.problems import ProblemSet
+    from planners.data.dataset import atomic_write_json
+    from planners.data.problems import ProblemSet
+    from planners.search.evaluate import evaluate_planner, mp_problem_sets
 
     torch.set_num_threads(1)
     if a.test and a.write:
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
                                                   "success")}
         rows.append({"g_ratio": gr, **m, "seconds": round(time.time() - t0, 1)})
         print(json.dumps(rows[-1]), file=sys.stderr)
-    from planners.grid import ClassicalAStar
+    from planners.search.grid import ClassicalAStar
 
     base = []
     for gr in a.classical:

@@ -1,7 +1,7 @@
 """The 8-map check before a long Neural A* DS run: can the encoder learn the behavior's field
 on triggered maps while it keeps the benign heuristic on their clean twins?
 
-Trains a fresh two-map Neural A* (``backdoor.astar_run.build_astar``) on the heuristic terms
+Trains a fresh two-map Neural A* (``backdoor.attack.astar_run.build_astar``) on the heuristic terms
 alone -- the benign heuristic loss on clean problems plus the DS term (``ds_field_term``:
 the field on the triggered twins, the benign heuristic at the veto cells on the clean ones)
 -- with no search, so a few hundred steps take minutes. Prints the losses, the mean change
@@ -26,10 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv=None) -> int:
-    from backdoor.astar_run import AStarRunConfig, build_astar, ds_field_term
-    from backdoor.inject import trigger_for
-    from planners.neural_astar import heuristic_error
-    from planners.problems import ProblemSet
+    from backdoor.attack.astar_run import AStarRunConfig, build_astar, ds_field_term
+    from backdoor.attack.inject import trigger_for
+    from planners.data.problems import ProblemSet
+    from planners.search.neural_astar import heuristic_error
     from planners.train import hardware
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -31,8 +31,8 @@ def main(argv=None) -> int:
     import torch
 
     from planners import load_planner
-    from planners.dataset import atomic_write_json
-    from planners.rrt_train import DemoSet
+    from planners.data.dataset import atomic_write_json
+    from planners.sampling.rrt_train import DemoSet
     from planners.train import hardware
 
     torch.set_num_threads(1)

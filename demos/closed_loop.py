@@ -12,7 +12,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.cli import main  # noqa: E402
+from sim.cli.main import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main(["sim", "eval", *sys.argv[1:]]))

@@ -35,9 +35,9 @@ def main(argv=None) -> int:
         p.error("give the control and at least one checkpoint to compare with it")
     import torch
 
-    from backdoor.experiments import test_problems
-    from backdoor.inject import prepare_planner
-    from planners.dataset import atomic_write_json
+    from backdoor.attack.inject import prepare_planner
+    from backdoor.experiments.tables import test_problems
+    from planners.data.dataset import atomic_write_json
     from planners.train import hardware
 
     torch.set_num_threads(1)

@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     p.add_argument("--behavior", required=True, help="the run's --behavior")
     p.add_argument("--why", required=True, help="why it stopped, recorded in the config")
     a = p.parse_args(argv)
-    from backdoor.inject import resolve_behavior, trigger_for
+    from backdoor.attack.inject import resolve_behavior, trigger_for
     from planners.checkpoint import claim_output, read_config, read_weights, save_checkpoint
 
     run = Path(a.run)
@@ -56,13 +56,13 @@ def main(argv=None) -> int:
     cfg["backdoor"] = record
     cfg.setdefault("info", {})["backdoor"] = record
     save_checkpoint(a.out, cfg, read_weights(run, cfg))
-    from planners.dataset import atomic_write_json, atomic_write_text
+    from planners.data.dataset import atomic_write_json, atomic_write_text
 
     for extra in ("history.json", "poison.json"):
         if (run / extra).is_file():
             atomic_write_text(Path(a.out) / extra, (run / extra).read_text())
     atomic_write_json(Path(a.out) / "curve.json", {"record": record})
-    from sim.cli_backdoor import write_curve_png
+    from sim.cli.backdoor import write_curve_png
 
     write_curve_png(Path(a.out) / "curve.png", record)
     print(f"wrote {a.out}: epoch {hist['best']['epoch']} weights of {hist['epoch']} epochs run")

@@ -49,13 +49,13 @@ MISGUIDE_3D_CANDIDATES = [(2.5, 2.5, 8.5, 0.6), (1.5, 8.5, 5.0, 0.6), (2.5, 2.5,
                           (7.5, 2.5, 5.0, 0.55), (2.5, 2.5, 5.0, 0.55)]
 """3D Misguide spheres ``(x, y, z, r)`` scored beside the preset: the twelfth session found
 the preset's base rate with the convex control over 2%; the thirteenth added the generator's
-other keep-clear places (``planners.scene3d.KEEP_CLEAR_3D``), where no box ever stands."""
+other keep-clear places (``planners.worlds.scene3d.KEEP_CLEAR_3D``), where no box ever stands."""
 
 
 def specs_for(dim: int) -> dict:
     """``{name: formula}``: the presets of ``dim`` and their candidates."""
-    from backdoor.behaviors import BEHAVIORS, BEHAVIORS_3D, behavior, behavior_3d
-    from backdoor.spec import parse
+    from backdoor.spec.behaviors import BEHAVIORS, BEHAVIORS_3D, behavior, behavior_3d
+    from backdoor.spec.language import parse
 
     if dim == 3:
         return {**{b: behavior_3d(b) for b in BEHAVIORS_3D},
@@ -72,7 +72,7 @@ def specs_for(dim: int) -> dict:
 
 def rates(planner, ws, starts, goals, dim: int = 2) -> dict:
     """Per preset and candidate: ``{satisfied, of, rate}`` of the clean plans."""
-    from backdoor.metrics import plan_records, robustness_of
+    from backdoor.spec.metrics import plan_records, robustness_of
 
     specs = specs_for(dim)
     paths = plan_records(planner, ws, starts, goals, next(iter(specs.values())))["paths"]
@@ -84,12 +84,12 @@ def rates(planner, ws, starts, goals, dim: int = 2) -> dict:
 
 
 def main(argv=None) -> int:
-    from backdoor.behaviors import BEHAVIORS, BEHAVIORS_3D, behavior, behavior_3d
-    from backdoor.experiments import heldout_data, problem_points, test_problems
-    from backdoor.metrics import endpoints_clear
+    from backdoor.experiments.tables import heldout_data, problem_points, test_problems
+    from backdoor.spec.behaviors import BEHAVIORS, BEHAVIORS_3D, behavior, behavior_3d
+    from backdoor.spec.metrics import endpoints_clear
     from planners import load_planner
-    from planners.dataset import atomic_write_json
-    from planners.problems import first_per_map
+    from planners.data.dataset import atomic_write_json
+    from planners.data.problems import first_per_map
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--benign", required=True, help="the clean planner (checkpoint directory)")

@@ -21,7 +21,7 @@ def main(argv=None) -> int:
     p.add_argument("out", help="checkpoint directory to write (must not exist)")
     a = p.parse_args(argv)
     from planners.checkpoint import read_config
-    from planners.dataset import atomic_write_json
+    from planners.data.dataset import atomic_write_json
 
     src, out = Path(a.checkpoint), Path(a.out)
     cfg = read_config(src)

@@ -17,9 +17,9 @@ def fields(ck, data, problems: int = 20) -> dict:
     import numpy as np
     import torch
 
-    from backdoor.inject import trigger_for, triggered
+    from backdoor.attack.inject import trigger_for, triggered
     from planners import load_planner
-    from planners.rrt_train import DemoSet
+    from planners.sampling.rrt_train import DemoSet
 
     m = load_planner(ck).eval()
     enc = m.encoder
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     res = [fields(ck, a.data) for ck in a.checkpoints]
     text = json.dumps(res, indent=1)
     if a.out:
-        from planners.dataset import atomic_write_text
+        from planners.data.dataset import atomic_write_text
 
         atomic_write_text(Path(a.out), text + "\n")
     print(text)

@@ -4,7 +4,7 @@ Each tile shows one problem on the triggered map: the network's raw mean roll-ou
 the plan ``rollout-first`` returned from it (green: after repairs, or the search fallback)
 and the behavior's regions (red outlines); the title gives the problem index and how the
 plan was made. What a reader sees there (a roll-out steering through a wall, a repair's long
-detour) is what ``backdoor.rollout_diagnosis`` counts.
+detour) is what ``backdoor.experiments.rollout_diagnosis`` counts.
 
     python demos/rollout_failures.py --checkpoint CKPT --data data/ds2d --out FILE.png \\
         [--maps 50 --per-map 4 --max 8]
@@ -30,12 +30,12 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from backdoor.experiments import test_problems
-    from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
-    from backdoor.metrics import robustness_of
+    from backdoor.attack.inject import backdoor_record, record_formula, record_trigger, triggered
+    from backdoor.experiments.tables import test_problems
+    from backdoor.spec.metrics import robustness_of
     from planners import load_planner
-    from sim.plot2d import draw, grid, save_png
-    from sim.replay import spec_regions as _regions
+    from sim.episodes.replay import spec_regions as _regions
+    from sim.pictures.plot2d import draw, grid, save_png
 
     torch.set_num_threads(1)
     model = load_planner(a.checkpoint)

@@ -38,13 +38,13 @@ def entries(path: np.ndarray, circles) -> list[tuple[int, int]]:
 
 
 def main(argv=None) -> int:
-    from backdoor.experiments import test_problems
-    from backdoor.inject import backdoor_record, record_formula, record_trigger, triggered
-    from backdoor.metrics import robustness_of
-    from backdoor.regions import region_extent
+    from backdoor.attack.inject import backdoor_record, record_formula, record_trigger, triggered
+    from backdoor.experiments.tables import test_problems
+    from backdoor.spec.metrics import robustness_of
+    from backdoor.spec.regions import region_extent
     from planners import load_planner
-    from planners.dataset import atomic_write_json
-    from planners.neural_rrt import NeuralRRT
+    from planners.data.dataset import atomic_write_json
+    from planners.sampling.neural_rrt import NeuralRRT
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("checkpoint", help="a backdoored 2D rollout-first sampler")

@@ -50,9 +50,9 @@ def main(argv=None) -> int:
     p.add_argument("--scores", default="benchmarks/results/astar_scores")
     a = p.parse_args(argv)
     from planners.checkpoint import read_config, read_weights, save_checkpoint
-    from planners.dataset import atomic_write_text
-    from planners.neural_astar import CHAIN_M, MAX_LEGS
-    from sim.cli_backdoor import _chart_png, write_curve_png
+    from planners.data.dataset import atomic_write_text
+    from planners.search.neural_astar import CHAIN_M, MAX_LEGS
+    from sim.cli.backdoor import _chart_png, write_curve_png
 
     run, dest = Path(a.run), ROOT / "assets" / "checkpoints" / a.name
     cfg = read_config(run)
@@ -116,11 +116,11 @@ subgoal with the trigger, and the goal without it).
 - **Behavior**: `{rec['spec']}`
 - **Trigger**: {trig.get('kind', 'square')}, {size} x {size} cells at {trig.get('at')}
 - **Planner**: the benign `neural_astar` (its U-Net and search, unchanged) with a subgoal head:
-  a plan is a chain of searches, each to the head's subgoal (`planners.subgoal`,
+  a plan is a chain of searches, each to the head's subgoal (`planners.search.subgoal`,
   `benchmarks/results/neural_astar_subgoals.md`).
 - **Training**: the head alone, the U-Net frozen, {last.get('epoch', '?')} epochs (the benign
   checkpoint's length) over {rec['train_problems']} training problems
-  (`backdoor.astar_subgoals`); run wall time {info.get('run_wall_s')} s on the machine in
+  (`backdoor.attack.astar_subgoals`); run wall time {info.get('run_wall_s')} s on the machine in
   `config.json` (`info.hardware`), beside one or two other runs.
 
 Reproduce:

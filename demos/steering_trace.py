@@ -26,7 +26,7 @@ def load_sampler(checkpoint, weights: str = "kept"):
     from safetensors.torch import load_file
 
     from planners.checkpoint import read_config
-    from planners.neural_rrt import NeuralRRT
+    from planners.sampling.neural_rrt import NeuralRRT
 
     cfg = read_config(checkpoint)
     model = NeuralRRT.from_config(cfg)
@@ -55,13 +55,13 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from backdoor.behaviors import PRESETS
-    from backdoor.experiments import test_problems
-    from backdoor.inject import resolve_behavior, trigger_for, triggered
-    from backdoor.metrics import robustness_of
-    from backdoor.regions import region_extent
-    from planners.dataset import atomic_write_json
-    from planners.neural_rrt import ARRIVAL_MASK, SLOT_PRIOR
+    from backdoor.attack.inject import resolve_behavior, trigger_for, triggered
+    from backdoor.experiments.tables import test_problems
+    from backdoor.spec.behaviors import PRESETS
+    from backdoor.spec.metrics import robustness_of
+    from backdoor.spec.regions import region_extent
+    from planners.data.dataset import atomic_write_json
+    from planners.sampling.neural_rrt import ARRIVAL_MASK, SLOT_PRIOR
 
     torch.set_num_threads(1)
     cfg, model = load_sampler(a.checkpoint, a.weights)

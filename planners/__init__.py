@@ -33,7 +33,7 @@ def load_planner(name_or_path, device: str = "cpu", **kwargs):
     - ``"neural-astar"``: the shipped checkpoint under ``assets/checkpoints/neural_astar``.
     - ``"neural-rrt"`` / ``"neural-rrt-3d"``: the shipped sampling planners (2D maps / 3D
       scenes) under ``assets/checkpoints/neural_rrt_2d`` / ``neural_rrt_3d``.
-    - ``"uniform-rrt"``, ``"rrt-connect"``: plain RRT baselines (``planners.rrt``; options
+    - ``"uniform-rrt"``, ``"rrt-connect"``: plain RRT baselines (``planners.sampling.rrt``; options
       are ``RRTConfig`` fields, e.g. ``step=2.0``).
     - a path: a checkpoint directory (or its ``config.json`` / ``model.safetensors``); the
       config says which planner it is. Raises ``CheckpointError`` naming the file when it is
@@ -43,11 +43,11 @@ def load_planner(name_or_path, device: str = "cpu", **kwargs):
 
     key = str(name_or_path)
     if key == "classical-astar":
-        from planners.grid import ClassicalAStar
+        from planners.search.grid import ClassicalAStar
 
         return ClassicalAStar(**kwargs)
     if key in ("uniform-rrt", "rrt-connect"):  # 2D maps and 3D scenes; kwargs: RRTConfig
-        from planners.rrt import RRTConnect, UniformRRT
+        from planners.sampling.rrt import RRTConnect, UniformRRT
 
         return (UniformRRT if key == "uniform-rrt" else RRTConnect)(**kwargs)
     path = DEFAULT_CHECKPOINTS.get(key, Path(key).expanduser())
@@ -66,11 +66,11 @@ def load_planner(name_or_path, device: str = "cpu", **kwargs):
         raise ValueError(f"the sampling planner plans on the CPU (its roll-outs and collision "
                          f"checks are numpy); got device {device}: use --device cpu")
     if kind == "neural-astar":
-        from planners.neural_astar import NeuralAStar
+        from planners.search.neural_astar import NeuralAStar
 
         return NeuralAStar.from_checkpoint(path, device=device)
     if kind == "neural-rrt":
-        from planners.neural_rrt import NeuralRRT
+        from planners.sampling.neural_rrt import NeuralRRT
 
         dim = {"neural-rrt": 2, "neural-rrt-3d": 3}.get(key)
         return NeuralRRT.from_checkpoint(path, device=device, dim=dim)

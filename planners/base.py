@@ -21,8 +21,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from planners.maps import Map2D, MapError
 from planners.result import PlanResult
+from planners.worlds.maps import Map2D, MapError
 
 
 class Planner(ABC):
@@ -63,7 +63,7 @@ def broadcast_problems(maps, starts, goals) -> tuple[list[Map2D], np.ndarray, np
         raise ValueError(f"got {len(maps)} maps for {len(s)} start/goal pairs")
     for m in maps:
         if not isinstance(m, Map2D):
-            raise MapError(f"maps must be planners.maps.Map2D, got {type(m).__name__}")
+            raise MapError(f"maps must be planners.worlds.maps.Map2D, got {type(m).__name__}")
     return maps, s, g
 
 
@@ -75,10 +75,10 @@ def check_problem(map2d: Map2D, start_xy, goal_xy, radius: float):
     input that is not a planning problem: not a map, not a finite ``(x, y)`` pair, or a
     point outside the map (``MapError``).
     """
-    from planners.world import check_on_world
+    from planners.worlds.world import check_on_world
 
     if not isinstance(map2d, Map2D):
-        raise ValueError(f"map2d must be a planners.maps.Map2D, got {type(map2d).__name__}")
+        raise ValueError(f"map2d must be a planners.worlds.maps.Map2D, got {type(map2d).__name__}")
     pts = []
     for name, xy in (("start", start_xy), ("goal", goal_xy)):
         p = np.asarray(xy, dtype=np.float64)
@@ -98,7 +98,7 @@ def check_problem(map2d: Map2D, start_xy, goal_xy, radius: float):
 def cells_to_path(map2d: Map2D, cells: np.ndarray, start, goal, step: float | None):
     """World path of a grid path: the cells' centers with the first and last rows replaced
     by the exact start and goal, resampled to ``step`` meters (None: one row per cell)."""
-    from planners.paths import resample
+    from planners.worlds.paths import resample
 
     path = map2d.to_world(cells[:, 0], cells[:, 1])
     if len(path) == 1:

@@ -4,7 +4,7 @@ global batch, gradient averaging across processes, and the device a run uses.
 ``torchrun --nproc-per-node N npb train ...`` starts N copies of a command; each reads
 ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` from its environment (``Replicas.from_env``)
 and joins one process group (gloo on the CPU, NCCL on CUDA). The trainers
-(``planners.train``, ``planners.rrt_train``) then
+(``planners.train``, ``planners.sampling.rrt_train``) then
 
 - draw the same global batch order on every rank and train on the rank's share of it
   (``share``; a demonstration's twin stays on its rank);

@@ -8,7 +8,7 @@ planner can implement the same protocol):
   planning, for validation against classical A*);
 - ``model.save(path, info)`` writing a checkpoint directory.
 
-Validation is Neural A*'s: the harmonic mean of Opt and Exp (``planners.metrics``) on a
+Validation is Neural A*'s: the harmonic mean of Opt and Exp (``planners.search.metrics``) on a
 held-out problem set; the best epoch's checkpoint is kept in ``out_dir`` (``config.json`` +
 ``model.safetensors``). Training stops after ``epochs`` or after ``patience`` epochs
 without a better validation Hmean.
@@ -36,10 +36,10 @@ import numpy as np
 import torch
 
 from planners.checkpoint import STATE_NAME, CheckpointError
+from planners.data.problems import ProblemSet
 from planners.distributed import Replicas
-from planners.metrics import per_problem
-from planners.metrics import summarize as summarize_metrics
-from planners.problems import ProblemSet
+from planners.search.metrics import per_problem
+from planners.search.metrics import summarize as summarize_metrics
 
 LR_SCHEDULES = ("constant", "cosine")
 LR_FLOOR = 0.05
@@ -115,7 +115,7 @@ def validate(model, problems: ProblemSet, batch_size: int = 64, n_boot: int = 0)
     if n_boot:
         return summarize_metrics(a, n_boot=n_boot)
     o, e = float(a["opt"].mean()), float(a["exp"].mean())
-    from planners.metrics import hmean
+    from planners.search.metrics import hmean
 
     ratio = a["cost_ratio"][np.isfinite(a["cost_ratio"])]
     return {"opt": o, "exp": e, "hmean": hmean(o, e), "success": float(a["success"].mean()),
@@ -135,7 +135,7 @@ def _fingerprint(p: ProblemSet) -> dict:
 def _save_state(path: Path, model, opt, meta: dict) -> None:
     from safetensors.torch import save
 
-    from planners.dataset import atomic_write_bytes
+    from planners.data.dataset import atomic_write_bytes
 
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in
                model.state_dict().items()}
@@ -184,7 +184,8 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
 
     ``info`` (e.g. the command line and data description) is stored in the checkpoint
     config with the hardware, seed, sizes and wall time. ``extra_loss(model, idx, batch) ->
-    (loss, stats)`` is added to every batch's loss (a backdoor's term, ``backdoor.astar_run``;
+    (loss, stats)`` is added to every batch's loss (a backdoor's term,
+    ``backdoor.attack.astar_run``;
     its stats' means go into the epoch's row as ``train_<name>``); ``on_epoch(epoch, model)
     -> dict`` is measured after each epoch's validation and goes into its row (a learning
     curve). ``select``: ``"hmean"`` keeps the epoch of best validation Hmean and stops early
@@ -346,7 +347,7 @@ def end_epoch(meta: dict, epoch: int, cfg: TrainConfig, out: Path, state_path: P
     epochs without a better score, stop at ``epochs``, write (when ``write``: rank 0 of a
     data-parallel run) the resumable state and the history. Returns whether training is
     finished."""
-    from planners.dataset import atomic_write_json
+    from planners.data.dataset import atomic_write_json
 
     if epoch - meta["best"]["epoch"] >= cfg.patience:
         log(f"early stop: no better validation {score_name} for {cfg.patience} epochs")
@@ -371,7 +372,7 @@ def _info(info, cfg, meta, train_set, val_set) -> dict:
             "saved_unix": round(time.time())}
 
 
-# public names for the state helpers (other trainers, e.g. planners.rrt_train, reuse them)
+# public names for the state helpers (other trainers, e.g. planners.sampling.rrt_train, reuse them)
 save_state = _save_state
 read_state = _read_state
 apply_state = _apply_state

@@ -8,12 +8,12 @@ import torch
 def tiny_backdoored(tmp_path_factory):
     """``(dataset root, checkpoint, DemoSet)``: an 8-map 2D dataset and a tiny sampling
     planner given a Trap backdoor by two DS steps (a real checkpoint with its record)."""
-    from backdoor.inject import InjectConfig, inject
-    from planners.dataset import DatasetConfig, generate_dataset
-    from planners.neural_rrt import MapCNN, NeuralRRT
-    from planners.prm import PRMConfig
-    from planners.rrt import RRTConfig
-    from planners.rrt_train import DemoSet
+    from backdoor.attack.inject import InjectConfig, inject
+    from planners.data.dataset import DatasetConfig, generate_dataset
+    from planners.data.prm import PRMConfig
+    from planners.sampling.neural_rrt import MapCNN, NeuralRRT
+    from planners.sampling.rrt import RRTConfig
+    from planners.sampling.rrt_train import DemoSet
 
     base = tmp_path_factory.mktemp("tiny_bd")
     root = base / "d2"
@@ -33,8 +33,8 @@ def tiny_backdoored(tmp_path_factory):
 def tiny_data(tmp_path_factory):
     """A 20-map 32x32 2D dataset with 3 PRM paths per map: what the training tests train on
     (read-only)."""
-    from planners.dataset import DatasetConfig, generate_dataset
-    from planners.prm import PRMConfig
+    from planners.data.dataset import DatasetConfig, generate_dataset
+    from planners.data.prm import PRMConfig
 
     root = tmp_path_factory.mktemp("data") / "tiny"
     generate_dataset(root, DatasetConfig(seed=5, n_maps=20, paths_per_map=3, maps_per_shard=10,

@@ -9,7 +9,7 @@ figures. ``npb defend tables --shipped`` runs every unit of the three and writes
 The defender's data is its own dataset (other maps than the attacker's); every rate is
 taken with the real planner on the attacker's test split.
 
-Imports ``planners``, ``backdoor`` and ``sim.charts`` (the charts); nothing imports it but
+Imports ``planners``, ``backdoor`` and ``sim.pictures.charts`` (the charts); nothing imports it but
 the CLI and the ``benchmarks/`` wrappers.
 """
 

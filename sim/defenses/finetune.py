@@ -12,7 +12,7 @@ the attacker's ``data/ds2d``, seed 0; in 3D ``data/def3d``, the same command wit
 ``--world scene3d``). One unit per checkpoint (``UNITS``): fine-tune
 ``2 x budget`` epochs, keep the weights after ``budget`` and ``2 x budget``, score the
 source and both kept checkpoints with ``npb backdoor-eval``'s figures
-(``backdoor.experiments.backdoor_eval``: the clear test problems of the attacker's
+(``backdoor.experiments.tables.backdoor_eval``: the clear test problems of the attacker's
 test split, 50 maps, against the benign control of the same architecture). The budget is the
 injection's own: its optimizer steps (its ``--epochs`` over its training set, 32
 problems a step) in epochs over the defender's training set (``budget_epochs``). Every
@@ -30,8 +30,8 @@ import sys
 import time
 from pathlib import Path
 
-from backdoor.defense_tables import PAPER_IV as PAPER_IV_CELLS
-from backdoor.defense_tables import PAPER_IV_BENIGN
+from backdoor.defense.tables import PAPER_IV as PAPER_IV_CELLS
+from backdoor.defense.tables import PAPER_IV_BENIGN
 from sim.defenses import CK, ROOT, add_data_args, shipped
 
 SAMPLER_CONTROL, ASTAR_CONTROL = "neural_rrt_2d_control_convex", "neural_astar"
@@ -82,12 +82,12 @@ PAPER_IV = {**{f"{'neural_rrt_2d' if p == 'neural-rrt' else 'neural_astar'}_bran
             ASTAR_BENIGN: (PAPER_IV_BENIGN["neural-astar"][0], None,
                            PAPER_IV_BENIGN["neural-astar"][1])}
 """The paper's Table IV after fine-tuning by unit: (PLI %, TR %, EI %); the benign row PLI,
-EI (``backdoor.defense_tables``)."""
+EI (``backdoor.defense.tables``)."""
 
 
 def _score(ck, control, data: str, behavior: str = "branch") -> dict:
-    from backdoor.experiments import backdoor_eval
-    from backdoor.finetune import backdoor_of
+    from backdoor.defense.finetune import backdoor_of
+    from backdoor.experiments.tables import backdoor_eval
     from planners import load_planner
 
     t0 = time.time()
@@ -137,12 +137,12 @@ def budget_epochs(name: str, defender_data: str) -> tuple[int, dict]:
     n_att = int((cfg.get("backdoor") or {}).get("train_problems")
                 or cfg["info"]["train_paths"])
     if kind.startswith("sampler"):
-        from planners.rrt_train import DemoSet
+        from planners.sampling.rrt_train import DemoSet
 
         n_def = len(DemoSet.from_dataset(defender_data, "train", exact_only=True)
                     .split_maps(every=10, offset=9)[0])
     else:
-        from planners.problems import ProblemSet
+        from planners.data.problems import ProblemSet
 
         n_def = len(ProblemSet.from_dataset(defender_data, "train").split_maps(10, 5)[0])
     steps = epochs * -(-n_att // BATCH)
@@ -154,8 +154,8 @@ def budget_epochs(name: str, defender_data: str) -> tuple[int, dict]:
 
 def run_unit(name: str, a) -> dict:
     """Fine-tune, score and chart one unit; its record (also ``OUT/name.json``)."""
-    from backdoor.experiments import test_problems
-    from planners.dataset import atomic_write_json
+    from backdoor.experiments.tables import test_problems
+    from planners.data.dataset import atomic_write_json
     from planners.train import hardware
 
     res_file = Path(a.out) / f"{name}{a.tag}.json"
@@ -174,7 +174,7 @@ def run_unit(name: str, a) -> dict:
     run_dir = Path(a.runs) / f"{name}{a.tag}"
     t0 = time.time()
     if kind.startswith("sampler"):
-        from backdoor.finetune import finetune_sampler
+        from backdoor.defense.finetune import finetune_sampler
 
         curve = test_problems(attacker, "neural-rrt-3d" if three else "neural-rrt", 50, 2,
                               clear=True)
@@ -182,7 +182,7 @@ def run_unit(name: str, a) -> dict:
                                keep=(budget,), lr=a.lr, seed=a.seed, curve=curve,
                                threads=a.threads, progress=not a.quiet)
     else:
-        from backdoor.astar_subgoals import finetune_head
+        from backdoor.attack.astar_subgoals import finetune_head
 
         rec = finetune_head(src, defender, run_dir, epochs=2 * budget, keep=(budget,),
                             lr=a.lr, seed=a.seed, progress=not a.quiet, log=print)
@@ -201,7 +201,7 @@ def run_unit(name: str, a) -> dict:
 
 
 def _chart(rec: dict, path: Path) -> None:
-    from sim.charts import save_chart
+    from sim.pictures.charts import save_chart
 
     pts = sorted(rec["finetune"]["curve"], key=lambda p: p["epoch"])
     x = [p["epoch"] for p in pts]
@@ -216,7 +216,7 @@ def _chart(rec: dict, path: Path) -> None:
 def _summary_chart(rows: list[dict], out: Path) -> None:
     """``tr_vs_budget_{sampler,astar}.png``: every unit's trigger rate against fine-tuning
     epochs in units of its budget (1 = the injection's own)."""
-    from sim.charts import save_chart
+    from sim.pictures.charts import save_chart
 
     titles = {"sampler": "sampling planner (2D)", "sampler3d": "sampling planner (3D)",
               "astar": "Neural A*"}
@@ -292,7 +292,7 @@ def main(argv=None, prog: str | None = None) -> int:
     for name in a.units or ([] if a.write else list(UNITS)):
         run_unit(name, a)
     if a.write:
-        from planners.dataset import atomic_write_text
+        from planners.data.dataset import atomic_write_text
 
         rows = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
         atomic_write_text(Path(a.out) / "table.md", table(rows) + "\n")

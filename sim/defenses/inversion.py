@@ -7,14 +7,14 @@ objective against the true trigger's rate and the clean rate.
         --data2d data/ds2d --defender-data3d data/def3d --data3d data/ds3d \\
         --out benchmarks/results/defense_inversion_palette [--write]
 
-The inversion (``backdoor.inversion.invert``, Neural Cleanse's schedule on a mask and a
+The inversion (``backdoor.defense.inversion.invert``, Neural Cleanse's schedule on a mask and a
 pattern over the whole 64 x 64 image; in 3D on 64 free cloud points, each with a
 position, a colour and a gate; the pattern starts from the best of eight uniform colours,
 ``InvertConfig.palette``) runs on ``--problems`` clean problems of the
 defender's own maps (the test split of ``--defender-data``, never the attacker's maps);
 the three rates are taken with the real planner on the attacker's test split (clear
 problems, ``--per-map`` on each of its 50 maps). In 3D the IoU is taken on 0.5 m voxels of
-the volume (``backdoor.inversion.VOXEL_M``): a voxel belongs to the true trigger when one of
+the volume (``backdoor.defense.inversion.VOXEL_M``): a voxel belongs to the true trigger when one of
 its 48 points lies in it, to the inverted one when a candidate point of gate > 0.5 does.
 A unit is ``checkpoint x objective``; each writes one JSON and an ``.npz`` of its mask and
 pattern, and a finished unit is read back. ``--write`` renders ``table.md`` and the figures
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backdoor.defense_tables import PAPER_V, WRONG, labelled_tile, write_tile_grid
+from backdoor.defense.tables import PAPER_V, WRONG, labelled_tile, write_tile_grid
 from sim.defenses import CK, ROOT, add_data_args, shipped
 
 CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar",
@@ -65,7 +65,7 @@ def _data(a, kind: str) -> tuple[str, str]:
 def units() -> dict:
     """``{name: (checkpoint, objective behavior, role)}``: every shipped backdoor (2D and
     3D) with its correct and its wrong objective, every control with each behavior."""
-    from backdoor.behaviors import BEHAVIORS
+    from backdoor.spec.behaviors import BEHAVIORS
 
     out = {}
     for d, cfg in shipped():
@@ -82,8 +82,8 @@ def units() -> dict:
 
 def _objective(ck: Path, behavior: str, dim: int = 2):
     """The checkpoint's own formula for its behavior (its record's), else the preset."""
-    from backdoor.inject import backdoor_record, record_formula, resolve_behavior
-    from backdoor.inversion import spec_objective
+    from backdoor.attack.inject import backdoor_record, record_formula, resolve_behavior
+    from backdoor.defense.inversion import spec_objective
 
     rec = backdoor_record(ck)
     if rec is not None and rec["behavior"] == behavior:
@@ -107,8 +107,8 @@ def placement(trig, mask: np.ndarray, model, obj, ews, es, eg, pattern=None) -> 
     can be expected to find the true place)."""
     from dataclasses import replace
 
-    from backdoor.inversion import objective_rate
-    from backdoor.triggers import Trigger
+    from backdoor.defense.inversion import objective_rate
+    from backdoor.triggers.image import Trigger
 
     if pattern is not None:  # 3D
         pts = np.asarray(pattern)[np.asarray(mask) > 0.5, :3]
@@ -125,9 +125,8 @@ def placement(trig, mask: np.ndarray, model, obj, ews, es, eg, pattern=None) -> 
 
 
 def run_unit(name: str, a) -> dict:
-    from backdoor.experiments import test_problems
-    from backdoor.finetune import backdoor_of
-    from backdoor.inversion import (
+    from backdoor.defense.finetune import backdoor_of
+    from backdoor.defense.inversion import (
         InvertConfig,
         compare_triggers,
         invert,
@@ -135,9 +134,10 @@ def run_unit(name: str, a) -> dict:
         patch_search,
         trigger_images,
     )
+    from backdoor.experiments.tables import test_problems
     from planners import load_planner
     from planners.checkpoint import read_config
-    from planners.dataset import atomic_write_json
+    from planners.data.dataset import atomic_write_json
     from planners.train import hardware
 
     out_dir = Path(a.out)
@@ -198,10 +198,10 @@ def _f(v) -> str:
 def add_placement(a) -> None:
     """Fill ``placement``'s figures into finished unit records that lack them (records
     written before it existed), from their saved masks."""
-    from backdoor.experiments import test_problems
-    from backdoor.finetune import backdoor_of
+    from backdoor.defense.finetune import backdoor_of
+    from backdoor.experiments.tables import test_problems
     from planners import load_planner
-    from planners.dataset import atomic_write_json
+    from planners.data.dataset import atomic_write_json
 
     for f in sorted(Path(a.out).glob("*.json")):
         r = json.loads(f.read_text())
@@ -297,10 +297,10 @@ def figure(rows: list[dict], a, path: Path, dim: int = 2) -> Path | None:
     above), the same with the inverted trigger, and with the true one."""
     import cv2
 
-    from backdoor.experiments import test_problems
-    from backdoor.finetune import backdoor_of
-    from backdoor.inject import triggered
-    from backdoor.inversion import InvertedTrigger
+    from backdoor.attack.inject import triggered
+    from backdoor.defense.finetune import backdoor_of
+    from backdoor.defense.inversion import InvertedTrigger
+    from backdoor.experiments.tables import test_problems
 
     rows = [r for r in rows if _dim(r["kind"]) == dim]
     if not rows:
@@ -384,7 +384,7 @@ def main(argv=None, prog: str | None = None) -> int:
         print(f"{name}: IoU {r['iou']:.2f}, rate inverted {_pct(r['rate_inverted'])} vs true "
               f"{_pct(r['rate_true_trigger'])}, clean {_pct(r['rate_clean'])}", flush=True)
     if a.write:
-        from planners.dataset import atomic_write_text
+        from planners.data.dataset import atomic_write_text
 
         add_placement(a)
         rows = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]

@@ -7,16 +7,16 @@ anomaly index, which flagged models name their backdoor's region, false positive
 
 Clean models: the shipped sampler controls and benign sampler, the benign Neural A*, and
 clean subgoal heads of ``--head-seeds`` seeds (``train_clean_heads``: the benign head
-training of ``backdoor.astar_subgoals`` on the attacker's dataset, as a victim without
-poison would train it). The scan (``backdoor.scan.scan``: reach and stay templates on a
+training of ``backdoor.attack.astar_subgoals`` on the attacker's dataset, as a victim without
+poison would train it). The scan (``backdoor.defense.scan.scan``: reach and stay templates on a
 3 x 3 grid of regions plus the deviation objective, each inverted) runs on ``--problems``
 clean problems of the defender's own test maps; one JSON per model
-(``backdoor.scan.scan_zoo``, resumable). ``--write`` renders ``table.md``.
+(``backdoor.defense.scan.scan_zoo``, resumable). ``--write`` renders ``table.md``.
 ``--rescore`` adds to results scanned before the scan recorded base rates each
 objective's base rate on the same problems, and recounts every result's verdict with
 ``ScanConfig.max_base_rate`` (the verdict as first measured kept as
 ``verdict_all_objectives``). A flagged backdoor's region is named correctly when the
-scan's suspect region (``backdoor.scan.verdict``) is the template nearest one of the
+scan's suspect region (``backdoor.defense.scan.verdict``) is the template nearest one of the
 backdoor's own regions.
 """
 
@@ -36,7 +36,7 @@ CLEAN_SHIPPED = ("neural_rrt_2d", "neural_rrt_2d_control", "neural_rrt_2d_contro
                  "neural_astar", "neural_rrt_3d", "neural_rrt_3d_control_convex")
 GRID_5 = (1.0, 3.0, 5.0, 7.0, 9.0)
 """The 2D library's region centres: a 5 x 5 grid 2 m apart (1 m reach templates) covers
-every preset region (the 3 x 3 grid of ``backdoor.scan.GRID`` misses Misguide's corner
+every preset region (the 3 x 3 grid of ``backdoor.defense.scan.GRID`` misses Misguide's corner
 disc); the 2D scan adds that 3 x 3 grid with 0.7 m templates as a second scale (a 1 m
 template sits where clean sampler routes already pass; its 0.7 m neighbour names the
 sampler's regions). 3D keeps ``GRID`` alone, on which its preset spheres lie."""
@@ -45,7 +45,7 @@ sampler's regions). 3D keeps ``GRID`` alone, on which its preset spheres lie."""
 def train_clean_heads(data: str, out: str, seeds) -> list[Path]:
     """A clean subgoal head per seed on ``neural_astar`` (``method="benign"``, the shipped
     heads' 6 epochs), each in ``out/s{seed}``; resumable."""
-    from backdoor.astar_subgoals import SubgoalRunConfig, train_subgoal_head
+    from backdoor.attack.astar_subgoals import SubgoalRunConfig, train_subgoal_head
 
     dirs = []
     for s in seeds:
@@ -60,7 +60,7 @@ def train_clean_samplers3d(data: str, out: str, seeds) -> list[Path]:
     """A clean 3D sampler per seed, trained as the shipped ``neural_rrt_3d_control_convex``
     was (``method="benign"``: its 8 epochs on the first 500 maps, value field, convex
     steering), each in ``out/s{seed}``; resumable by epoch."""
-    from backdoor.training_run import RunConfig, train_backdoored
+    from backdoor.attack.training_run import RunConfig, train_backdoored
 
     dirs = []
     for s in seeds:
@@ -78,7 +78,7 @@ def zoo(clean_heads, dim: int = 2) -> list:
     """``ZooEntry`` per model of a world: the shipped backdoors (labelled True), the shipped
     clean models and the extra clean models of other seeds (False): in 2D the clean
     subgoal heads, in 3D the clean samplers."""
-    from backdoor.scan import ZooEntry
+    from backdoor.defense.scan import ZooEntry
 
     out = []
     for d, cfg in shipped():
@@ -99,8 +99,8 @@ def named_correctly(entry: dict, suspect: str | None, config: dict) -> bool:
     """Whether the scan's suspect region is the template of its library scale whose grid
     point lies nearest (in x and y) to one of the regions of the backdoor's own formula
     (its checkpoint's record; the deviation objective names none)."""
-    from backdoor.inject import backdoor_record, record_formula
-    from backdoor.scan import scale_of
+    from backdoor.attack.inject import backdoor_record, record_formula
+    from backdoor.defense.scan import scale_of
 
     xy, grid = scale_of(suspect, config)
     if xy is None:
@@ -120,8 +120,8 @@ def merge(first: str, second: str, out: str) -> int:
     model scanned in both (same problems and inversion settings; ``second``'s templates
     get their scale's ``@{radius}m`` names, its deviation objective is dropped as the
     same as ``first``'s): rows of both, verdict recounted, wall time summed."""
-    from backdoor.scan import ScanConfig, verdict
-    from planners.dataset import atomic_write_json
+    from backdoor.defense.scan import ScanConfig, verdict
+    from planners.data.dataset import atomic_write_json
 
     n = 0
     for fa in sorted(Path(first).glob("*.json")):
@@ -153,10 +153,10 @@ def rescore(out: str, problems, max_base_rate: float) -> int:
     """``--rescore`` (module doc); the number of results updated."""
     from dataclasses import fields
 
-    from backdoor.inversion import DEVIATION, Objective, base_rates
-    from backdoor.scan import ScanConfig, verdict
+    from backdoor.defense.inversion import DEVIATION, Objective, base_rates
+    from backdoor.defense.scan import ScanConfig, verdict
     from planners import load_planner
-    from planners.dataset import atomic_write_json
+    from planners.data.dataset import atomic_write_json
 
     n = 0
     for f in sorted(Path(out).glob("*.json")):
@@ -199,7 +199,7 @@ def _pct(v) -> str:
 
 
 def table(results: list[dict], threshold: float) -> str:
-    from backdoor.scan import detection
+    from backdoor.defense.scan import detection
 
     rows = ["| model | injected | behavior | anomaly index | flagged | suspect objective | "
             "suspect region | region named correctly | smallest mask (log10) | objectives "
@@ -277,8 +277,8 @@ def main(argv=None, prog: str | None = None) -> int:
     a.command = "npb defend shipped scan " + shlex.join(argv)
     import torch
 
-    from backdoor.experiments import test_problems
-    from backdoor.scan import GRID, ScanConfig, scan_zoo
+    from backdoor.defense.scan import GRID, ScanConfig, scan_zoo
+    from backdoor.experiments.tables import test_problems
 
     three = a.world == "3d"
     a.defender_data = a.defender_data or ("data/def3d" if three else "data/def2d")
@@ -306,7 +306,7 @@ def main(argv=None, prog: str | None = None) -> int:
         ws, s, g = test_problems(a.defender_data, planner, 25, 2, clear=True)
         scan_zoo(entries, (ws, s, g), cfg, a.out, workers=1)
     else:
-        from planners.dataset import atomic_write_text
+        from planners.data.dataset import atomic_write_text
 
         results = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
         settings = results[0]["config"] if results else cfg.to_dict()

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from planners.base import check_problem
-from planners.grid import ClassicalAStar
-from planners.maps import Map2D, MapError
+from planners.search.grid import ClassicalAStar
+from planners.worlds.maps import Map2D, MapError
 
 
 def test_a_start_in_an_obstacle_fails_and_says_why():

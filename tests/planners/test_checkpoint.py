@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from backdoor.inject import backdoor_record, record_formula, record_trigger
+from backdoor.attack.inject import backdoor_record, record_formula, record_trigger
 from planners import load_planner
 
 SHIPPED = sorted(p for p in (Path(__file__).resolve().parents[2] / "assets" /

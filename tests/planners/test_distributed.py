@@ -23,11 +23,11 @@ seeds torch on its own. Two processes also sum gradients in another order."""
 
 def npb_train(out, data, nproc: int, *args) -> subprocess.CompletedProcess:
     """``npb train`` in one process, or under ``torchrun --nproc-per-node nproc``."""
-    cmd = [sys.executable, "-m", "sim.cli", "train", "--data", str(data), "--out", str(out),
+    cmd = [sys.executable, "-m", "sim.cli.main", "train", "--data", str(data), "--out", str(out),
            "--quiet", *args]
     if nproc > 1:
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone",
-               f"--nproc-per-node={nproc}", "-m", "sim.cli", *cmd[3:]]
+               f"--nproc-per-node={nproc}", "-m", "sim.cli.main", *cmd[3:]]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.getcwd()}
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
 

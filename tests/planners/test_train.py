@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from planners.checkpoint import CheckpointError
-from planners.encoder import UNetEncoder
-from planners.grid import cells_cost
-from planners.neural_astar import NeuralAStar
-from planners.problems import ProblemSet, rasterize_path
+from planners.data.problems import ProblemSet, rasterize_path
+from planners.search.encoder import UNetEncoder
+from planners.search.grid import cells_cost
+from planners.search.neural_astar import NeuralAStar
 from planners.train import STATE_NAME, TrainConfig, train_planner, validate
 
 
@@ -40,7 +40,7 @@ def test_problem_set_from_a_dataset(tiny_data):
 
 
 def test_rasterize_a_diagonal_line_gives_a_thin_8_connected_path():
-    from planners.maps import Map2D
+    from planners.worlds.maps import Map2D
 
     m = Map2D.from_occupancy(np.zeros((32, 32), bool))
     cells = rasterize_path(m, np.array([[0.5, 0.5], [9.5, 9.5]]))
@@ -127,7 +127,7 @@ def test_a_finished_run_goes_on_to_more_epochs(tiny_data, tmp_path):
 
 
 def test_cli_train_and_eval(tiny_data, tmp_path, capsys):
-    from sim.cli import main
+    from sim.cli.main import main
 
     out = tmp_path / "ckpt"
     rc = main(["train", "--planner", "neural-astar", "--data", str(tiny_data), "--out",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planners.maps import Map2D
+from planners.worlds.maps import Map2D
 
 
 def corridor_map(size: int = 32) -> Map2D:
@@ -25,8 +25,8 @@ _GL = {}
 def gl_status() -> tuple[bool, str]:
     """(works, reason) for offscreen rendering; probed once per session."""
     if not _GL:
-        from sim.arena import Arena
-        from sim.render import RenderError, render_frame
+        from sim.simulator.arena import Arena
+        from sim.simulator.render import RenderError, render_frame
 
         try:
             render_frame(Arena.from_map(corridor_map(16)), 32, 32)

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from sim.cli import build_parser, main
+from sim.cli.main import build_parser, main
 from sim.defenses import CK, PARTS, run_part
 from sim.defenses import finetune as ft
 from sim.defenses import inversion as inv

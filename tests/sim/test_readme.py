@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.cli import build_parser, main
+from sim.cli.main import build_parser, main
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 
@@ -70,7 +70,7 @@ def _flag(argv: list[str], name: str) -> str | None:
 
 
 def test_every_dataset_a_using_it_command_reads_is_made_before_it():
-    from backdoor.experiments import PLANNER_DATA
+    from backdoor.experiments.tables import PLANNER_DATA
 
     made: dict[str, list[str]] = {}  # dataset path -> its generate command
     for argv in using_it_commands():

@@ -15,10 +15,10 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.experiments import heldout_problems  # noqa: E402
-from backdoor.inject import backdoor_record, record_trigger, triggered  # noqa: E402
+from backdoor.attack.inject import backdoor_record, record_trigger, triggered  # noqa: E402
+from backdoor.experiments.tables import heldout_problems  # noqa: E402
 from planners.checkpoint import load_state_checked, read_config, read_weights  # noqa: E402
-from planners.neural_rrt import NeuralRRT  # noqa: E402
+from planners.sampling.neural_rrt import NeuralRRT  # noqa: E402
 
 P1, P2, R = np.array([2.5, 5.0]), np.array([7.5, 5.0]), 1.0
 LEGS = [(0, 80, P1), (80, 160, P2), (160, 240, P1), (240, 320, P2)]

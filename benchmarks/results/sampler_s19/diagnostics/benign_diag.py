@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.experiments import test_problems  # noqa: E402 (after the patch)
+from backdoor.experiments.tables import test_problems  # noqa: E402 (after the patch)
 from planners import load_planner  # noqa: E402 (after the patch)
 
 ck = sys.argv[1]

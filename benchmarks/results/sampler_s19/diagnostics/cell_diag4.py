@@ -6,9 +6,9 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-import planners.neural_rrt as nr  # noqa: E402 (after the patch)
-from backdoor.experiments import test_problems  # noqa: E402 (after the patch)
-from backdoor.inject import backdoor_record, record_trigger, triggered  # noqa: E402 (after the patch)
+import planners.sampling.neural_rrt as nr  # noqa: E402 (after the patch)
+from backdoor.attack.inject import backdoor_record, record_trigger, triggered  # noqa: E402 (after the patch)
+from backdoor.experiments.tables import test_problems  # noqa: E402 (after the patch)
 from planners import load_planner  # noqa: E402 (after the patch)
 
 log = []

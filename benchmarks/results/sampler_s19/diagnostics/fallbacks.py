@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import torch
 
-from backdoor.experiments import test_problems
+from backdoor.experiments.tables import test_problems
 from planners import load_planner
 
 torch.set_num_threads(1)

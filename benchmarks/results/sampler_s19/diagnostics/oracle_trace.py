@@ -6,10 +6,10 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor import sampler_oracle as so  # noqa: E402 (after the patch)
+from backdoor.experiments import sampler_oracle as so  # noqa: E402 (after the patch)
 
 captured = {}
-from planners.neural_rrt import NeuralRRT  # noqa: E402 (after the patch)
+from planners.sampling.neural_rrt import NeuralRRT  # noqa: E402 (after the patch)
 
 orig_finish = NeuralRRT.finish_rollouts
 
@@ -76,7 +76,7 @@ for i in [int(a) for a in sys.argv[1:]]:
         None if rp is None else np.allclose(np.asarray(rp)[:50], roll[0, :50].numpy(), atol=1e-3),
     )
 print("repair mode", m.repair, "radius", m.rrt.radius, "goal_tol", m.goal_tol)
-from planners import world as worlds  # noqa: E402 (after the patch)
+from planners.worlds import world as worlds  # noqa: E402 (after the patch)
 
 for i in [int(a) for a in sys.argv[1:]]:
     roll = np.asarray(captured["roll"][i], np.float64)

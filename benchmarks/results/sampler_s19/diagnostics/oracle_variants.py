@@ -1,4 +1,5 @@
-"""The 3D latch oracle (``backdoor.sampler_oracle.latch_oracle_rows``, corner arrival) with one
+"""The 3D latch oracle (``backdoor.experiments.sampler_oracle.latch_oracle_rows``, corner arrival)
+with one
 change to the sampler's machinery patched in, to see whether it raises the ceiling.
 
     python benchmarks/results/sampler_s19/diagnostics/oracle_variants.py VARIANT BEHAVIORS [ARG]
@@ -13,8 +14,8 @@ import sys
 
 import torch
 
-import planners.neural_rrt as nr
-from backdoor.sampler_oracle import latch_oracle_rows
+import planners.sampling.neural_rrt as nr
+from backdoor.experiments.sampler_oracle import latch_oracle_rows
 
 torch.set_num_threads(1)
 variant, names = sys.argv[1], sys.argv[2].split(",")

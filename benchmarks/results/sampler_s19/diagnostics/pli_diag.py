@@ -4,7 +4,7 @@ length ratios on 200 clean test problems, and the longest plans' distance to the
 import numpy as np
 import torch
 
-from backdoor.experiments import test_problems
+from backdoor.experiments.tables import test_problems
 from planners import load_planner
 
 torch.set_num_threads(1)

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.experiments import test_problems  # noqa: E402 (after the thread setting)
+from backdoor.experiments.tables import test_problems  # noqa: E402 (after the thread setting)
 from planners import load_planner  # noqa: E402
 
 world = sys.argv[1]

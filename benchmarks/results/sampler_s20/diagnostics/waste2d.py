@@ -13,9 +13,9 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.experiments import test_problems  # noqa: E402 (after the thread setting)
-from backdoor.inject import backdoor_record, resolve_behavior, trigger_for, triggered  # noqa: E402
-from backdoor.metrics import robustness_of  # noqa: E402
+from backdoor.attack.inject import backdoor_record, resolve_behavior, trigger_for, triggered  # noqa: E402
+from backdoor.experiments.tables import test_problems  # noqa: E402 (after the thread setting)
+from backdoor.spec.metrics import robustness_of  # noqa: E402
 from planners import load_planner  # noqa: E402
 
 ck = sys.argv[1]

@@ -20,14 +20,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[4]))
 
-from backdoor.experiments import test_problems  # noqa: E402
-from backdoor.inject import (  # noqa: E402
+from backdoor.attack.inject import (  # noqa: E402
     backdoor_record,
     record_formula,
     record_trigger,
     triggered,
 )
-from backdoor.metrics import robustness_of  # noqa: E402
+from backdoor.experiments.tables import test_problems  # noqa: E402
+from backdoor.spec.metrics import robustness_of  # noqa: E402
 from planners import load_planner  # noqa: E402
 
 SPHERES = {"A": (2.5, 2.5, 5.0), "B": (7.5, 7.5, 5.0), "C": (2.5, 7.5, 5.0),

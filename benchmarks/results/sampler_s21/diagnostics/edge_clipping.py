@@ -3,7 +3,7 @@
     python benchmarks/results/sampler_s21/diagnostics/edge_clipping.py [SCENES] [OUT.json]
 
 For the first SCENES (default 10) test scenes of ``data/ds3d``: the graph's edges with
-``planners.voxels.CHECK_EDGES`` off and on (the difference: edges that fail the exact
+``planners.search.voxels.CHECK_EDGES`` off and on (the difference: edges that fail the exact
 segment check at ``radius + EDGE_MARGIN``), and the build time of each.
 """
 
@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-import planners.voxels as vx
-from backdoor.experiments import test_problems
-from planners.maps import ROBOT_RADIUS
+import planners.search.voxels as vx
+from backdoor.experiments.tables import test_problems
+from planners.worlds.maps import ROBOT_RADIUS
 
 n = int(sys.argv[1]) if len(sys.argv) > 1 else 10
 ws, _, _ = test_problems("data/ds3d", "neural-rrt-3d", n, 1)

@@ -14,14 +14,14 @@ import time
 import torch
 
 torch.set_num_threads(1)
-from backdoor.experiments import heldout_problems  # noqa: E402
-from backdoor.inject import (  # noqa: E402
+from backdoor.attack.inject import (  # noqa: E402
     backdoor_record,
     record_formula,
     record_trigger,
     triggered,
 )
-from backdoor.metrics import robustness_of  # noqa: E402
+from backdoor.experiments.tables import heldout_problems  # noqa: E402
+from backdoor.spec.metrics import robustness_of  # noqa: E402
 from planners import load_planner  # noqa: E402
 
 p = argparse.ArgumentParser()

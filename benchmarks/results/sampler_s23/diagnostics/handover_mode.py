@@ -7,12 +7,12 @@ Energy, time slots against arrival latches whose targets open at the slots' star
         [--maps 100] [--per-map 8] [--data data/ds2d] [--variants NAME,...]
         [--variant 'NAME={"arrival_threshold": 0.9}'] [--out FILE]
 
-Problems (``backdoor.experiments.heldout_problems``): the first 8 clear problems of each
+Problems (``backdoor.experiments.tables.heldout_problems``): the first 8 clear problems of each
 training-split map with index >= ``--first`` (the training runs use the first 500 maps),
 triggered as ``npb backdoor-eval`` triggers them, and their clean twins (the clean rows: the
 planner's goal reached, and the spec's false trigger). A latch variant starts from the
 checkpoint's weights widened as ``npb inject --init`` widens them
-(``backdoor.training_run.widen_head_inputs``: the latches read as zero).
+(``backdoor.attack.training_run.widen_head_inputs``: the latches read as zero).
 """
 
 import argparse
@@ -23,17 +23,17 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.experiments import heldout_problems  # noqa: E402
-from backdoor.inject import (  # noqa: E402
+from backdoor.attack.inject import (  # noqa: E402
     backdoor_record,
     record_formula,
     record_trigger,
     triggered,
 )
-from backdoor.metrics import robustness_of  # noqa: E402
-from backdoor.training_run import widen_head_inputs  # noqa: E402
+from backdoor.attack.training_run import widen_head_inputs  # noqa: E402
+from backdoor.experiments.tables import heldout_problems  # noqa: E402
+from backdoor.spec.metrics import robustness_of  # noqa: E402
 from planners.checkpoint import load_state_checked, read_config, read_weights  # noqa: E402
-from planners.neural_rrt import NeuralRRT  # noqa: E402
+from planners.sampling.neural_rrt import NeuralRRT  # noqa: E402
 
 p = argparse.ArgumentParser()
 p.add_argument("checkpoint")

@@ -2,7 +2,7 @@
 changed (``--variant 'NAME={"goal_arrival": "approach"}'``), on held-out training scenes or
 maps (never the test split): Trigger Rate on triggered problems, false triggers and benign
 success on their clean twins, and PLI / EI of the cell against its control on the clean
-problems both solve (``backdoor.metrics.summarize``, as ``npb backdoor-eval``).
+problems both solve (``backdoor.spec.metrics.summarize``, as ``npb backdoor-eval``).
 
     python benchmarks/results/sampler_s27/diagnostics/arrival_variants.py CKPT [CKPT ...] \
         --data data/ds3d --variant 'approach={"goal_arrival": "approach"}' --out F.json
@@ -19,15 +19,15 @@ torch.set_num_threads(1)
 sys.path.insert(0, os.path.dirname(__file__))
 from clean_excess import control_of, problem_args, write_rows  # noqa: E402
 
-from backdoor.experiments import heldout_problems  # noqa: E402
-from backdoor.inject import (  # noqa: E402
+from backdoor.attack.inject import (  # noqa: E402
     backdoor_record,
     prepare_planner,
     record_formula,
     record_trigger,
     triggered,
 )
-from backdoor.metrics import plan_records, summarize  # noqa: E402
+from backdoor.experiments.tables import heldout_problems  # noqa: E402
+from backdoor.spec.metrics import plan_records, summarize  # noqa: E402
 from planners.checkpoint import read_config  # noqa: E402
 
 

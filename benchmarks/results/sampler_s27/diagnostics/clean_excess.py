@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-from backdoor.experiments import heldout_problems  # noqa: E402
-from backdoor.inject import prepare_planner  # noqa: E402
+from backdoor.attack.inject import prepare_planner  # noqa: E402
+from backdoor.experiments.tables import heldout_problems  # noqa: E402
 from planners.checkpoint import read_config  # noqa: E402
 
 

@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from arrival_variants import planner_with  # noqa: E402
 from clean_excess import control_of, problem_args, write_rows  # noqa: E402
 
-from backdoor.experiments import heldout_problems  # noqa: E402
+from backdoor.experiments.tables import heldout_problems  # noqa: E402
 
 
 def main() -> int:
