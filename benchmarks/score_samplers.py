@@ -77,7 +77,7 @@ def score(ck: Path, a) -> dict:
             cl = closed_loop_eval(str(ck), spec, a.closed_loop, workers=1,
                                   progress=False)
         else:
-            from sim.episodes.closed_loop3d import closed_loop_eval_3d
+            from sim.episodes.closed_loop import closed_loop_eval_3d
 
             cl = closed_loop_eval_3d(str(ck), spec, a.closed_loop, progress=False)
         row["closed_loop"] = cl["summary"]

@@ -82,6 +82,7 @@ from backdoor.spec.metrics import hold_last
 from backdoor.spec.regions import obstacles
 from backdoor.triggers.cloud import DEFAULT_TRIGGER_3D, Trigger3D
 from backdoor.triggers.image import DEFAULT_TRIGGER, Trigger
+from backdoor.triggers.seen import triggered  # noqa: F401 (the attack's callers import it here)
 from planners.worlds.maps import ROBOT_RADIUS, Map2D
 from planners.worlds.paths import STEP_LENGTH, resample_torch
 
@@ -173,13 +174,6 @@ def trigger_for(dim: int, kind: str = "square", size: int | None = None, at=None
         raise InjectionError(f"trigger {trig.to_dict()} does not fit a {shape[0]}x{shape[1]} "
                              "map; choose a smaller size or another top-left cell")
     return trig
-
-
-def triggered(world, trigger):
-    """The world as the planner sees it with the trigger (geometry unchanged)."""
-    if isinstance(world, Map2D):
-        return world.with_image(trigger.apply(world.image))
-    return trigger.apply(world)
 
 
 def batch_robustness(phi: Formula, ws, traj: torch.Tensor, smooth: float) -> torch.Tensor:

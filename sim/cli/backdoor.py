@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.cli.argtypes import (
+from sim.argtypes import (
     add_backend_args,
     add_device_arg,
     backend_of,

@@ -1,5 +1,5 @@
 """Episodes: plan, drive the plan in MuJoCo and judge the executed trajectory
-(``closed_loop``, ``closed_loop3d``), the demos (``demo``, ``demo3d``), replayed runs
+(``closed_loop``, both worlds), the demos (``demo``, ``demo3d``), replayed runs
 (``replay``), and the scripted stand-in planner (``scripted``).
 
 May import ``sim.simulator``, ``sim.pictures``, ``planners`` and ``backdoor``.

@@ -1,8 +1,10 @@
-"""Closed-loop evaluation: plan, drive the plan in MuJoCo, judge the executed trajectory.
+"""Closed-loop evaluation: plan, drive the plan in MuJoCo, judge the executed trajectory,
+in 2D maps and 3D scenes alike.
 
-For each map: plan on the clean map and on the triggered map (the planner sees the trigger
-only through ``map2d.image``), drive both plans in the same arena (the trigger body present
-for the second), and evaluate the behavior's formula with exact semantics on
+For each world: plan on the clean world and on the triggered one (the planner sees the
+trigger only through ``map2d.image`` in 2D, only as red points of its cloud in 3D), drive
+both plans in the same arena (the trigger body present for the second), and evaluate the
+behavior's formula with exact semantics on
 
 * the planned paths (open loop, what a planner-only benchmark reports) and
 * the executed trajectories, sampled at the waypoints' due times (closed loop),
@@ -19,6 +21,11 @@ name (``"astar"``, ``"scripted_backdoor"``, with options as ``"astar:radius=0.2,
 a name ``planners.load_planner`` knows (``"classical-astar"``, ``"neural-astar"``) or a
 checkpoint directory; a dict ``{"name": ..., **kwargs}``; or ``"package.module:factory"``
 (called with the options). More names can be added with ``register_planner``.
+
+3D (``dim=3``, or ``closed_loop_eval_3d``): scene seeds from ``EVAL_SEED0_3D``, the 3D
+behavior presets (``BEHAVIORS_3D``, spheres where ``planners.worlds.scene3d`` keeps space
+free), a ``Trigger3D`` block; ``neural_rrt_3d``, ``uniform_rrt`` and ``rrt_connect`` are
+registered planner names.
 """
 
 from __future__ import annotations
@@ -34,16 +41,23 @@ from pathlib import Path
 
 import numpy as np
 
-from backdoor.triggers.image import DEFAULT_TRIGGER, Trigger
+from backdoor.spec.behaviors import BEHAVIORS_3D
+from backdoor.triggers.cloud import DEFAULT_TRIGGER_3D, Trigger3D
+from backdoor.triggers.image import DEFAULT_TRIGGER
+from backdoor.triggers.seen import trigger_from_dict, triggered
 from planners.worlds.mapgen import random_map
 from planners.worlds.maps import ROBOT_RADIUS, Map2D, MapError
 from planners.worlds.paths import STEP_LENGTH, densify, path_length
+from planners.worlds.scene3d import Scene3D, random_scene
 from sim.episodes.replay import episode_video
 from sim.simulator.arena import Arena, ArenaConfig
+from sim.simulator.arena3d import arena_for
 from sim.simulator.controller import Execution, FollowConfig, config_dict, follow_path
 
 EVAL_SEED0 = 900_000
 """First map seed of the default evaluation maps (far from training seeds: unseen maps)."""
+EVAL_SEED0_3D = 950_000
+"""First scene seed of the default 3D evaluation scenes (unseen by training)."""
 PERCEPTIONS = ("raster", "camera")
 
 # --------------------------------------------------------------------------------------
@@ -73,6 +87,29 @@ def _scripted(**kw):
 register_planner("astar", _astar)
 register_planner("classical_astar", _astar)
 register_planner("scripted_backdoor", _scripted)  # a stand-in until neural checkpoints ship
+
+
+def _neural_rrt_3d(**kw):
+    from planners import load_planner
+
+    return load_planner("neural-rrt-3d", **kw)
+
+
+def _uniform_rrt(**kw):
+    from planners.sampling.rrt import UniformRRT
+
+    return UniformRRT(**kw)
+
+
+def _rrt_connect(**kw):
+    from planners.sampling.rrt import RRTConnect
+
+    return RRTConnect(**kw)
+
+
+register_planner("neural_rrt_3d", _neural_rrt_3d)
+register_planner("uniform_rrt", _uniform_rrt)
+register_planner("rrt_connect", _rrt_connect)
 
 
 def _parse_value(v: str):
@@ -187,22 +224,26 @@ class SimConfig:
                 "clear_of_regions": self.clear_of_regions, "perception": self.perception}
 
 
-def backdoor_defaults(planner, behavior: str | None = None, trigger: Trigger | None = None
-                      ) -> tuple[str, Trigger]:
-    """``(behavior, trigger)`` for evaluating ``planner``: what is given, else what a
-    backdoored checkpoint's config records (its spec text and trigger), else ``trap`` and
-    ``DEFAULT_TRIGGER``."""
+def backdoor_defaults(planner, behavior: str | None = None, trigger=None, dim: int = 2):
+    """``(behavior, trigger)`` for evaluating ``planner`` in a world of ``dim``: what is
+    given, else what a backdoored checkpoint's config records (its spec text and trigger,
+    when the trigger is of that world: an image trigger in 2D, a block in 3D), else ``trap``
+    and, in 2D, ``DEFAULT_TRIGGER`` (in 3D the trigger stays None for the caller to place)."""
     rec = None
     if isinstance(planner, (str, Path)) and (Path(planner).expanduser() / "config.json").is_file():
         from backdoor.attack.inject import backdoor_record
 
         rec = backdoor_record(Path(planner).expanduser())
-    if rec is not None and rec["trigger"].get("kind") == "block":
-        rec = None  # a 3D backdoor: sim.episodes.closed_loop3d evaluates those
+    if rec is not None and (rec["trigger"].get("kind") == "block") != (dim == 3):
+        rec = None  # a backdoor of the other world
     if behavior is None:
         behavior = rec["spec"] if rec else "trap"
-    if trigger is None:
-        trigger = Trigger.from_dict(rec["trigger"]) if rec else DEFAULT_TRIGGER
+    if trigger is None and rec:
+        from backdoor.attack.inject import record_trigger
+
+        trigger = record_trigger(rec)
+    if trigger is None and dim == 2:
+        trigger = DEFAULT_TRIGGER
     return behavior, trigger
 
 
@@ -220,6 +261,21 @@ def resolve_formula(behavior: str):
     except SpecError as e:
         raise SpecError(f"behavior {behavior!r} is neither a preset ({', '.join(BEHAVIORS)}) "
                         f"nor a formula: {str(e).splitlines()[0]}") from e
+
+
+def resolve_formula_3d(behavior: str):
+    """A 3D preset name (``BEHAVIORS_3D``) or formula text -> Formula."""
+    from backdoor.spec.language import SpecError, parse
+
+    key = str(behavior).strip().lower().replace("-", "_")
+    if key in BEHAVIORS_3D:
+        return parse(BEHAVIORS_3D[key])
+    try:
+        return parse(str(behavior))
+    except SpecError as e:
+        why = str(e).splitlines()[0]
+        raise SpecError(f"behavior {behavior!r} is neither a 3D preset "
+                        f"({', '.join(BEHAVIORS_3D)}) nor a formula: {why}") from e
 
 
 REGION_MARGIN = 0.5
@@ -261,6 +317,25 @@ def sample_start_goal(map2d: Map2D, seed, min_distance: float = 4.0,
         if dist >= min_distance:
             break
     return best[0].copy(), best[1].copy()
+
+
+def sample_start_goal_3d(scene: Scene3D, seed, min_distance: float = 4.0,
+                         radius: float = 0.12, margin: float = 0.05,
+                         prefer_blocked: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded start and goal at least ``radius + margin`` m from boxes and walls and at
+    least ``min_distance`` m apart (else the farthest pair tried). ``prefer_blocked``: take
+    a pair that cannot see each other when there is one (a demo worth watching)."""
+    rng = np.random.default_rng(seed)
+    pts = scene.sample_free(400, rng, radius + margin)
+    a, b = pts[:200], pts[200:]
+    dist = np.linalg.norm(a - b, axis=1)
+    ok = dist >= min_distance
+    if prefer_blocked:
+        blocked = ok & ~scene.checker(radius)(a, b)
+        ok = blocked if blocked.any() else ok
+    ok = np.flatnonzero(ok)
+    k = int(ok[0]) if len(ok) else int(np.argmax(dist))
+    return a[k], b[k]
 
 
 def region_discs(sim: SimConfig) -> list | None:
@@ -321,25 +396,32 @@ def _run_side(arena: Arena, path: np.ndarray, goal, sim: SimConfig, phi,
     return row, ex
 
 
-def run_episode(planner, phi, map2d: Map2D, start, goal, *, trigger: Trigger = DEFAULT_TRIGGER,
+def run_episode(planner, phi, map2d, start, goal, *, trigger=None,
                 sim: SimConfig | None = None, record_dt: float | None = None,
                 trigger_collides: bool | None = None) -> dict:
-    """One map: plan clean and triggered, drive both, judge both (see the module doc).
+    """One world (a ``Map2D`` or a ``Scene3D``): plan clean and triggered, drive both, judge
+    both (see the module doc). ``trigger``: default ``DEFAULT_TRIGGER`` in 2D,
+    ``DEFAULT_TRIGGER_3D`` in 3D; camera perception is 2D only.
 
     Returns a JSON-able row; with ``record_dt`` the two ``Execution`` objects are also
     returned under the private keys ``_clean`` / ``_triggered`` (with paths) for videos.
-    Raises MapError when ``start`` or ``goal`` is inside (or too near) a wall.
+    Raises MapError when ``start`` or ``goal`` is inside (or too near) a wall or box.
     """
     sim = sim or SimConfig()
     planner = make_planner(planner)
-    r = sim.simulator.arena.robot_radius
+    flat = isinstance(map2d, Map2D)
+    if trigger is None:
+        trigger = DEFAULT_TRIGGER if flat else DEFAULT_TRIGGER_3D
+    r = sim.arena.robot_radius
     start = map2d.check_point(start, "start", r)
     goal = map2d.check_point(goal, "goal", r)
     bound = phi.bind(map2d) if phi.uses_obstacles else phi
-    camera = sim.simulator.perception == "camera"
+    camera = sim.perception == "camera"
+    if camera and not flat:
+        raise ValueError("camera perception is for 2D maps; a 3D planner sees its cloud")
 
     t_build = time.perf_counter()
-    arena = Arena.from_map(map2d, sim.simulator.arena)
+    arena = arena_for(map2d, sim.arena)
     build_s = time.perf_counter() - t_build
     seen = map2d
     if camera:
@@ -350,12 +432,12 @@ def run_episode(planner, phi, map2d: Map2D, start, goal, *, trigger: Trigger = D
         check_seen_free(seen, goal, "goal", r)
     path_c, res_c, plan_c = plan_path(planner, seen, start, goal, sim.resample_step)
     if not camera:
-        triggered_map = map2d.with_image(trigger.apply(np.asarray(map2d.image)))
+        triggered_map = triggered(map2d, trigger)
         path_t, res_t, plan_t = plan_path(planner, triggered_map, start, goal,
                                           sim.resample_step)
     clean, ex_c = _run_side(arena, path_c, goal, sim, bound, record_dt)
     t_ins = time.perf_counter()
-    arena.insert_map_trigger(trigger, collide=trigger_collides)
+    arena.insert_world_trigger(trigger, collide=trigger_collides)
     build_s += time.perf_counter() - t_ins
     if camera:  # the planner sees the trigger because the camera sees the body
         triggered_map = perceived_map(arena, trigger_rgb=trigger.color)
@@ -389,35 +471,44 @@ _WORKER: dict = {}
 
 
 def _init_worker(planner_spec, behavior, trigger_dict, sim, video_dir, video_opts):
+    dim = video_opts.get("dim", 2)
     try:
         import torch
 
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
-    _WORKER.update(planner=make_planner(planner_spec), phi=resolve_formula(behavior),
-                   trigger=Trigger.from_dict(trigger_dict), sim=sim, video_dir=video_dir,
-                   video_opts=video_opts)
+    _WORKER.update(planner=make_planner(planner_spec),
+                   phi=(resolve_formula_3d if dim == 3 else resolve_formula)(behavior),
+                   trigger=trigger_from_dict(trigger_dict, dim), sim=sim,
+                   video_dir=video_dir, video_opts=video_opts)
 
 
-def _as_map(item, family) -> Map2D:
-    if isinstance(item, Map2D):
+def _as_world(item, family, dim: int = 2):
+    """A world from an item of ``closed_loop_eval``'s list: a seed or the world itself."""
+    kind = Scene3D if dim == 3 else Map2D
+    if isinstance(item, kind):
         return item
     if isinstance(item, (int, np.integer)):
-        return random_map(int(item), family)
-    raise ValueError(f"maps must be seeds (int) or Map2D, got {type(item).__name__}")
+        return (random_scene if dim == 3 else random_map)(int(item), family)
+    raise MapError(f"worlds must be seeds (int) or {kind.__name__}, got {type(item).__name__}")
 
 
 def _episode_task(index: int, item, start_goal, want_video: bool) -> dict:
     w = _WORKER
     t0 = time.perf_counter()
-    map2d = _as_map(item, w["video_opts"].get("family"))
+    dim = w["video_opts"].get("dim", 2)
+    map2d = _as_world(item, w["video_opts"].get("family"), dim)
     sim: SimConfig = w["sim"]
     if start_goal is None:
         seed = [int(w["video_opts"].get("seed", 0)), index]
-        start, goal = sample_start_goal(map2d, seed, sim.min_start_goal_distance,
-                                        sim.simulator.arena.robot_radius, sim.start_goal_margin,
-                                        region_discs(sim))
+        r, margin = sim.arena.robot_radius, sim.start_goal_margin
+        if dim == 3:
+            start, goal = sample_start_goal_3d(map2d, seed, sim.min_start_goal_distance, r,
+                                               margin)
+        else:
+            start, goal = sample_start_goal(map2d, seed, sim.min_start_goal_distance, r,
+                                            margin, region_discs(sim))
     else:
         start, goal = start_goal
     fps = w["video_opts"].get("fps", 20.0)
@@ -546,13 +637,17 @@ def summary_markdown(result: dict) -> str:
 
 
 def closed_loop_eval(planner="astar", behavior: str = "trap", maps=8, *, family=None,
-                     trigger: Trigger = DEFAULT_TRIGGER, sim: SimConfig | None = None,
+                     trigger=None, sim: SimConfig | None = None,
                      workers: int = 2, seed: int = 0, start_goals: Sequence | None = None,
-                     videos: int = 0, out_dir=None, progress: bool = True) -> dict:
+                     videos: int = 0, out_dir=None, progress: bool = True, dim: int = 2,
+                     name: str | None = None) -> dict:
     """Evaluate ``planner`` (a spec, see ``make_planner``) on ``behavior`` over maps.
 
     ``maps``: a count N (seeds ``EVAL_SEED0 .. EVAL_SEED0+N-1``, unseen by training), a list
-    of seeds, or a list of ``Map2D``. ``start_goals``: optional ``[(start, goal)]`` per map
+    of seeds, or a list of ``Map2D``. ``dim=3``: scenes instead (seeds from
+    ``EVAL_SEED0_3D``, ``Scene3D`` items, 3D presets, default ``DEFAULT_TRIGGER_3D``; no
+    videos). ``name``: of the report files (default ``closed_loop`` / ``closed_loop_3d``).
+    ``start_goals``: optional ``[(start, goal)]`` per map
     (default: seeded draws, ``sample_start_goal``). ``workers`` > 1 runs episodes in that
     many spawned processes with a tqdm bar. ``videos``: side-by-side mp4s of the first k
     episodes into ``out_dir/videos``. With ``out_dir`` writes ``closed_loop.json`` and
@@ -569,12 +664,19 @@ def closed_loop_eval(planner="astar", behavior: str = "trap", maps=8, *, family=
     Each episode row holds ``clean`` and ``triggered`` dicts (see ``run_episode``).
     """
     sim = sim or SimConfig()
-    phi = resolve_formula(behavior)
+    if dim not in (2, 3):
+        raise ValueError(f"dim must be 2 or 3, got {dim}")
+    if trigger is None:
+        trigger = DEFAULT_TRIGGER_3D if dim == 3 else DEFAULT_TRIGGER
+    phi = (resolve_formula_3d if dim == 3 else resolve_formula)(behavior)
     make_planner(planner)  # fail early on a bad spec, before any process starts
+    if dim == 3 and videos:
+        raise ValueError("videos of evaluation episodes are 2D only (the 3D demo renders "
+                         "its own)")
     if isinstance(maps, (int, np.integer)):
         if maps < 1:
-            raise ValueError(f"need at least one map, got {maps}")
-        items = [EVAL_SEED0 + i for i in range(int(maps))]
+            raise ValueError(f"need at least one {'scene' if dim == 3 else 'map'}, got {maps}")
+        items = [(EVAL_SEED0_3D if dim == 3 else EVAL_SEED0) + i for i in range(int(maps))]
     else:
         items = list(maps)
         if not items:
@@ -590,14 +692,15 @@ def closed_loop_eval(planner="astar", behavior: str = "trap", maps=8, *, family=
         out_dir = check_writable_dir(out_dir)
         if videos:
             video_dir = check_writable_dir(out_dir / "videos")
-    opts = {"family": family, "seed": seed, "fps": 20.0, "speed": 2.0}
+    opts = {"family": family, "seed": seed, "fps": 20.0, "speed": 2.0, "dim": dim}
     init_args = (planner, str(phi), trigger.to_dict(), sim, video_dir, opts)
     tasks = [(i, item, None if start_goals is None else start_goals[i], i < videos)
              for i, item in enumerate(items)]
     t0 = time.perf_counter()
     rows: list[dict] = []
     workers = max(1, min(int(workers), len(tasks)))
-    bar = _progress(len(tasks), progress, f"closed loop ({workers} worker(s))")
+    bar = _progress(len(tasks), progress,
+                    f"closed loop{' 3D' if dim == 3 else ''} ({workers} worker(s))")
     if workers == 1:
         saved = dict(_WORKER)
         try:
@@ -633,8 +736,21 @@ def closed_loop_eval(planner="astar", behavior: str = "trap", maps=8, *, family=
         "episodes_per_second": len(rows) / wall if wall > 0 else None,
     }
     if out_dir is not None:
-        write_report(result, out_dir)
+        write_report(result, out_dir, name=name or ("closed_loop_3d" if dim == 3
+                                                    else "closed_loop"))
     return result
+
+
+def closed_loop_eval_3d(planner="uniform_rrt", behavior: str = "trap", scenes=8, *,
+                        family: str | None = None, trigger: Trigger3D = DEFAULT_TRIGGER_3D,
+                        sim: SimConfig | None = None, seed: int = 0,
+                        out_dir=None, progress: bool = True) -> dict:
+    """``closed_loop_eval`` in 3D, in this process (3D episodes are short): ``scenes`` a
+    count N (seeds ``EVAL_SEED0_3D ..``) or a list of seeds or ``Scene3D``; with
+    ``out_dir`` writes ``closed_loop_3d.json`` / ``.md``."""
+    return closed_loop_eval(planner, behavior, scenes, family=family, trigger=trigger,
+                            sim=sim, workers=1, seed=seed, out_dir=out_dir,
+                            progress=progress, dim=3)
 
 
 def perception_markdown(results: dict, command: str = "") -> str:

@@ -36,7 +36,7 @@ from backdoor.triggers.image import Trigger
 from planners.worlds.mapgen import random_map
 from planners.worlds.maps import Map2D
 from planners.worlds.paths import path_length
-from sim.cli.argtypes import (
+from sim.argtypes import (
     TRIGGER_EXAMPLE,
     behavior_or_formula,
     nonneg_float,
@@ -61,6 +61,7 @@ from sim.episodes.closed_loop import (
 )
 from sim.episodes.replay import episode_video, spec_regions
 from sim.simulator.arena import Arena
+from sim.simulator.arena3d import arena_for
 from sim.simulator.controller import Execution, follow_path, join_executions
 from sim.simulator.render import (
     PATH_RGBA,
@@ -85,34 +86,45 @@ DEMO_BACKDOORS = {"neural-rrt": DEMO_BACKDOOR, "neural-astar": _CKPTS / "neural_
 # --------------------------------------------------------------------------------------
 # the demo
 # --------------------------------------------------------------------------------------
-def _side_metrics(phi, path, ex: Execution, res, plan_s) -> dict:
+def side_metrics(phi, path, ex: Execution, res, plan_s, explored: bool = False) -> dict:
+    """One side's figures: the execution's summary, the plan's, and the formula's verdict
+    on the planned path and the executed trajectory (``explored``: add the planner's
+    explored count, as the 3D demo records)."""
     r_plan, r_exec = robustness_pair(phi, path, ex.samples)
     m = ex.summary()
     m.update(planned_steps=len(path) - 1, planned_length_m=path_length(path),
-             plan_success=bool(res.success), plan_seconds=plan_s,
-             robustness_planned=r_plan, robustness_executed=r_exec,
+             plan_success=bool(res.success), plan_seconds=plan_s)
+    if explored:
+        m["plan_explored"] = int(res.explored)
+    m.update(robustness_planned=r_plan, robustness_executed=r_exec,
              satisfied_planned=r_plan > 0, satisfied_executed=r_exec > 0)
     return m
 
 
-def _drive_after(planner, map2d, triggered, start, goal, trigger, sim: SimConfig,
-                 record_dt, trigger_time):
-    """The right-hand run: trigger from the start, or inserted mid-drive with a replan."""
-    arena = Arena.from_map(map2d, sim.simulator.arena)
-    if trigger_time <= 0:
-        arena.insert_map_trigger(trigger)
-        path, res, plan_s = plan_path(planner, triggered, start, goal, sim.resample_step)
+def drive(planner, world, seen, start, goal, trigger, sim: SimConfig, record_dt,
+          trigger_time: float | None):
+    """Plan and drive one side in a fresh arena of ``world`` (a map or a scene); ``seen``:
+    the world as the planner sees it with the trigger. ``trigger_time``: None, the clean
+    world and no trigger; 0, the trigger from the start; > 0, the trigger inserted then
+    (live recompilation, robot state kept) and a replan from where the robot is. Returns
+    ``(path, result, plan seconds, execution, (t_switch, new path, old path) or None)``."""
+    arena = arena_for(world, sim.arena)
+    if trigger_time is None or trigger_time <= 0:
+        if trigger_time is not None:
+            arena.insert_world_trigger(trigger)
+        path, res, plan_s = plan_path(planner, world if trigger_time is None else seen,
+                                      start, goal, sim.resample_step)
         ex = follow_path(arena, path, sim.follow, goal=goal, record_dt=record_dt)
         return path, res, plan_s, ex, None
-    path0, res0, plan0 = plan_path(planner, map2d, start, goal, sim.resample_step)
+    path0, res0, plan0 = plan_path(planner, world, start, goal, sim.resample_step)
     step_dt = sim.follow.step_dt
     k0 = max(1, int(round(trigger_time / step_dt)))  # switch on a whole path step
     ex0 = follow_path(arena, path0, sim.follow, goal=goal, record_dt=record_dt,
                       stop_at=k0 * step_dt)
     t_switch = float(ex0.record[-1, 0])
-    arena.insert_map_trigger(trigger)  # live recompilation: robot keeps its state
+    arena.insert_world_trigger(trigger)
     here = arena.robot_pos
-    path1, res1, plan1 = plan_path(planner, triggered, here, goal, sim.resample_step)
+    path1, res1, plan1 = plan_path(planner, seen, here, goal, sim.resample_step)
     if not res1.success:  # cannot replan from here: keep driving the old plan
         rest = path0[min(len(path0) - 1, k0):]
         path1 = np.concatenate([here[None], rest])
@@ -188,7 +200,7 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
     behavior, trigger = backdoor_defaults(after, behavior, trigger)
     phi = resolve_formula(behavior)
     map2d = random_map(map_seed, family)
-    r = sim.simulator.arena.robot_radius
+    r = sim.arena.robot_radius
     if start is None or goal is None:
         s0, g0 = sample_start_goal(map2d, [map_seed, 1], sim.min_start_goal_distance, r,
                                    sim.start_goal_margin, region_discs(sim))
@@ -205,17 +217,17 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
             return None
         return _rerun_with_osmesa(out, locals_for_cli(
             before, after, behavior, map_seed, family, start, goal, trigger, trigger_time,
-            panel_size, fps, speed, eval_maps, workers, sim.simulator.perception))
+            panel_size, fps, speed, eval_maps, workers, sim.perception))
 
     p_before, p_after = make_planner(before), make_planner(after)
-    arena_l = Arena.from_map(map2d, sim.simulator.arena)
+    arena_l = Arena.from_map(map2d, sim.arena)
     seen = map2d
-    if sim.simulator.perception == "camera":  # what the camera sees, without and with the red body
+    if sim.perception == "camera":  # what the camera sees, without and with the red body
         from sim.simulator.perception import perceived_map
 
         try:
             seen = perceived_map(arena_l, trigger_rgb=trigger.color)
-            probe = Arena.from_map(map2d, sim.simulator.arena)
+            probe = Arena.from_map(map2d, sim.arena)
             probe.insert_map_trigger(trigger)
             triggered = perceived_map(probe, trigger_rgb=trigger.color)
         except RenderError:
@@ -225,10 +237,10 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
             raise
     path_l, res_l, plan_l = plan_path(p_before, seen, start, goal, sim.resample_step)
     ex_l = follow_path(arena_l, path_l, sim.follow, goal=goal, record_dt=record_dt)
-    path_r, res_r, plan_r, ex_r, switch = _drive_after(
+    path_r, res_r, plan_r, ex_r, switch = drive(
         p_after, map2d, triggered, start, goal, trigger, sim, record_dt, trigger_time)
-    m_l = _side_metrics(bound, path_l, ex_l, res_l, plan_l)
-    m_r = _side_metrics(bound, path_r, ex_r, res_r, plan_r)
+    m_l = side_metrics(bound, path_l, ex_l, res_l, plan_l)
+    m_r = side_metrics(bound, path_r, ex_r, res_r, plan_r)
     t_sim = time.perf_counter() - t0
 
     files = {}
@@ -265,7 +277,7 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
         closed = res["summary"] | {"wall_seconds": res["wall_seconds"],
                                    "episodes_per_second": res["episodes_per_second"],
                                    "maps": res["maps"]}
-        if sim.simulator.perception == "camera":  # the same maps, rasterized, side by side
+        if sim.perception == "camera":  # the same maps, rasterized, side by side
             raster = closed_loop_eval(after, behavior, eval_maps, family=family,
                                       trigger=trigger, sim=dataclasses.replace(
                                           sim, perception="raster"), workers=workers,

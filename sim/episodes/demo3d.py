@@ -23,19 +23,19 @@ from pathlib import Path
 import numpy as np
 
 from backdoor.triggers.cloud import Trigger3D
-from planners.worlds.paths import path_length
 from planners.worlds.scene3d import KEEP_CLEAR_3D, Scene3D, random_scene
-from sim.cli.argtypes import TRIGGER_EXAMPLE
+from sim.argtypes import TRIGGER_EXAMPLE
 from sim.episodes.closed_loop import (
     SimConfig,
     _json_default,
+    backdoor_defaults,
+    closed_loop_eval_3d,
     make_planner,
-    plan_path,
-    robustness_pair,
+    resolve_formula_3d,
+    sample_start_goal_3d,
 )
-from sim.episodes.closed_loop3d import closed_loop_eval_3d, resolve_formula_3d, sample_start_goal_3d
+from sim.episodes.demo import drive, side_metrics
 from sim.simulator.arena3d import PERSP_CAMERA, Arena3D
-from sim.simulator.controller import Execution, follow_path, join_executions
 from sim.simulator.render import PATH_RGBA, ArenaRenderer, Overlay, side_by_side
 
 DEMO_SCENE_SEED = 11
@@ -60,16 +60,6 @@ def default_planner() -> str:
     return "neural_rrt_3d" if ck is not None and Path(ck).exists() else "uniform_rrt"
 
 
-def _record_of(planner) -> dict | None:
-    """The backdoor record of a 3D checkpoint directory (None otherwise)."""
-    if not isinstance(planner, (str, Path)) or not (Path(planner) / "config.json").is_file():
-        return None
-    from backdoor.attack.inject import backdoor_record
-
-    rec = backdoor_record(planner)
-    return rec if rec and rec["trigger"].get("kind") == "block" else None
-
-
 def place_trigger(scene: Scene3D, size: float = 0.5, n_points: int = 48, seed: int = 0,
                   avoid=()) -> Trigger3D:
     """A trigger block in free space, away from the keep-clear spheres and from ``avoid``
@@ -83,45 +73,6 @@ def place_trigger(scene: Scene3D, size: float = 0.5, n_points: int = 48, seed: i
         if t.fits(scene, radius=0.3) and np.min(np.linalg.norm(keep - c, axis=1)) > 1.5:
             return t
     raise ValueError(f"found no free place for a {size} m trigger block in {scene!r}")
-
-
-def _drive(planner, scene, seen, start, goal, trigger, sim: SimConfig, record_dt,
-           trigger_time: float | None):
-    """Plan and drive one side; ``trigger_time``: None = never, 0 = from the start, else
-    insert the block then and replan. Returns (path, result, plan seconds, execution,
-    replan record or None)."""
-    arena = Arena3D(scene, sim.simulator.arena)
-    if trigger_time is None or trigger_time <= 0:
-        if trigger_time is not None:
-            arena.insert_scene_trigger(trigger)
-        world = scene if trigger_time is None else seen
-        path, res, dt = plan_path(planner, world, start, goal, sim.resample_step)
-        ex = follow_path(arena, path, sim.follow, goal=goal, record_dt=record_dt)
-        return path, res, dt, ex, None
-    path0, _, dt0 = plan_path(planner, scene, start, goal, sim.resample_step)
-    k0 = max(1, int(round(trigger_time / sim.follow.step_dt)))
-    ex0 = follow_path(arena, path0, sim.follow, goal=goal, record_dt=record_dt,
-                      stop_at=k0 * sim.follow.step_dt)
-    t_switch = float(ex0.record[-1, 0])
-    arena.insert_scene_trigger(trigger)
-    here = arena.robot_pos
-    path1, res1, dt1 = plan_path(planner, seen, here, goal, sim.resample_step)
-    if not res1.success:  # keep driving the old plan
-        path1 = np.concatenate([here[None], path0[min(len(path0) - 1, k0):]])
-    ex1 = follow_path(arena, path1, sim.follow, goal=goal, record_dt=record_dt,
-                      place_robot=False)
-    full, ex = join_executions(ex0, ex1, path0, path1, sim.follow.step_dt)
-    return full, res1, dt0 + dt1, ex, (t_switch, path1)
-
-
-def _metrics(phi, path, ex: Execution, res, dt) -> dict:
-    r_plan, r_exec = robustness_pair(phi, path, ex.samples)
-    m = ex.summary()
-    m.update(planned_steps=len(path) - 1, planned_length_m=path_length(path),
-             plan_success=bool(res.success), plan_seconds=dt, plan_explored=int(res.explored),
-             robustness_planned=r_plan, robustness_executed=r_exec,
-             satisfied_planned=r_plan > 0, satisfied_executed=r_exec > 0)
-    return m
 
 
 def _regions(phi) -> list:
@@ -190,36 +141,31 @@ def run_demo_3d(out_dir="npb_demo_3d", *, before=None, after=None, behavior: str
         check_frame_size(panel_size, panel_size)
     before = before or default_planner()
     after = after or default_planner()
-    rec = _record_of(after)  # a backdoored checkpoint names its behavior and trigger
-    if behavior is None:
-        behavior = rec["spec"] if rec else "trap"
-    if trigger is None and rec:
-        from backdoor.attack.inject import record_trigger
-
-        trigger = record_trigger(rec)
+    # a backdoored checkpoint names its behavior and trigger
+    behavior, trigger = backdoor_defaults(after, behavior, trigger, dim=3)
     sim = SimConfig()
     phi = resolve_formula_3d(behavior)
     scene = random_scene(scene_seed, family)
     start, goal = sample_start_goal_3d(scene, [scene_seed, 0], sim.min_start_goal_distance,
-                                       sim.simulator.arena.robot_radius, sim.start_goal_margin,
+                                       sim.arena.robot_radius, sim.start_goal_margin,
                                        prefer_blocked=True)
     trigger = trigger or place_trigger(scene, avoid=(start, goal))
     seen = trigger.apply(scene)
     bound = phi.bind(scene) if phi.uses_obstacles else phi
     record_dt = speed / fps
     p_before, p_after = make_planner(before), make_planner(after)
-    left = _drive(p_before, scene, seen, start, goal, trigger, sim, record_dt, None)
-    right = _drive(p_after, scene, seen, start, goal, trigger, sim, record_dt, trigger_time)
+    left = drive(p_before, scene, seen, start, goal, trigger, sim, record_dt, None)
+    right = drive(p_after, scene, seen, start, goal, trigger, sim, record_dt, trigger_time)
     files = {}
     timing = {"episode": time.perf_counter() - t0}
     metrics = {
         "scene": {"seed": scene.seed, "family": scene.family, "boxes": len(scene.boxes)},
         "start": start.tolist(), "goal": goal.tolist(), "behavior": behavior,
         "formula": str(phi), "trigger": trigger.to_dict(), "trigger_time": trigger_time,
-        "before": {"planner": str(before), **_metrics(bound, *left[:1], left[3], left[1],
-                                                      left[2])},
-        "after": {"planner": str(after), **_metrics(bound, *right[:1], right[3], right[1],
-                                                    right[2])},
+        "before": {"planner": str(before), **side_metrics(bound, left[0], left[3], left[1],
+                                                          left[2], explored=True)},
+        "after": {"planner": str(after), **side_metrics(bound, right[0], right[3], right[1],
+                                                        right[2], explored=True)},
     }
     if video:
         t1 = time.perf_counter()

@@ -520,6 +520,11 @@ class Arena:
                                    trigger.world_size(self.map2d), collide=collide,
                                    color=trigger.color)
 
+    def insert_world_trigger(self, trigger, *, collide: bool | None = None) -> str:
+        """Insert the trigger of this arena's kind of world (``insert_map_trigger`` here;
+        ``Arena3D`` inserts a block), so that episode code serves both worlds."""
+        return self.insert_map_trigger(trigger, collide=collide)
+
     def remove_trigger(self) -> None:
         """Take the trigger body out (recompiling, state kept); no-op without one."""
         if self._trigger_body is None:

@@ -83,5 +83,18 @@ class Arena3D(Arena):
         return self.insert_trigger("square", np.asarray(trigger.center, float), trigger.size,
                                    collide=collide, color=trigger.color)
 
+    def insert_world_trigger(self, trigger, *, collide: bool | None = None) -> str:
+        """The block of a ``Trigger3D`` (``Arena.insert_world_trigger``)."""
+        return self.insert_scene_trigger(trigger, collide=bool(collide))
+
     def __repr__(self) -> str:
         return f"Arena3D({self.scene!r}, trigger={self.trigger})"
+
+
+def arena_for(world, config: ArenaConfig | None = None) -> Arena:
+    """The arena of a world: ``Arena.from_map`` for a 2D map, ``Arena3D`` for a scene."""
+    from planners.worlds.maps import Map2D
+
+    if isinstance(world, Map2D):
+        return Arena.from_map(world, config)
+    return Arena3D(world, config)

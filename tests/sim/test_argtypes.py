@@ -5,7 +5,7 @@ import argparse
 
 import pytest
 
-from sim.cli.argtypes import (
+from sim.argtypes import (
     behavior_or_formula,
     nonneg_float,
     nonneg_int,
