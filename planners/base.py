@@ -67,31 +67,31 @@ def broadcast_problems(maps, starts, goals) -> tuple[list[Map2D], np.ndarray, np
     return maps, s, g
 
 
-def check_problem(map2d: Map2D, start_xy, goal_xy, radius: float):
-    """Validate one problem as every grid planner does.
+def check_problem(world, start_xy, goal_xy, radius: float):
+    """Validate one problem as every planner does, on a 2D map or a 3D scene.
 
-    Returns ``(start (2,), goal (2,), None)`` when both points are usable, or
+    Returns ``(start (d,), goal (d,), None)`` when both points are usable, or
     ``(None, None, failed PlanResult)`` saying why not (in an obstacle). Raises ValueError for
-    input that is not a planning problem: not a map, not a finite ``(x, y)`` pair, or a
-    point outside the map (``MapError``).
+    input that is not a planning problem: not a world, not a finite point of the world's
+    dimension, or a point outside the world (``MapError``, a ValueError).
     """
-    from planners.worlds.world import check_on_world
+    from planners.worlds.world import check_on_world, check_world
 
-    if not isinstance(map2d, Map2D):
-        raise ValueError(f"map2d must be a planners.worlds.maps.Map2D, got {type(map2d).__name__}")
+    d = 2 if isinstance(check_world(world), Map2D) else 3
+    what = "(x, y) pair" if d == 2 else "(x, y, z) point"
     pts = []
     for name, xy in (("start", start_xy), ("goal", goal_xy)):
         p = np.asarray(xy, dtype=np.float64)
-        if p.shape != (2,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"{name} must be a finite (x, y) pair in meters, got {xy!r}")
-        check_on_world(map2d, p, name)
+        if p.shape != (d,) or not np.all(np.isfinite(p)):
+            raise MapError(f"{name} must be a finite {what} in meters, got {xy!r}")
+        check_on_world(world, p, name)
         pts.append(p)
     start, goal = pts
     try:
-        map2d.check_point(start, "start", radius)
-        map2d.check_point(goal, "goal", radius)
+        world.check_point(start, "start", radius)
+        world.check_point(goal, "goal", radius)
     except MapError as e:
-        return None, None, PlanResult.failure(reason=str(e))
+        return None, None, PlanResult.failure(dim=d, reason=str(e))
     return start, goal, None
 
 

@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from planners.base import Planner
+from planners.base import Planner, check_problem
 from planners.result import PlanResult
 from planners.worlds import world as worlds
 from planners.worlds.maps import ROBOT_RADIUS, MapError
@@ -412,15 +412,13 @@ def subdivide(poly: np.ndarray, step: float) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def check_endpoints(world, start, goal, radius: float, dim: int) -> str | None:
-    """Why a problem cannot be planned (in collision; outside the world, for callers that
-    skip ``broadcast_worlds``), or None."""
+def endpoint_failure(world, start, goal, radius: float) -> PlanResult | None:
+    """``check_problem``'s failed result for a problem that cannot be planned, also for
+    endpoints outside the world (repairs start from roll-out states), or None."""
     try:
-        worlds.check_point(world, start, "start", radius)
-        worlds.check_point(world, goal, "goal", radius)
+        return check_problem(world, start, goal, radius)[2]
     except MapError as e:
-        return str(e)
-    return None
+        return PlanResult.failure(dim=len(start), reason=str(e))
 
 
 def run_searches(ws: Sequence, starts: np.ndarray, goals: np.ndarray, cfg: RRTConfig,
@@ -430,9 +428,9 @@ def run_searches(ws: Sequence, starts: np.ndarray, goals: np.ndarray, cfg: RRTCo
     results: list[PlanResult | None] = [None] * len(ws)
     active: list[tuple[int, _Search]] = []
     for i, (w, s, g) in enumerate(zip(ws, starts, goals, strict=True)):
-        why = check_endpoints(w, s, g, cfg.radius, len(s))
-        if why is not None:
-            results[i] = PlanResult.failure(dim=len(s), reason=why)
+        failed = endpoint_failure(w, s, g, cfg.radius)
+        if failed is not None:
+            results[i] = failed
             continue
         active.append((i, _Search(w, s, g, cfg, problem_seed(seed, s, g), proposal is not None)))
     while active:
@@ -524,9 +522,9 @@ class RRTConnect(Planner):
 
     def _solve(self, world, start, goal) -> PlanResult:
         cfg, d = self.cfg, len(start)
-        why = check_endpoints(world, start, goal, cfg.radius, d)
-        if why is not None:
-            return PlanResult.failure(dim=d, reason=why)
+        failed = endpoint_failure(world, start, goal, cfg.radius)
+        if failed is not None:
+            return failed
         rng = problem_seed(self.seed, start, goal)
         checker = worlds.exact_checker(world, cfg.radius)
         ext = worlds.extent(world)
