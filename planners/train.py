@@ -195,19 +195,95 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
     the CPU): each rank trains on its share of every global batch of ``cfg.batch_size``,
     gradients are averaged, rank 0 writes.
     """
-    rep = replicas or Replicas()
-    main = rep.is_main
     if select not in ("hmean", "last"):
         raise ValueError(f"select must be 'hmean' or 'last', got {select!r}")
+    recipe = _GridRecipe(train_set, val_set, cfg, select, on_epoch)
+    return fit(model, out_dir, cfg, recipe, info=info, progress=progress, log=log,
+               extra_loss=extra_loss, replicas=replicas)
+
+
+class _GridRecipe:
+    """What ``fit`` needs to train a grid planner (Neural A*) on a ``ProblemSet``:
+    validation Hmean against classical A*, the higher the better."""
+
+    score_name = "Hmean"
+
+    def __init__(self, train_set, val_set, cfg: TrainConfig, select: str, on_epoch):
+        self.train, self.val, self.cfg, self.select = train_set, val_set, cfg, select
+        self.on_epoch = on_epoch
+        self.ident = {"train_data": _fingerprint(train_set), "val_data": _fingerprint(val_set)}
+        self.best0 = {"hmean": -1.0, "epoch": 0}
+        self.n_batches = -(-len(train_set) // cfg.batch_size)
+
+    def resume_note(self, best: dict) -> str:
+        return f"best Hmean {best['hmean']:.3f} at epoch {best['epoch']}"
+
+    def batches(self, epoch: int, rep):
+        order = np.random.default_rng([self.cfg.seed, epoch]).permutation(len(self.train))
+        bs = self.cfg.batch_size
+        for k in range(self.n_batches):
+            idx = rep.share(order[k * bs: (k + 1) * bs])
+            batch = _to(self.train.batch(idx), rep.device)
+            yield idx, batch, batch
+
+    def loss(self, model, batch):
+        return model.training_loss(batch)
+
+    def postfix(self, losses, stats) -> dict:
+        return {"loss": f"{np.mean(losses[-20:]):.4f}",
+                "exp": f"{stats[-1].get('expanded', 0):.0f}"}
+
+    def evaluate(self, epoch, model, t_train, losses, stats, extras, rep):
+        t1 = time.perf_counter()
+        val = validate(model, self.val, self.cfg.val_batch_size)
+        t_val = time.perf_counter() - t1
+        row = {"epoch": epoch, "loss": float(np.mean(losses)), "train_seconds": round(t_train, 2),
+               "world_size": rep.world_size,
+               "val_seconds": round(t_val, 2), **{f"val_{k}": v for k, v in val.items()},
+               "train_expanded": float(np.mean([s.get("expanded", 0) for s in stats])),
+               "train_solved": float(np.mean([s.get("solved", 0) for s in stats])),
+               **{f"train_{k}": float(np.mean(v)) for k, v in extras.items()}}
+        if self.on_epoch is not None:
+            model.eval()
+            t2 = time.perf_counter()
+            row.update(self.on_epoch(epoch, model) or {})
+            row["curve_seconds"] = round(time.perf_counter() - t2, 2)
+        line = (f"epoch {epoch}: loss {row['loss']:.4f}  val Opt {val['opt']:.3f} Exp "
+                f"{val['exp']:.3f} Hmean {val['hmean']:.3f} success {val['success']:.3f}  "
+                f"({t_train:.0f} s train, {t_val:.0f} s val)")
+        return row, {"hmean": val["hmean"], "epoch": epoch, **val}, t_val, line
+
+    def better(self, new: dict, best: dict) -> bool:
+        return self.select == "last" or new["hmean"] > best["hmean"]
+
+    def info(self, info, meta) -> dict:
+        return _info(info, self.cfg, meta, self.train, self.val)
+
+
+def fit(model, out_dir, cfg: TrainConfig, recipe, *, info: dict | None = None,
+        progress: bool = True, log=print, extra_loss=None, replicas: Replicas | None = None
+        ) -> dict:
+    """The one epoch loop of every trainer (module doc): resumable state, Adam steps on the
+    batches ``recipe`` draws (data-parallel under ``replicas``: gradients averaged, rank 0
+    writes), the learning-rate schedule, ``extra_loss(model, idx, arg) -> (loss, stats)``
+    added to every batch's loss (its stats' means into the epoch's row as
+    ``train_<name>``), validation, the best epoch's checkpoint and the early stop
+    (``end_epoch``). ``recipe`` holds what differs between planners: ``ident``,
+    ``best0``, ``n_batches``, ``score_name``, ``resume_note(best)``, ``batches(epoch, rep)``
+    (yields ``(idx, batch, arg)``), ``loss(model, batch)``, ``postfix(losses, stats)``,
+    ``evaluate(...)`` (the epoch's row, its best-record candidate, the validation seconds,
+    the log line), ``better(new, best)`` and ``info(info, meta)``. Returns the run's
+    metadata (``history``, ``best``, ``finished``, ...)."""
     from tqdm import tqdm
 
+    rep = replicas or Replicas()
+    main = rep.is_main
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     model.to(rep.device)
     rep.broadcast_parameters(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    ident = {"train_config": cfg.to_dict(), "model_config": model.config(),
-             "train_data": _fingerprint(train_set), "val_data": _fingerprint(val_set)}
+    ident = {"train_config": cfg.to_dict(), "model_config": model.config(), **recipe.ident}
     log = log if main else (lambda *_: None)
     info = {**(info or {}), **rep.record()}
     state_path = out / STATE_NAME
@@ -215,33 +291,27 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
         tensors, meta = _read_state(state_path)
         check_resume(meta, ident, state_path, log)
         _apply_state(tensors, meta, model, opt)
-        log(f"resuming {out} after epoch {meta['epoch']} (best Hmean "
-            f"{meta['best']['hmean']:.3f} at epoch {meta['best']['epoch']})")
+        log(f"resuming {out} after epoch {meta['epoch']} ({recipe.resume_note(meta['best'])})")
     else:
         meta = {**ident, "epoch": 0, "history": [], "finished": False, "train_seconds": 0.0,
-                "best": {"hmean": -1.0, "epoch": 0}}
+                "best": dict(recipe.best0)}
     if meta["finished"]:
         log(f"{out}: training already finished at epoch {meta['epoch']}")
         return meta
-    n = len(train_set)
-    n_batches = -(-n // cfg.batch_size)
+    n_batches = recipe.n_batches
     while meta["epoch"] < cfg.epochs:
         epoch = meta["epoch"] + 1
-        order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
+        batches = recipe.batches(epoch, rep)
         model.train()
         t0 = time.perf_counter()
         losses, stats, extras = [], [], {}
         bar = tqdm(range(n_batches), desc=f"epoch {epoch}/{cfg.epochs}", unit="batch",
                    disable=not (progress and main), leave=False)
         for k in bar:
-            idx = rep.share(order[k * cfg.batch_size : (k + 1) * cfg.batch_size])
-            if cfg.lr_schedule != "constant":
-                for group in opt.param_groups:
-                    group["lr"] = cfg.lr_at((epoch - 1 + k / n_batches) / cfg.epochs)
-            batch = _to(train_set.batch(idx), rep.device)
-            loss, st = model.training_loss(batch)
+            idx, batch, arg = next(batches)
+            loss, st = recipe.loss(model, batch)
             if extra_loss is not None:
-                more, est = extra_loss(model, idx, batch)
+                more, est = extra_loss(model, idx, arg)
                 loss = loss + more
                 for key, v in est.items():
                     extras.setdefault(key, []).append(float(v))
@@ -250,38 +320,26 @@ def train_planner(model, train_set: ProblemSet, val_set: ProblemSet, out_dir, cf
             rep.average_gradients(model.parameters(), len(idx))
             if cfg.grad_clip:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr_at(((epoch - 1) * n_batches + k) / (cfg.epochs * n_batches))
             opt.step()
             losses.append(rep.mean(float(loss.detach()), len(idx)))
             stats.append(st)
-            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}",
-                            exp=f"{st.get('expanded', 0):.0f}")
+            bar.set_postfix(**recipe.postfix(losses, stats))
         bar.close()
         t_train = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        val = validate(model, val_set, cfg.val_batch_size)
-        t_val = time.perf_counter() - t1
-        row = {"epoch": epoch, "loss": float(np.mean(losses)), "train_seconds": round(t_train, 2),
-               "world_size": rep.world_size,
-               "val_seconds": round(t_val, 2), **{f"val_{k}": v for k, v in val.items()},
-               "train_expanded": float(np.mean([s.get("expanded", 0) for s in stats])),
-               "train_solved": float(np.mean([s.get("solved", 0) for s in stats])),
-               **{f"train_{k}": float(np.mean(v)) for k, v in extras.items()}}
-        if on_epoch is not None:
-            model.eval()
-            t2 = time.perf_counter()
-            row.update(on_epoch(epoch, model) or {})
-            row["curve_seconds"] = round(time.perf_counter() - t2, 2)
+        row, best, val_s, line = recipe.evaluate(epoch, model, t_train, losses, stats, extras,
+                                                 rep)
         meta["history"].append(row)
         meta["epoch"] = epoch
-        meta["train_seconds"] = meta["train_seconds"] + t_train + t_val
-        log(f"epoch {epoch}: loss {row['loss']:.4f}  val Opt {val['opt']:.3f} Exp "
-            f"{val['exp']:.3f} Hmean {val['hmean']:.3f} success {val['success']:.3f}  "
-            f"({t_train:.0f} s train, {t_val:.0f} s val)")
-        if select == "last" or val["hmean"] > meta["best"]["hmean"]:
-            meta["best"] = {"hmean": val["hmean"], "epoch": epoch, **val}
+        meta["train_seconds"] = meta["train_seconds"] + t_train + val_s
+        log(line)
+        if recipe.better(best, meta["best"]):
+            meta["best"] = best
             if main:
-                model.save(out, info=_info(info, cfg, meta, train_set, val_set))
-        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, "Hmean", main):
+                model.save(out, info=recipe.info(info, meta))
+        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, recipe.score_name,
+                     main):
             break
     rep.barrier()
     return meta

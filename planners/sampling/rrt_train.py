@@ -27,12 +27,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from planners.checkpoint import STATE_NAME
 from planners.data.dataset import (
     SPLITS,
     DatasetConfig,
@@ -41,14 +39,7 @@ from planners.data.dataset import (
     read_shard,
     scene_from_shard,
 )
-from planners.train import (
-    TrainConfig,
-    _apply_state,
-    _read_state,
-    check_resume,
-    end_epoch,
-    hardware,
-)
+from planners.train import TrainConfig, _to, fit, hardware
 from planners.worlds.maps import ROBOT_RADIUS
 
 
@@ -321,10 +312,8 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
     gradients; rank 0 writes. The extra term's random draws are the rank's own then.
     """
     from planners.distributed import Replicas
-    from planners.train import _to
 
     rep = replicas or Replicas()
-    main = rep.is_main
     if rep.device.type != "cpu":
         raise ValueError(f"the sampling planner trains and plans on the CPU (its roll-outs "
                          f"and collision checks are numpy); got --device {rep.device}: use "
@@ -335,48 +324,41 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
         raise ValueError(f"select must be 'loss', 'last', 'plan' with plan_eval > 0 or "
                          f"'on_epoch' with an on_epoch callback; got {select!r} with "
                          f"plan_eval={plan_eval}")
-    from tqdm import tqdm
-
     if train.dim != model.dim or val.dim != model.dim:
         raise ValueError(f"a {model.dim}D planner cannot train on {train.dim}D demonstrations")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    model.to(rep.device)
-    rep.broadcast_parameters(model)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    ident = {"train_config": cfg.to_dict(), "model_config": model.config(),
-             "train_data": _fingerprint(train), "val_data": _fingerprint(val),
-             "max_batches": max_batches, "select": select, "plan_eval": plan_eval}
-    log = log if main else (lambda *_: None)
-    info = {**(info or {}), **rep.record()}
-    state_path = out / STATE_NAME
-    if state_path.exists():
-        tensors, meta = _read_state(state_path)
-        check_resume(meta, ident, state_path, log)
-        _apply_state(tensors, meta, model, opt)
-        log(f"resuming {out} after epoch {meta['epoch']} (best {select} score "
-            f"{meta['best']['score']:.4f} at epoch {meta['best']['epoch']})")
-    else:
-        meta = {**ident, "epoch": 0, "history": [], "finished": False, "train_seconds": 0.0,
-                "best": {"score": float("inf"), "epoch": 0}}
-    if meta["finished"]:
-        log(f"{out}: training already finished at epoch {meta['epoch']}")
-        return meta
-    n = len(train)
-    n_batches = -(-n // cfg.batch_size)
-    if max_batches is not None:
-        n_batches = min(n_batches, max_batches)
-    while meta["epoch"] < cfg.epochs:
-        epoch = meta["epoch"] + 1
+    recipe = _SamplerRecipe(train, val, cfg, select, plan_eval, max_batches, on_epoch,
+                            hist_noise)
+    return fit(model, out_dir, cfg, recipe, info=info, progress=progress, log=log,
+               extra_loss=extra_loss, replicas=rep)
+
+
+class _SamplerRecipe:
+    """What ``planners.train.fit`` needs to train the sampler on a ``DemoSet``: every batch
+    with its demonstrations' twins, the validation loss (and plans), the lower the score
+    the better (``select``)."""
+
+    def __init__(self, train: DemoSet, val: DemoSet, cfg: TrainConfig, select: str,
+                 plan_eval: int, max_batches: int | None, on_epoch, hist_noise: float):
+        self.train, self.val, self.cfg, self.select = train, val, cfg, select
+        self.plan_eval, self.on_epoch, self.hist_noise = plan_eval, on_epoch, hist_noise
+        self.ident = {"train_data": _fingerprint(train), "val_data": _fingerprint(val),
+                      "max_batches": max_batches, "select": select, "plan_eval": plan_eval}
+        self.best0 = {"score": float("inf"), "epoch": 0}
+        self.score_name = f"{select} score"
+        n = -(-len(train) // cfg.batch_size)
+        self.n_batches = n if max_batches is None else min(n, max_batches)
+
+    def resume_note(self, best: dict) -> str:
+        return f"best {self.select} score {best['score']:.4f} at epoch {best['epoch']}"
+
+    def batches(self, epoch: int, rep):
+        """The epoch's batches, from ``(seed, epoch)`` alone; the extra term gets the
+        epoch's generator (or, data-parallel, the rank's own)."""
+        cfg, train = self.cfg, self.train
         rng = np.random.default_rng([cfg.seed, epoch])
         torch.manual_seed(int(rng.integers(2**31)) + rep.rank)
-        order = rng.permutation(n)
-        model.train()
-        t0 = time.perf_counter()
-        losses, rmses, extras = [], [], {}
-        bar = tqdm(range(n_batches), desc=f"epoch {epoch}/{cfg.epochs}", unit="batch",
-                   disable=not (progress and main), leave=False)
-        for k in bar:
+        order = rng.permutation(len(train))
+        for k in range(self.n_batches):
             whole = order[k * cfg.batch_size:(k + 1) * cfg.batch_size]
             idx = train.with_twins(whole)
             batch = train.batch(idx, rng)
@@ -385,61 +367,47 @@ def train_neural_rrt(model, train: DemoSet, val: DemoSet, out_dir, cfg: TrainCon
                 mine = train.with_twins(rep.share(whole))
                 batch = rows_of(batch, [int(np.flatnonzero(idx == i)[0]) for i in mine])
                 idx, own_rng = mine, np.random.default_rng([cfg.seed, epoch, k, rep.rank])
-            loss, st = model.training_loss(_to(batch, rep.device), noise=hist_noise)
-            if extra_loss is not None:
-                more, est = extra_loss(model, idx, own_rng)
-                loss = loss + more
-                for key, v in est.items():
-                    extras.setdefault(key, []).append(float(v))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            rep.average_gradients(model.parameters(), len(idx))
-            if cfg.grad_clip:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr_at(((epoch - 1) * n_batches + k) / (cfg.epochs * n_batches))
-            opt.step()
-            losses.append(rep.mean(float(loss.detach()), len(idx)))
-            rmses.append(st["rmse_m"])
-            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}",
-                            rmse=f"{np.mean(rmses[-20:]):.3f}")
-        bar.close()
-        t_train = time.perf_counter() - t0
+            yield idx, _to(batch, rep.device), own_rng
+
+    def loss(self, model, batch):
+        return model.training_loss(batch, noise=self.hist_noise)
+
+    def postfix(self, losses, stats) -> dict:
+        return {"loss": f"{np.mean(losses[-20:]):.3f}",
+                "rmse": f"{np.mean([s['rmse_m'] for s in stats[-20:]]):.3f}"}
+
+    def evaluate(self, epoch, model, t_train, losses, stats, extras, rep):
         t1 = time.perf_counter()
-        val_stats = evaluate_loss(model, val, cfg.val_batch_size)
+        val_stats = evaluate_loss(model, self.val, self.cfg.val_batch_size)
         row = {"epoch": epoch, "loss": float(np.mean(losses)),
-               "train_rmse_m": float(np.mean(rmses)), "train_seconds": round(t_train, 2),
-               "world_size": rep.world_size,
-               "batches": n_batches, **{f"val_{k}": v for k, v in val_stats.items()},
+               "train_rmse_m": float(np.mean([s["rmse_m"] for s in stats])),
+               "train_seconds": round(t_train, 2), "world_size": rep.world_size,
+               "batches": self.n_batches, **{f"val_{k}": v for k, v in val_stats.items()},
                **{f"train_{k}": float(np.mean(v)) for k, v in extras.items()}}
-        if plan_eval:
+        if self.plan_eval:
             row.update({f"val_plan_{k}": v for k, v in
-                        evaluate_plans(model, val, plan_eval).items()})
-        if on_epoch is not None:
+                        evaluate_plans(model, self.val, self.plan_eval).items()})
+        if self.on_epoch is not None:
             model.eval()
-            row.update(on_epoch(epoch, model) or {})
+            row.update(self.on_epoch(epoch, model) or {})
             model.train()
         row["val_seconds"] = round(time.perf_counter() - t1, 2)
-        meta["history"].append(row)
-        meta["epoch"] = epoch
-        meta["train_seconds"] += t_train + row["val_seconds"]
         extra = (f"  plans: success {row['val_plan_success']:.3f} samples "
-                 f"{row['val_plan_samples']:.1f}" if plan_eval else "")
-        log(f"epoch {epoch}: loss {row['loss']:.4f}  val loss {val_stats['loss']:.4f} rmse "
-            f"{val_stats['rmse_m']:.3f} m sigma {val_stats['sigma_m']:.3f} m{extra}  "
-            f"({t_train:.0f} s train, {row['val_seconds']:.0f} s val)")
+                 f"{row['val_plan_samples']:.1f}" if self.plan_eval else "")
+        line = (f"epoch {epoch}: loss {row['loss']:.4f}  val loss {val_stats['loss']:.4f} rmse "
+                f"{val_stats['rmse_m']:.3f} m sigma {val_stats['sigma_m']:.3f} m{extra}  "
+                f"({t_train:.0f} s train, {row['val_seconds']:.0f} s val)")
         score = {"plan": row.get("val_plan_samples"), "loss": val_stats["loss"],
-                 "last": -epoch, "on_epoch": row.get("select_score")}[select]
-        if score < meta["best"]["score"]:
-            meta["best"] = {"epoch": epoch, "score": score, "select": select, **val_stats,
-                            **{k: v for k, v in row.items() if k.startswith("val_plan_")}}
-            if main:
-                model.save(out, info=_info(info, cfg, meta, train, val))
-        if end_epoch(meta, epoch, cfg, out, state_path, model, opt, log, f"{select} score",
-                     main):
-            break
-    rep.barrier()
-    return meta
+                 "last": -epoch, "on_epoch": row.get("select_score")}[self.select]
+        best = {"epoch": epoch, "score": score, "select": self.select, **val_stats,
+                **{k: v for k, v in row.items() if k.startswith("val_plan_")}}
+        return row, best, row["val_seconds"], line
+
+    def better(self, new: dict, best: dict) -> bool:
+        return new["score"] < best["score"]
+
+    def info(self, info, meta) -> dict:
+        return _info(info, self.cfg, meta, self.train, self.val)
 
 
 def rows_of(batch: dict, rows) -> dict:
