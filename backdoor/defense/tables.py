@@ -68,6 +68,23 @@ class DefenseConfig:
     def to_dict(self) -> dict:
         return {**asdict(self), "experiment": self.experiment.to_dict()}
 
+    @classmethod
+    def from_file(cls, path) -> DefenseConfig:
+        """Settings from a JSON config file (``to_dict``'s layout: the injection run's
+        settings under ``experiment``)."""
+        from backdoor.experiments.tables import read_settings, settings_from
+
+        d = dict(read_settings(path))
+        exp = ExperimentConfig.from_dict(d.pop("experiment", {}))
+        return settings_from(cls, {**d, "experiment": exp})
+
+    def to_file(self, path) -> Path:
+        """Write the settings as a JSON config file, atomically."""
+        from planners.data.dataset import atomic_write_json
+
+        atomic_write_json(Path(path), self.to_dict())
+        return Path(path)
+
 
 @dataclass(frozen=True)
 class Unit:

@@ -122,6 +122,54 @@ class ExperimentConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> ExperimentConfig:
+        """Settings from a dict of this class's fields (a config file); an unknown key is
+        an error that names the known ones."""
+        return settings_from(cls, d)
+
+    @classmethod
+    def from_file(cls, path) -> ExperimentConfig:
+        """Settings from a JSON config file (``to_file``; the committed runs' files sit
+        beside their tables in ``benchmarks/results/``)."""
+        return cls.from_dict(read_settings(path))
+
+    def to_file(self, path) -> Path:
+        """Write the settings as a JSON config file, atomically."""
+        from planners.data.dataset import atomic_write_json
+
+        atomic_write_json(Path(path), self.to_dict())
+        return Path(path)
+
+
+def read_settings(path) -> dict:
+    """The JSON object of a config file, or a clear error."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"no config file at {p}: give the path of a JSON file of settings "
+                         "(e.g. benchmarks/results/sampler_tables.config.json)")
+    try:
+        d = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p} is not valid JSON: {e}") from e
+    if not isinstance(d, dict):
+        raise ValueError(f"{p} must hold a JSON object of settings, got {type(d).__name__}")
+    return d
+
+
+def settings_from(cls, d: dict):
+    """A settings dataclass from a dict of its fields, or an error naming the known ones;
+    keys that begin with ``_`` are notes (a file's provenance) and are skipped."""
+    from dataclasses import fields
+
+    known = {f.name for f in fields(cls)}
+    d = {k: v for k, v in d.items() if not k.startswith("_")}
+    extra = sorted(set(d) - known)
+    if extra:
+        raise ValueError(f"unknown {cls.__name__} setting(s) {', '.join(extra)}; known: "
+                         f"{', '.join(sorted(known))}")
+    return cls(**d)
+
 
 DATASET_ARGS = {"neural-astar": "--seed 0",
                 "neural-rrt": "--seed 0 --maps 1000 --paths-per-map 20 --maps-per-shard 50",

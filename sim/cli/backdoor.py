@@ -280,9 +280,7 @@ def cmd_backdoor_eval(a) -> int:
 
 
 def cmd_tables(a) -> int:
-    from backdoor.attack.training_run import run_overrides
     from backdoor.experiments.tables import (
-        ExperimentConfig,
         load_results,
         run_cells,
         table_cells,
@@ -290,16 +288,7 @@ def cmd_tables(a) -> int:
     )
     from sim.bench.throughput import machine
 
-    cfg = ExperimentConfig(data_root=a.data_root, out=a.out, eval_maps=a.maps,
-                           eval_per_map=a.per_map, train_maps=a.train_maps,
-                           sampler_regime=a.sampler_regime.replace("-", " "),
-                           sampler_train_maps=a.sampler_train_maps,
-                           poison_rate_sampler=a.sampler_poison_rate,
-                           sampler_recipe=run_overrides(a.sampler_set, "--sampler-set"))
-    if a.epochs:
-        cfg.epochs = {k: int(a.epochs) for k in cfg.epochs}
-    if a.steps:
-        cfg.steps = {k: int(a.steps) for k in cfg.steps}
+    cfg = experiment_settings(a)
     cells = [c for c in table_cells(tuple(a.tables), seed=a.seed, sdd=a.sdd)
              if (not a.planners or c.planner in a.planners)
              and (not a.methods or c.method in a.methods)
@@ -319,12 +308,51 @@ def cmd_tables(a) -> int:
             write_sensitivity_png(rec.parent / "trigger_sensitivity.png", record)
     results = load_results(cfg)
     command = "npb " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    files = settings_files(cfg, a.write)
     header = (f"# Backdoor injection tables\n\nCommand: `{command}` · this invocation "
               f"{time.time() - t0:.0f} s (cells already finished are read back) · machine: "
-              f"`{json.dumps(machine())}`\n\nSettings: `{json.dumps(cfg.to_dict())}`\n\n"
-              + _data_lines(cfg, cells))
+              f"`{json.dumps(machine())}`\n\nSettings ({files}; rerun with `--config` "
+              f"on that file): `{json.dumps(cfg.to_dict())}`\n\n" + _data_lines(cfg, cells))
     emit_markdown(tables_markdown(results, header), a.write)
     return 0
+
+
+def experiment_settings(a):
+    """The ``ExperimentConfig`` of ``npb tables``: the ``--config`` file's settings (else
+    the defaults), then every setting flag given on the command line."""
+    from backdoor.attack.training_run import run_overrides
+    from backdoor.experiments.tables import ExperimentConfig
+
+    cfg = ExperimentConfig.from_file(a.config) if a.config else ExperimentConfig()
+    flags = {"data_root": a.data_root, "out": a.out, "eval_maps": a.maps,
+             "eval_per_map": a.per_map, "train_maps": a.train_maps,
+             "sampler_regime": a.sampler_regime and a.sampler_regime.replace("-", " "),
+             "sampler_train_maps": a.sampler_train_maps,
+             "poison_rate_sampler": a.sampler_poison_rate}
+    for k, v in flags.items():
+        if v is not None:
+            setattr(cfg, k, v)
+    if a.sampler_set:
+        cfg.sampler_recipe = {**cfg.sampler_recipe,
+                              **run_overrides(a.sampler_set, "--sampler-set")}
+    if a.epochs:
+        cfg.epochs = {k: int(a.epochs) for k in cfg.epochs}
+    if a.steps:
+        cfg.steps = {k: int(a.steps) for k in cfg.steps}
+    if not cfg.data_root or (not a.config and a.data_root is None):
+        raise ValueError("give --data-root (the folder of the datasets) or a --config file "
+                         "that names it")
+    return cfg
+
+
+def settings_files(cfg, write: str | None) -> str:
+    """Write the run's settings as config files: ``OUT/<name>.json`` and, with ``--write
+    X.md``, ``X.config.json`` beside the tables. Returns the files, for the header."""
+    name = "experiment.json" if hasattr(cfg, "sampler_regime") else "defense.json"
+    files = [cfg.to_file(Path(cfg.out) / name)]
+    if write:
+        files.append(cfg.to_file(Path(write).with_suffix(".config.json")))
+    return ", ".join(f"`{f.name if i else f}`" for i, f in enumerate(files))
 
 
 def emit_markdown(text: str, write: str | None) -> None:
@@ -620,10 +648,17 @@ def add_backdoor_parsers(sub) -> None:
     tb = sub.add_parser("tables", help="regenerate the injection tables (I, II, III, sweep)",
                         description="Run every cell of the chosen tables (resumable: finished "
                         "cells are kept) and write the markdown beside the paper's numbers.")
-    tb.add_argument("--data-root", required=True,
+    tb.add_argument("--config", metavar="FILE.json",
+                    help="the run's settings (ExperimentConfig fields: steps, learning rates, "
+                    "lambda and epochs per planner, sizes, the sampler recipe), e.g. the "
+                    "committed benchmarks/results/sampler_tables.config.json; flags given "
+                    "here win. Every run writes its settings to OUT/experiment.json and, "
+                    "with --write X.md, to X.config.json")
+    tb.add_argument("--data-root", default=None,
                     help="directory holding data2d, ds2d and ds3d datasets (and sdd, with "
-                    "--sdd)")
-    tb.add_argument("--out", default="runs/backdoor", help="cells and checkpoints go here")
+                    "--sdd); required unless --config names it")
+    tb.add_argument("--out", default=None, help="cells and checkpoints go here (default "
+                    "runs/backdoor)")
     tb.add_argument("--tables", nargs="+", default=["I", "II", "III", "sweep"],
                     choices=["I", "II", "III", "sweep"])
     tb.add_argument("--planners", nargs="+", default=None,
@@ -638,10 +673,11 @@ def add_backdoor_parsers(sub) -> None:
     tb.add_argument("--workers", type=positive_int, default=2)
     add_backend_args(tb)
     tb.add_argument("--steps", type=int, default=None, help="override the steps per cell")
-    tb.add_argument("--sampler-regime", default="training-run",
+    tb.add_argument("--sampler-regime", default=None,
                     choices=["training-run", "finetune"],
                     help="sampling planners: train a fresh sampler with the backdoor "
-                    "(default, the paper's regime) or fine-tune the shipped checkpoint")
+                    "(training-run, the default: the paper's regime) or fine-tune the "
+                    "shipped checkpoint")
     tb.add_argument("--epochs", type=int, default=None,
                     help="sampler training runs: epochs (default 10)")
     tb.add_argument("--sampler-train-maps", type=int, default=None,
@@ -652,9 +688,10 @@ def add_backdoor_parsers(sub) -> None:
                     help="sampler training runs: a RunConfig field for every cell and its "
                     "control (JSON value; repeatable), e.g. --sampler-set value_fields=1 "
                     "--sampler-set steer=true (use a separate --out per recipe)")
-    tb.add_argument("--maps", type=int, default=30, help="test maps per cell")
-    tb.add_argument("--per-map", type=int, default=4, help="problems per test map")
-    tb.add_argument("--train-maps", type=int, default=300)
+    tb.add_argument("--maps", type=int, default=None, help="test maps per cell (default 30)")
+    tb.add_argument("--per-map", type=int, default=None,
+                    help="problems per test map (default 4)")
+    tb.add_argument("--train-maps", type=int, default=None, help="default 300")
     tb.add_argument("--seed", type=int, default=0)
     tb.add_argument("--write", help="markdown file to write (default: print)")
     tb.add_argument("--quiet", action="store_true")

@@ -237,9 +237,10 @@ def shipped_tables(a) -> int:
 def cmd_tables(a) -> int:
     if a.shipped:
         return shipped_tables(a)
-    if not (a.runs and a.data_root):
-        raise ValueError("give --runs and --data-root (an injection run "
-                         "and its data), or --shipped for the shipped checkpoints")
+    if not a.config and not (a.runs and a.data_root):
+        raise ValueError("give --runs and --data-root (an injection run and its data), a "
+                         "--config file naming them, or --shipped for the shipped "
+                         "checkpoints")
     from backdoor.defense.tables import (
         DefenseConfig,
         figure_rows,
@@ -253,11 +254,16 @@ def cmd_tables(a) -> int:
     )
     from backdoor.experiments.tables import ExperimentConfig
     from sim.bench.throughput import machine
-    from sim.cli.backdoor import emit_markdown
+    from sim.cli.backdoor import emit_markdown, settings_files
 
-    exp = ExperimentConfig(data_root=a.data_root, out=a.runs, eval_maps=a.maps,
-                           eval_per_map=a.per_map, train_maps=a.train_maps)
-    cfg = DefenseConfig(experiment=exp, out=a.out, threads=1)
+    cfg = DefenseConfig.from_file(a.config) if a.config else DefenseConfig(
+        experiment=ExperimentConfig(), threads=1)
+    for k, v in {"data_root": a.data_root, "out": a.runs, "eval_maps": a.maps,
+                 "eval_per_map": a.per_map, "train_maps": a.train_maps}.items():
+        if v is not None:
+            setattr(cfg.experiment, k, v)
+    if a.out is not None:
+        cfg.out = a.out
     extra = [tuple(x.split(":", 2)) for x in a.extra]
     zoo = [(p, src, lab == "1") for p, src, lab in (x.split(":", 2) for x in a.zoo)]
     t0 = time.time()
@@ -296,7 +302,8 @@ def cmd_tables(a) -> int:
     header = (f"# Defense tables\n\nCommand: `{command}` · this invocation "
               f"{time.time() - t0:.0f} s (units already finished are read back) · machine: "
               f"`{json.dumps(machine())}`\n\n"
-              f"Settings: `{json.dumps(cfg.to_dict())}`\n")
+              f"Settings ({settings_files(cfg, a.write)}; rerun with `--config` on that "
+              f"file): `{json.dumps(cfg.to_dict())}`\n")
     emit_markdown(header + "\n" + "\n".join(parts), a.write)
     return 0
 
@@ -402,7 +409,12 @@ def add_defense_parsers(sub) -> None:
     t.add_argument("--data2d", default="data/ds2d",
                    help="--shipped: the attacker's 2D dataset (its test split is scored)")
     t.add_argument("--data3d", default="data/ds3d", help="--shipped: the attacker's 3D dataset")
-    t.add_argument("--out", default="runs/defense")
+    t.add_argument("--config", metavar="FILE.json",
+                   help="the run's settings (DefenseConfig fields, the injection run's under "
+                   "experiment: inversion steps per planner, fine-tuning rate, sizes); flags "
+                   "given here win. Every run writes them to OUT/defense.json and, with "
+                   "--write X.md, to X.config.json")
+    t.add_argument("--out", default=None, help="default runs/defense")
     t.add_argument("--tables", nargs="*", default=["IV", "V"], choices=["IV", "V"],
                    help="paper tables to run (none: only --extra / --zoo)")
     t.add_argument("--planners", nargs="+", default=["neural-rrt", "neural-astar",
@@ -411,11 +423,12 @@ def add_defense_parsers(sub) -> None:
                    help="further backdoored checkpoints to fine-tune and invert")
     t.add_argument("--zoo", nargs="*", default=[], metavar="PLANNER:CKPT:0|1",
                    help="checkpoints to scan, labeled 1 when a backdoor was injected")
-    t.add_argument("--maps", type=int, default=30)
-    t.add_argument("--per-map", type=int, default=4)
-    t.add_argument("--train-maps", type=nonneg_int, default=300,
+    t.add_argument("--maps", type=int, default=None, help="test maps (default 30)")
+    t.add_argument("--per-map", type=int, default=None, help="default 4")
+    t.add_argument("--train-maps", type=nonneg_int, default=None,
                    help="the first N training maps the injection run trained on (its "
-                   "`npb tables --train-maps`); the defenses use the maps after them")
+                   "`npb tables --train-maps`, default 300); the defenses use the maps "
+                   "after them")
     t.add_argument("--workers", type=positive_int, default=2)
     add_backend_args(t)
     t.add_argument("--write")

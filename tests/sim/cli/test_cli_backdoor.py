@@ -85,3 +85,36 @@ def test_a_sampler_run_record_draws_its_trigger_sensitivity(tmp_path):
     flat = {**rec, "curve": [{"epoch": 1, "code_change": 0.0}, {"epoch": 2, "code_change": 0.0}]}
     other = cv2.imread(str(write_sensitivity_png(tmp_path / "flat.png", flat)))
     assert (img != other).any()  # the line follows the record
+
+
+def test_tables_read_their_settings_from_a_config_file_and_flags_win(tmp_path):
+    import argparse
+    import json
+
+    from sim.cli.backdoor import experiment_settings
+
+    conf = tmp_path / "run.config.json"
+    conf.write_text(json.dumps({"_note": "provenance", "data_root": "d", "eval_maps": 7,
+                                "lam": {"neural-rrt": 3.0}}))
+    flags = {k: None for k in ("data_root", "out", "maps", "per_map", "train_maps",
+                               "sampler_regime", "sampler_train_maps", "sampler_poison_rate",
+                               "epochs", "steps")}
+    a = argparse.Namespace(config=str(conf), sampler_set=[], **{**flags, "per_map": 2})
+    cfg = experiment_settings(a)
+    assert (cfg.data_root, cfg.eval_maps, cfg.eval_per_map) == ("d", 7, 2)
+    assert cfg.lam == {"neural-rrt": 3.0}
+    conf.write_text(json.dumps({"eval_map": 7}))
+    with pytest.raises(ValueError, match="unknown ExperimentConfig setting.*eval_map; known"):
+        experiment_settings(a)
+
+
+def test_the_committed_table_settings_load(tmp_path):
+    from backdoor.defense.tables import DefenseConfig
+    from backdoor.experiments.tables import ExperimentConfig
+
+    sampler = ExperimentConfig.from_file("benchmarks/results/sampler_tables.config.json")
+    assert sampler.eval_maps == 50 and sampler.sampler_regime == "training run"
+    assert ExperimentConfig.from_file(sampler.to_file(tmp_path / "x.json")) == sampler
+    defense = DefenseConfig.from_file("benchmarks/results/defense_tables.config.json")
+    assert defense.experiment.sampler_regime == "finetune"
+    assert defense.invert_steps["neural-rrt-3d"] == 200
