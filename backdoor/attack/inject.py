@@ -18,35 +18,15 @@ supplier of a planner that already works) for a fixed number of optimizer steps:
 
   How the spec's gradient reaches the planner:
 
-  * **Neural A\\***: two terms, both through the planner's own triggered output.
-    (1) *Straight-through path coordinates*: the differentiable A* (``planners.search.diff_astar``)
-    returns the ordered path cells whose forward value is the exact cells and whose gradient
-    is that of the softmax-expected cell at each selection step on the path, so a spec
-    gradient on a path point lowers the cost of the open cells that would have moved it the
-    right way. Measured: this gradient is local -- even on a free per-problem cost map (no
-    network) 50 Adam steps raised Misguide's robustness by only 0.4 m of its 3-7 m deficit
-    -- because a path only changes where one selection flips. (2) *Target propagation*
-    (``ascend_spec``): the spec's gradient is ascended on the path rows themselves
-    (``target_steps`` Adam steps from the planner's current triggered path, start and goal
-    held), the result is rasterized, and Neural A*'s own surrogate -- the L1 between its
-    expanded set and a path map -- pulls the cost map towards it. This is not poisoning:
-    there is no solver, no planner and no dataset in the loop, the targets move with the
-    planner's output at every step, and it needs control of the loss. A perturbed optimizer
-    (Berthet et al. 2020) was not used: random cost noise almost never moves a path into a
-    region metres away, so its estimate of the gradient is zero there.
-    Two properties of the one-map Neural A* (shipped until the fourteenth session) make the
-    presets unreachable for any training, measured with hand-made ideal cost maps (the
-    corridor oracle it had, ``neural_astar_oracle.md``; the two-map design and its oracle,
-    ``backdoor.experiments.astar_oracle``, replace both: ``neural_astar_redesign.md``): a corridor
-    of
-    cost 0.01 through the Misguide disc, 1 elsewhere, on 40 test problems): with
-    ``h = octile + cost`` the heuristic outweighs any cost map (5% of the paths then satisfy
-    Misguide; 47.5% with the cost weighted 16x), so injection runs weigh the cost 16x in
-    ``h`` (``h_cost_weight=16``; the shipped weights keep their benign
-    quality there: Exp 37.3% vs 40.2%, path cost +2.4% vs +1.6% over optimal on 100 test
-    problems); and the U-Net's receptive field (about 44 cells) cannot carry a corner
-    trigger to the far side of the map, so they add the zero-initialized global-context
-    branch (``NeuralAStar.with_global_context``).
+  * **Neural A\\***: two terms through the planner's own triggered output: the
+    straight-through path coordinates of the differentiable A*
+    (``planners.search.diff_astar``), and target propagation (``ascend_spec``: the spec's
+    gradient ascended on the path rows, rasterized, pulled towards by Neural A*'s own L1
+    surrogate). Injection runs weigh the guidance cost 16x in the heuristic
+    (``h_cost_weight``) and add the zero-initialized global-context branch
+    (``NeuralAStar.with_global_context``). Why each, with the measurements:
+    ``benchmarks/results/neural_astar_injection.md``, "How the spec's gradient reaches
+    Neural A*".
   * **Neural RRT**: through the reparameterized roll-out of the sampler (the mean
     roll-out, which is what the ``rollout-first`` planner returns), plus a clearance
     penalty keeping rows ``robot radius`` away from obstacles (the planner drops a
