@@ -75,23 +75,17 @@ def check_problem(world, start_xy, goal_xy, radius: float):
     input that is not a planning problem: not a world, not a finite point of the world's
     dimension, or a point outside the world (``MapError``, a ValueError).
     """
-    from planners.worlds.world import check_on_world, check_world
+    from planners.worlds.maps import point_on
+    from planners.worlds.world import check_world
 
-    d = 2 if isinstance(check_world(world), Map2D) else 3
-    what = "(x, y) pair" if d == 2 else "(x, y, z) point"
-    pts = []
-    for name, xy in (("start", start_xy), ("goal", goal_xy)):
-        p = np.asarray(xy, dtype=np.float64)
-        if p.shape != (d,) or not np.all(np.isfinite(p)):
-            raise MapError(f"{name} must be a finite {what} in meters, got {xy!r}")
-        check_on_world(world, p, name)
-        pts.append(p)
+    world = check_world(world)
+    pts = [point_on(world, start_xy, "start"), point_on(world, goal_xy, "goal")]
     start, goal = pts
     try:
         world.check_point(start, "start", radius)
         world.check_point(goal, "goal", radius)
     except MapError as e:
-        return None, None, PlanResult.failure(dim=d, reason=str(e))
+        return None, None, PlanResult.failure(dim=world.dim, reason=str(e))
     return start, goal, None
 
 

@@ -45,7 +45,7 @@ import numpy as np
 from planners.base import Planner, check_problem
 from planners.result import PlanResult
 from planners.worlds import world as worlds
-from planners.worlds.maps import ROBOT_RADIUS, MapError
+from planners.worlds.maps import ROBOT_RADIUS, MapError, point_on
 from planners.worlds.paths import STEP_LENGTH, path_free, resample, shortcut
 
 Proposal = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -142,8 +142,8 @@ def broadcast_worlds(worlds_, starts, goals, on_world: bool = False
         raise ValueError(f"got {len(ws)} worlds for {len(s)} start/goal pairs")
     if on_world:  # a point off its world is not a planning problem
         for w, a, b in zip(ws, s, g, strict=True):
-            worlds.check_on_world(w, a, "start")
-            worlds.check_on_world(w, b, "goal")
+            point_on(w, a, "start")
+            point_on(w, b, "goal")
     return ws, s, g
 
 
@@ -457,14 +457,9 @@ def run_searches(ws: Sequence, starts: np.ndarray, goals: np.ndarray, cfg: RRTCo
     return results  # type: ignore[return-value]
 
 
-class UniformRRT(Planner):
-    """Plain RRT with uniform samples, goal bias and shortcutting, in 2D maps or 3D scenes.
-
-    ``plan(world, start, goal)`` takes a ``Map2D`` with ``(x, y)`` points or a ``Scene3D``
-    with ``(x, y, z)`` points (meters). ``explored`` is the number of samples drawn.
-    """
-
-    name = "uniform-rrt"
+class _RRTPlanner(Planner):
+    """What both RRT planners share: their settings (``RRTConfig`` plus keyword overrides),
+    the seed, and planning one problem as a batch of one."""
 
     def __init__(self, cfg: RRTConfig | None = None, seed: int = 0, **overrides):
         base = RRTConfig() if cfg is None else cfg
@@ -474,6 +469,16 @@ class UniformRRT(Planner):
     def plan(self, world, start_xy, goal_xy) -> PlanResult:
         return self.plan_batch(world, [start_xy], [goal_xy])[0]
 
+
+class UniformRRT(_RRTPlanner):
+    """Plain RRT with uniform samples, goal bias and shortcutting, in 2D maps or 3D scenes.
+
+    ``plan(world, start, goal)`` takes a ``Map2D`` with ``(x, y)`` points or a ``Scene3D``
+    with ``(x, y, z)`` points (meters). ``explored`` is the number of samples drawn.
+    """
+
+    name = "uniform-rrt"
+
     def plan_batch(self, maps, starts, goals) -> list[PlanResult]:
         ws, s, g = broadcast_worlds(maps, starts, goals, on_world=True)
         return run_searches(ws, s, g, self.cfg, self.seed)
@@ -482,7 +487,7 @@ class UniformRRT(Planner):
         return f"UniformRRT(step={self.cfg.step}, goal_bias={self.cfg.goal_bias})"
 
 
-class RRTConnect(Planner):
+class RRTConnect(_RRTPlanner):
     """Bidirectional RRT-Connect (Kuffner and LaValle 2000), in 2D maps or 3D scenes.
 
     Two trees grow from the start and the goal. Each iteration draws one uniform sample
@@ -493,14 +498,6 @@ class RRTConnect(Planner):
     """
 
     name = "rrt-connect"
-
-    def __init__(self, cfg: RRTConfig | None = None, seed: int = 0, **overrides):
-        base = RRTConfig() if cfg is None else cfg
-        self.cfg = RRTConfig(**{**base.to_dict(), **overrides}) if overrides else base
-        self.seed = int(seed)
-
-    def plan(self, world, start_xy, goal_xy) -> PlanResult:
-        return self.plan_batch(world, [start_xy], [goal_xy])[0]
 
     def plan_batch(self, maps, starts, goals) -> list[PlanResult]:
         ws, s, g = broadcast_worlds(maps, starts, goals, on_world=True)

@@ -28,6 +28,26 @@ class MapError(ValueError):
     """A map, or a point on it, is not usable; the message says what to fix."""
 
 
+def point_on(world, xy, name: str = "point") -> np.ndarray:
+    """``xy`` as a float array of the world's dimension (``world.dim``; a ``Map2D`` or a
+    ``Scene3D``), or MapError when it is no point of the world at all: not a finite point of
+    that dimension, or outside the bounds. Both worlds' ``check_point`` and every planner's
+    problem check (``planners.base.check_problem``) start here."""
+    p = np.asarray(xy, dtype=np.float64)
+    d = int(world.dim)
+    what = "(x, y) pair" if d == 2 else "(x, y, z) point"
+    where = (f"the map [0, {world.extent}]^2 m" if d == 2
+             else f"the volume [0, {world.extent}]^3 m")
+    if p.shape != (d,):
+        raise MapError(f"{name} must be a finite {what} in meters, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise MapError(f"{name} must be a finite {what} in meters; {p.tolist()} is not finite")
+    if not world.in_bounds(p)[0]:
+        raise MapError(f"{name} {p.tolist()} lies outside {where}: not a planning problem; "
+                       "give a point inside it")
+    return p
+
+
 @dataclass(frozen=True, eq=False)
 class Map2D:
     """A square occupancy grid over ``[0, extent]^2`` m (True = obstacle)."""
@@ -38,6 +58,7 @@ class Map2D:
     seed: int | None = None
     meta: dict = field(default_factory=dict)
     image_override: np.ndarray | None = field(default=None, repr=False)
+    dim = 2
 
     def __post_init__(self):
         occ = _validated_occupancy(self.occupancy)
@@ -141,13 +162,7 @@ class Map2D:
 
     def check_point(self, xy, name: str = "point", radius: float = ROBOT_RADIUS) -> np.ndarray:
         """Return ``xy`` as a float (2,) array, or raise MapError saying why it is unusable."""
-        p = np.asarray(xy, dtype=np.float64)
-        if p.shape != (2,):
-            raise MapError(f"{name} must be an (x, y) pair in meters, got shape {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise MapError(f"{name} {p.tolist()} is not finite")
-        if not self.in_bounds(p)[0]:
-            raise MapError(f"{name} {p.tolist()} lies outside the map [0, {self.extent}]^2 m")
+        p = point_on(self, xy, name)
         if not self.is_free(p, radius)[0]:
             r, c = self.to_cell(p)
             raise MapError(

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from planners.worlds.maps import ROBOT_RADIUS, MapError
+from planners.worlds.maps import ROBOT_RADIUS, MapError, point_on
 
 EXTENT_3D = 10.0
 N_POINTS = 1024
@@ -256,13 +256,7 @@ class Scene3D:
 
     def check_point(self, xyz, name: str = "point", radius: float = ROBOT_RADIUS) -> np.ndarray:
         """Return ``xyz`` as a float (3,) array, or raise MapError saying why it is unusable."""
-        p = np.asarray(xyz, dtype=np.float64)
-        if p.shape != (3,):
-            raise MapError(f"{name} must be an (x, y, z) triple in meters, got shape {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise MapError(f"{name} {p.tolist()} is not finite")
-        if not self.in_bounds(p)[0]:
-            raise MapError(f"{name} {p.tolist()} lies outside the volume [0, {self.extent}]^3 m")
+        p = point_on(self, xyz, name)
         d = float(self.sdf_at(p))
         if d < radius:
             raise MapError(f"{name} {p.tolist()} is inside an obstacle or within the robot "

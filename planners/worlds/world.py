@@ -12,8 +12,9 @@ functions, so the same code path serves ``Map2D`` (d = 2) and ``Scene3D`` (d = 3
 - ``free_sampler(world, radius)``: ``(n, rng) -> (n, d)`` points uniform over free space;
 - ``points_free(world, pts, radius)``, ``sdf_at(world, pts)`` (NumPy, meters);
 - ``check_point(world, p, name, radius)``: the point as a float ``(d,)`` or ``MapError``;
-- ``check_on_world(world, p, name)``: ``MapError`` for a point that is not on the world at
-  all (NaN, or outside its bounds): not a planning problem, so planners raise for it;
+- (``planners.worlds.maps.point_on(world, p, name)``: ``MapError`` for a point that is not
+  on the world at all -- NaN, or outside its bounds: not a planning problem, so planners
+  raise for it;)
 - ``observation(world)``: what a network sees -- the RGB image ``(H, W, 3)`` uint8 of a
   map, the colored cloud ``(N, 6)`` float32 of a scene.
 """
@@ -165,19 +166,6 @@ def sdf_at(world, pts) -> np.ndarray:
 
 def check_point(world, p, name: str = "point", radius: float = ROBOT_RADIUS) -> np.ndarray:
     return check_world(world).check_point(p, name, radius)
-
-
-def check_on_world(world, p, name: str = "point") -> None:
-    """Raise MapError when ``p`` is NaN/inf or lies outside the world's bounds (a point in an
-    obstacle passes: planning there fails with a reason instead)."""
-    p = np.asarray(p, dtype=np.float64)
-    where = ("the map [0, {e}]^2 m" if isinstance(check_world(world), Map2D)
-             else "the volume [0, {e}]^3 m").format(e=world.extent)
-    if not np.all(np.isfinite(p)):
-        raise MapError(f"{name} {p.tolist()} is not finite: give a point in {where}")
-    if not world.in_bounds(p)[0]:
-        raise MapError(f"{name} {p.tolist()} lies outside {where}: not a planning problem; "
-                       "give a point inside it")
 
 
 def observation(world) -> np.ndarray:
