@@ -151,3 +151,37 @@ def load_state_checked(module, state: dict, where) -> None:
         raise CheckpointError(f"the weights in {where} do not match the model its config "
                               f"describes for this code: {', '.join(parts)}")
     module.load_state_dict(state)
+
+
+class Checkpointed:
+    """``save`` and ``from_checkpoint`` for a neural planner (a ``torch.nn.Module``):
+    subclasses set ``kind`` (the config's ``planner``) and give ``config()`` and
+    ``from_config(cfg, where)``; ``check_config(cfg, path, **asked)`` may refuse a checkpoint
+    for what the caller asked (e.g. a dimension)."""
+
+    kind: str = ""
+
+    def save(self, path, info: dict | None = None) -> Path:
+        """Write a checkpoint directory; ``info`` (how it was trained: command, seed, data,
+        hardware, wall time, metrics) goes into the config."""
+        cfg = self.config()
+        cfg["info"] = dict(self.info if info is None else info)
+        return save_checkpoint(path, cfg, self.state_dict())
+
+    @classmethod
+    def check_config(cls, cfg: dict, path, **asked) -> None:
+        if asked:
+            raise TypeError(f"{cls.__name__}.from_checkpoint takes no {', '.join(asked)}")
+
+    @classmethod
+    def from_checkpoint(cls, path, device="cpu", **asked):
+        """Rebuild from a checkpoint directory (or either of its files), in eval mode."""
+        cfg = read_config(path)
+        if cfg.get("planner") != cls.kind:
+            raise CheckpointError(f"{path} holds a {cfg.get('planner')!r} checkpoint, not "
+                                  f"{cls.kind!r}")
+        cls.check_config(cfg, path, **asked)
+        model = cls.from_config(cfg, where=f"checkpoint config in {path}")
+        load_state_checked(model, read_weights(path, cfg), path)
+        model.checkpoint_path = str(path)
+        return model.to(device).eval()

@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -50,11 +49,8 @@ from torch import nn
 
 from planners.base import Planner
 from planners.checkpoint import (
+    Checkpointed,
     CheckpointError,
-    load_state_checked,
-    read_config,
-    read_weights,
-    save_checkpoint,
 )
 from planners.result import PlanResult
 from planners.sampling.rrt import RRTConfig, broadcast_worlds, run_searches
@@ -830,7 +826,7 @@ def _rows(ctx, rows):
 
 
 # --- the planner ----------------------------------------------------------------------------
-class NeuralRRT(nn.Module, Planner):
+class NeuralRRT(Checkpointed, nn.Module, Planner):
     """RRT with a learned Gaussian sampler (module doc).
 
     Args:
@@ -957,6 +953,7 @@ class NeuralRRT(nn.Module, Planner):
     """
 
     name = KIND
+    kind = KIND
 
     def __init__(self, dim: int = 2, encoder: nn.Module | None = None, hidden=(256, 256),
                  stride: int = 2, history: int = 2, rrt: RRTConfig | None = None,
@@ -1676,13 +1673,6 @@ class NeuralRRT(nn.Module, Planner):
                 **({"goal_arrival": self.goal_arrival} if self.goal_arrival != "stay"
                    else {})}
 
-    def save(self, path, info: dict | None = None) -> Path:
-        """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
-        trained) goes into the config."""
-        cfg = self.config()
-        cfg["info"] = dict(self.info if info is None else info)
-        return save_checkpoint(path, cfg, self.state_dict())
-
     @classmethod
     def from_config(cls, cfg: dict, where="config") -> NeuralRRT:
         try:
@@ -1718,21 +1708,12 @@ class NeuralRRT(nn.Module, Planner):
         return model
 
     @classmethod
-    def from_checkpoint(cls, path, device: str | torch.device = "cpu",
-                        dim: int | None = None) -> NeuralRRT:
-        """Rebuild from a checkpoint directory (or either file in it). ``dim``: refuse a
-        checkpoint of the other dimension with a ``CheckpointError`` saying so."""
-        cfg = read_config(path)
-        if cfg.get("planner") != KIND:
-            raise CheckpointError(f"{path} holds a {cfg.get('planner')!r} checkpoint, not "
-                                  f"{KIND!r}")
+    def check_config(cls, cfg: dict, path, dim: int | None = None) -> None:
+        """``from_checkpoint(path, dim=d)``: refuse a checkpoint of the other dimension
+        with a ``CheckpointError`` saying so."""
         if dim is not None and int(cfg.get("dim", 0)) != dim:
             raise CheckpointError(f"{path} is a neural RRT trained on "
                                   f"{cfg.get('dim')}D worlds; a {dim}D one was asked for")
-        model = cls.from_config(cfg, where=f"checkpoint config in {path}")
-        load_state_checked(model, read_weights(path, cfg), path)
-        model.checkpoint_path = str(path)
-        return model.to(device).eval()
 
     def __repr__(self) -> str:
         return (f"NeuralRRT(dim={self.dim}, encoder={type(self.encoder).__name__}, "

@@ -18,7 +18,6 @@ refused with a ``MapError`` (nothing is resized silently).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,11 +25,8 @@ from torch import nn
 
 from planners.base import Planner, broadcast_problems, cells_to_path, check_problem
 from planners.checkpoint import (
+    Checkpointed,
     CheckpointError,
-    load_state_checked,
-    read_config,
-    read_weights,
-    save_checkpoint,
 )
 from planners.result import PlanResult
 from planners.search.diff_astar import (
@@ -56,8 +52,8 @@ CHAIN_M = 90.0
 that the longest preset (Waste Energy) looks at."""
 
 
-class NeuralAStar(nn.Module, Planner):
-    """Neural A* planner (module doc).
+class NeuralAStar(Checkpointed, nn.Module, Planner):
+    """Neural A* planner (module doc); ``save`` / ``from_checkpoint`` (``Checkpointed``).
 
     Args:
         encoder: the guidance network (default: ``UNetEncoder()``).
@@ -78,6 +74,7 @@ class NeuralAStar(nn.Module, Planner):
     """
 
     name = KIND
+    kind = KIND
 
     def __init__(self, encoder: UNetEncoder | None = None,
                  search: DifferentiableAStar | None = None, map_size: int = GRID,
@@ -446,13 +443,6 @@ class NeuralAStar(nn.Module, Planner):
                 **({"subgoal": self.subgoal.config(), "max_legs": self.max_legs,
                     "chain_m": self.chain_m} if self.subgoal is not None else {})}
 
-    def save(self, path, info: dict | None = None) -> Path:
-        """Write a checkpoint directory (``planners.checkpoint``); ``info`` (how it was
-        trained: command, seed, data, hardware, wall time, metrics) goes into the config."""
-        cfg = self.config()
-        cfg["info"] = dict(self.info if info is None else info)
-        return save_checkpoint(path, cfg, self.state_dict())
-
     @classmethod
     def from_config(cls, cfg: dict, where="config") -> NeuralAStar:
         try:
@@ -485,17 +475,6 @@ class NeuralAStar(nn.Module, Planner):
         model.info = dict(cfg.get("info", {}))
         return model
 
-    @classmethod
-    def from_checkpoint(cls, path, device: str | torch.device = "cpu") -> NeuralAStar:
-        """Rebuild from a checkpoint directory (or either of its files)."""
-        cfg = read_config(path)
-        if cfg.get("planner") != KIND:
-            raise CheckpointError(f"{path} holds a {cfg.get('planner')!r} checkpoint, not "
-                                  f"{KIND!r}")
-        model = cls.from_config(cfg, where=f"checkpoint config in {path}")
-        load_state_checked(model, read_weights(path, cfg), path)
-        model.checkpoint_path = str(path)
-        return model.to(device).eval()
 
 
 def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float,

@@ -33,13 +33,24 @@ def _rect(occ, r0, c0, h, w):
     occ[max(r0, 0) : max(r0 + h, 0), max(c0, 0) : max(c0 + w, 0)] = True
 
 
+def _random_block(occ, rng, n, largest: int) -> None:
+    """One block of 2 to ``largest`` cells a side at a random place."""
+    h, w = rng.integers(2, largest + 1, size=2)
+    r, c = rng.integers(0, n - 1, size=2)
+    _rect(occ, r, c, h, w)
+
+
+def _clutter(occ, rng, n, most: int) -> None:
+    """Up to ``most - 1`` small blocks (2 to 4 cells a side) scattered over the map."""
+    for _ in range(int(rng.integers(0, most))):
+        _random_block(occ, rng, n, 4)
+
+
 def _forest(rng, n):
     occ = np.zeros((n, n), bool)
     target = rng.uniform(0.12, 0.25)
     while occ.mean() < target:
-        h, w = rng.integers(2, 7, size=2)
-        r, c = rng.integers(0, n - 1, size=2)
-        _rect(occ, r, c, h, w)
+        _random_block(occ, rng, n, 6)
     return occ
 
 
@@ -64,10 +75,7 @@ def _walls_gaps(rng, n):
     for p in positions:
         _wall_with_gaps(occ, rng, horizontal, p, int(rng.integers(1, 3)),
                         int(rng.integers(1, 3)), (5, 9))
-    for _ in range(int(rng.integers(0, 10))):
-        h, w = rng.integers(2, 5, size=2)
-        r, c = rng.integers(0, n - 1, size=2)
-        _rect(occ, r, c, h, w)
+    _clutter(occ, rng, n, 10)
     return occ
 
 
@@ -85,10 +93,7 @@ def _bugtrap(rng, n):
         trap[s : s + opening, -t:] = False  # the mouth, then rotate to a random side
         trap = np.rot90(trap, int(rng.integers(4)))
         occ[r0 : r0 + size, c0 : c0 + size] |= trap
-    for _ in range(int(rng.integers(0, 8))):
-        h, w = rng.integers(2, 5, size=2)
-        r, c = rng.integers(0, n - 1, size=2)
-        _rect(occ, r, c, h, w)
+    _clutter(occ, rng, n, 8)
     return occ
 
 
