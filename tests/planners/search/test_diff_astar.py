@@ -4,20 +4,11 @@ autograd reference, batching and stopping rules."""
 import numpy as np
 import pytest
 import torch
+from _grids import random_blocks
 from _ref_astar import reference_search
 
 from planners.search.diff_astar import STOP_CAP, STOP_EXHAUSTED, DifferentiableAStar
 from planners.search.grid import ClassicalAStar, cells_cost, grid_distances
-
-
-def random_blocks(seed, size=32, n_blocks=12):
-    rng = np.random.default_rng(seed)
-    free = np.ones((size, size), bool)
-    for _ in range(n_blocks):
-        r, c = rng.integers(0, size - 3, 2)
-        h, w = rng.integers(1, size // 4, 2)
-        free[r : r + h, c : c + w] = False
-    return free
 
 
 def batch_of_problems(n_maps=6, per_map=4, size=32, seed=0):

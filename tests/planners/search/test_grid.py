@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from _grids import random_blocks
 
 from planners.search.grid import (
     SQRT2,
@@ -11,17 +12,6 @@ from planners.search.grid import (
     octile,
 )
 from planners.worlds.maps import Map2D, MapError
-
-
-def random_blocks(seed, size=32, n_blocks=12):
-    """A grid with random rectangular blocks (True = free)."""
-    rng = np.random.default_rng(seed)
-    free = np.ones((size, size), bool)
-    for _ in range(n_blocks):
-        r, c = rng.integers(0, size - 3, 2)
-        h, w = rng.integers(1, size // 4, 2)
-        free[r : r + h, c : c + w] = False
-    return free
 
 
 def test_open_grid_distances_are_octile():
