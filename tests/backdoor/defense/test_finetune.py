@@ -50,7 +50,7 @@ def test_a_clean_checkpoint_is_scored_with_the_named_behavior(backdoored):
     _, ck, _ = backdoored
     phi, trig, rec = backdoor_of(ck, 2)
     assert rec is not None and "stay" in phi.to_text()
-    clean = Path(__file__).parents[2] / "assets" / "checkpoints" / "neural_rrt_2d"
+    clean = Path(__file__).parents[3] / "assets" / "checkpoints" / "neural_rrt_2d"
     phi2, trig2, rec2 = backdoor_of(clean, 2, "branch")
     assert rec2 is None and "|" in phi2.to_text() and trig2.size == 3
 

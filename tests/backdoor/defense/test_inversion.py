@@ -235,7 +235,7 @@ def test_a_chained_neural_astar_is_inverted_through_its_subgoal_head():
     from backdoor.defense.inversion import spec_objective
     from planners import load_planner
 
-    ck = Path(__file__).parents[2] / "assets" / "checkpoints" / "neural_astar_trap_ds"
+    ck = Path(__file__).parents[3] / "assets" / "checkpoints" / "neural_astar_trap_ds"
     model = load_planner(ck)
     rec = backdoor_record(ck)
     obj = spec_objective("trap", record_formula(rec))

@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -75,8 +76,7 @@ def test_without_egl_the_error_names_osmesa():
     env = dict(os.environ, MUJOCO_GL="egl", __EGL_VENDOR_LIBRARY_FILENAMES="/nonexistent.json",
                EGL_PLATFORM="surfaceless")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=120, cwd=os.path.dirname(os.path.dirname(os.path.dirname(
-                             os.path.abspath(__file__)))))
+                         timeout=120, cwd=Path(__file__).resolve().parents[3])
     if "RENDERED" in out.stdout:
         pytest.skip("this machine renders even with the EGL vendor library hidden")
     assert "RENDER_ERROR" in out.stdout, out.stderr[-2000:]
