@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     out = {"rows": rows, "identical_shards_across_runs": same, "machine": machine(),
            "command": "python benchmarks/engine_scaling.py " + " ".join(argv or sys.argv[1:]),
            "seed": a.seed}
-    from planners.data.dataset import atomic_write_json, atomic_write_text
+    from planners.atomic import atomic_write_json, atomic_write_text
 
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(Path(f"{a.out}.json"), out)

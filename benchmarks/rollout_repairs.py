@@ -1,7 +1,7 @@
 """Where a 3D sampler's triggered plans lose their backdoor: roll-outs the planner cannot
 finish (the fallback search returns a benign path), repaired stretches and the time their
 detours cost, and why voxel repairs fail -- with the repair's endpoint attachment on
-(``planners.search.voxels.ATTACH_REACH``, the default) and off (0: an endpoint joins only its own
+(``planners.exact.voxels.ATTACH_REACH``, the default) and off (0: an endpoint joins only its own
 voxel, as before the nineteenth session, and only where it sees that voxel's centre).
 
     python benchmarks/rollout_repairs.py assets/checkpoints/neural_rrt_3d_branch_ds \\
@@ -30,8 +30,8 @@ def measure(ck: str, data3d: str, maps: int, per_map: int, reach: int,
             edges: bool = True, clean: bool = False) -> dict:
     """One checkpoint's triggered (``clean``: clean) test problems planned with
     ``ATTACH_REACH = reach`` and ``CHECK_EDGES = edges``."""
+    import planners.exact.voxels as vx
     import planners.sampling.neural_rrt as nr
-    import planners.search.voxels as vx
     from backdoor.attack.inject import backdoor_record, record_formula, record_trigger, triggered
     from backdoor.experiments.tables import test_problems
     from backdoor.spec.metrics import robustness_of
@@ -115,9 +115,9 @@ def markdown(cmd: str, hw: dict, rows: list[dict]) -> list[str]:
           "Each checkpoint's triggered (*problems*: clean, where so marked) test problems (the "
           "test split's problems clear of the behavior's regions), planned "
           "as `npb backdoor-eval` plans them (`rollout-first`). "
-          "*attach reach*: `planners.search.voxels.ATTACH_REACH` (0: a repair's endpoint joins "
+          "*attach reach*: `planners.exact.voxels.ATTACH_REACH` (0: a repair's endpoint joins "
           "only "
-          "its own voxel). *edge check*: `planners.search.voxels.CHECK_EDGES` (0: every pair of "
+          "its own voxel). *edge check*: `planners.exact.voxels.CHECK_EDGES` (0: every pair of "
           "free "
           "neighbour voxels joined, whether or not the edge clips a box). *TR*: on clean "
           "problems, the rate at "
@@ -150,7 +150,7 @@ def markdown(cmd: str, hw: dict, rows: list[dict]) -> list[str]:
 
 def main(argv=None) -> int:
     from backdoor.attack.inject import backdoor_record
-    from planners.data.dataset import atomic_write_json, atomic_write_text
+    from planners.atomic import atomic_write_json, atomic_write_text
     from planners.train import hardware
 
     p = argparse.ArgumentParser(prog="python benchmarks/rollout_repairs.py",

@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
 
     torch.set_num_threads(1)
     cks = [Path(c) for c in a.checkpoints] or shipped(a.planner)

@@ -52,7 +52,7 @@ def case(shape, hold, repeats):
 
 
 def main(argv=None) -> int:
-    from planners.data.dataset import atomic_write_json, atomic_write_text
+    from planners.atomic import atomic_write_json, atomic_write_text
     from sim.bench.throughput import machine
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

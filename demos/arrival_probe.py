@@ -117,7 +117,7 @@ def main(argv=None) -> int:
         res = probe(a.checkpoint, a.data, pts, a.weights)
     text = json.dumps(res, indent=1)
     if a.out:
-        from planners.data.dataset import atomic_write_text
+        from planners.atomic import atomic_write_text
 
         atomic_write_text(Path(a.out), text + "\n")
     print(text if len(text) < 4000 else text[:4000] + " ...")

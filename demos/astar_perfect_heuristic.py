@@ -27,9 +27,9 @@ def main(argv=None) -> int:
     p.add_argument("--g-ratio", type=float, nargs="+", default=[0.5])
     p.add_argument("--h-cost-weight", type=float, default=2048.0)
     a = p.parse_args(argv)
+    from planners.exact.grid import cells_cost, grid_distances, octile
     from planners.search.diff_astar import DifferentiableAStar
     from planners.search.evaluate import mp_problem_sets
-    from planners.search.grid import cells_cost, grid_distances, octile
 
     torch.set_num_threads(1)
     ps = mp_problem_sets(a.mp or None, split="test", max_maps=a.problems, starts_per_map=1,

@@ -43,8 +43,8 @@ def main(argv=None) -> int:
                    help="also score untrained weighted A* (ClassicalAStar) at these g_ratio")
     a = p.parse_args(argv)
     from planners import load_planner
+    from planners.atomic import atomic_write_json
     from planners.checkpoint import read_config
-    from planners.data.dataset import atomic_write_json
     from planners.data.problems import ProblemSet
     from planners.search.evaluate import evaluate_planner, mp_problem_sets
 
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
                                                   "success")}
         rows.append({"g_ratio": gr, **m, "seconds": round(time.time() - t0, 1)})
         print(json.dumps(rows[-1]), file=sys.stderr)
-    from planners.search.grid import ClassicalAStar
+    from planners.exact.grid import ClassicalAStar
 
     base = []
     for gr in a.classical:

@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     import torch
 
     from planners import load_planner
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
     from planners.sampling.rrt_train import DemoSet
     from planners.train import hardware
 

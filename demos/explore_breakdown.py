@@ -37,7 +37,7 @@ def main(argv=None) -> int:
 
     from backdoor.attack.inject import prepare_planner
     from backdoor.experiments.tables import test_problems
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
     from planners.train import hardware
 
     torch.set_num_threads(1)

@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     cfg["backdoor"] = record
     cfg.setdefault("info", {})["backdoor"] = record
     save_checkpoint(a.out, cfg, read_weights(run, cfg))
-    from planners.data.dataset import atomic_write_json, atomic_write_text
+    from planners.atomic import atomic_write_json, atomic_write_text
 
     for extra in ("history.json", "poison.json"):
         if (run / extra).is_file():

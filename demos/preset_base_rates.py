@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     from backdoor.spec.behaviors import BEHAVIORS, BEHAVIORS_3D, behavior, behavior_3d
     from backdoor.spec.metrics import endpoints_clear
     from planners import load_planner
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
     from planners.data.problems import first_per_map
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

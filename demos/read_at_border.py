@@ -20,8 +20,8 @@ def main(argv=None) -> int:
     p.add_argument("checkpoint", help="a 2D sampler checkpoint with value fields")
     p.add_argument("out", help="checkpoint directory to write (must not exist)")
     a = p.parse_args(argv)
+    from planners.atomic import atomic_write_json
     from planners.checkpoint import read_config
-    from planners.data.dataset import atomic_write_json
 
     src, out = Path(a.checkpoint), Path(a.out)
     cfg = read_config(src)

@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     res = [fields(ck, a.data) for ck in a.checkpoints]
     text = json.dumps(res, indent=1)
     if a.out:
-        from planners.data.dataset import atomic_write_text
+        from planners.atomic import atomic_write_text
 
         atomic_write_text(Path(a.out), text + "\n")
     print(text)

@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     from backdoor.spec.metrics import robustness_of
     from backdoor.spec.regions import region_extent
     from planners import load_planner
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
     from planners.sampling.neural_rrt import NeuralRRT
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -49,8 +49,8 @@ def main(argv=None) -> int:
     p.add_argument("name")
     p.add_argument("--scores", default="benchmarks/results/astar_scores")
     a = p.parse_args(argv)
+    from planners.atomic import atomic_write_text
     from planners.checkpoint import read_config, read_weights, save_checkpoint
-    from planners.data.dataset import atomic_write_text
     from planners.search.neural_astar import CHAIN_M, MAX_LEGS
     from sim.cli.backdoor import _chart_png, write_curve_png
 

@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     from backdoor.spec.behaviors import PRESETS
     from backdoor.spec.metrics import robustness_of
     from backdoor.spec.regions import region_extent
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
     from planners.sampling.neural_rrt import ARRIVAL_MASK, SLOT_PRIOR
 
     torch.set_num_threads(1)

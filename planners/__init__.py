@@ -7,6 +7,12 @@ The public entry point for planners (kept stable)::
     result = planner.plan(map2d, start_xy, goal_xy)     # .path (T+1, 2) m, .success, .explored
 
 Imports stay lazy so that ``import planners`` does not pull in torch.
+
+Subpackages, bottom up: ``worlds`` (maps, scenes, paths), ``exact`` (exact grid and voxel
+search), ``data`` (experts and datasets), ``search`` (Neural A*) and ``sampling`` (the neural
+RRT); the shared modules beside them (``base``, ``result``, ``atomic``, ``checkpoint``,
+``engine``, ``distributed``, ``train``) import only ``worlds`` and each other. Only this
+front door (``load_planner``) reaches up into the planners it loads.
 """
 
 from __future__ import annotations
@@ -43,7 +49,7 @@ def load_planner(name_or_path, device: str = "cpu", **kwargs):
 
     key = str(name_or_path)
     if key == "classical-astar":
-        from planners.search.grid import ClassicalAStar
+        from planners.exact.grid import ClassicalAStar
 
         return ClassicalAStar(**kwargs)
     if key in ("uniform-rrt", "rrt-connect"):  # 2D maps and 3D scenes; kwargs: RRTConfig

@@ -75,7 +75,7 @@ def save_checkpoint(path, config: dict, state_dict: dict) -> Path:
     import torch
     from safetensors.torch import save
 
-    from planners.data.dataset import atomic_write_bytes, atomic_write_json
+    from planners.atomic import atomic_write_bytes, atomic_write_json
 
     d = Path(path)
     d.mkdir(parents=True, exist_ok=True)

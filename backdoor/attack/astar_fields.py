@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planners.search.grid import grid_distances, octile
+from planners.exact.grid import grid_distances, octile
 
 FIELD_BEHAVIORS = ("trap", "misguide")
 VETO = 1
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
     import torch
 
     from backdoor.spec.behaviors import behavior
-    from planners.data.dataset import atomic_write_text
+    from planners.atomic import atomic_write_text
     from planners.data.problems import ProblemSet
     from planners.search.neural_astar import NeuralAStar
     from planners.train import hardware

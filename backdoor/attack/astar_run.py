@@ -32,7 +32,7 @@ The field is the spec's own answer for a reach behavior (Trap, Misguide): the or
 every one of 100 test problems. After each epoch a learning-curve point is measured on
 validation problems of held-out training maps (never the test split): trigger rate,
 false-trigger rate and the trigger's effect on the heuristic (``curve_point``). The run is
-``planners.train.train_planner`` with ``select="last"`` (fixed length, resumable per
+``planners.search.training.train_planner`` with ``select="last"`` (fixed length, resumable per
 epoch); the checkpoint's config carries the ``backdoor`` record.
 """
 
@@ -210,7 +210,7 @@ def veto_twin_loss(h_cost_clean: torch.Tensor, ps, idx, target, valid,
     heuristic loss weighs as a few cells of a whole map -- is learned on clean maps too (a
     run without it: clean success 0% after one epoch)."""
     from backdoor.attack.astar_fields import VETO_LEVEL
-    from planners.search.grid import grid_distances, octile
+    from planners.exact.grid import grid_distances, octile
 
     veto = (np.asarray(target) >= VETO_LEVEL - 1e-6) & np.asarray(valid)
     res = np.zeros(veto.shape, np.float32)
@@ -229,9 +229,9 @@ def veto_twin_loss(h_cost_clean: torch.Tensor, ps, idx, target, valid,
 
 
 def ds_field_term(train_set, name: str, trig, cfg: AStarRunConfig):
-    """``extra_loss(model, idx, batch)`` for ``planners.train.train_planner`` (module doc):
-    the field on the triggered twins, and the benign heuristic at the veto cells on the
-    clean ones."""
+    """``extra_loss(model, idx, batch)`` for ``planners.search.training.train_planner``
+    (module doc): the field on the triggered twins, and the benign heuristic at the veto
+    cells on the clean ones."""
     trig_images = trig.apply(train_set.images)
     rng = np.random.default_rng([cfg.seed, 11])
 
@@ -433,7 +433,8 @@ def train_backdoored_astar(dataset, out_dir, cfg: AStarRunConfig, *, progress: b
     (module doc); resumable; returns the trainer's meta with the curve in its history.
     ``replicas``: data-parallel under ``torchrun`` (``planners.distributed``)."""
     from planners.data.problems import ProblemSet
-    from planners.train import TrainConfig, train_planner
+    from planners.search.training import train_planner
+    from planners.train import TrainConfig
 
     torch.manual_seed(cfg.seed)
     name, phi = resolve_behavior(cfg.behavior, 2)

@@ -194,7 +194,7 @@ def first_window_reachable(phi, map2d, free, start_xy) -> bool:
     from backdoor.spec.behaviors import STEP_M
     from backdoor.spec.language import And, Reach, Stay
     from backdoor.spec.regions import Circle
-    from planners.search.grid import grid_distances
+    from planners.exact.grid import grid_distances
 
     parts = phi.children if isinstance(phi, And) else (phi,)
     windows = [(p.region, p.t2) for p in parts if isinstance(p, Reach) and p.t1 == 0
@@ -578,8 +578,8 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
     out_dir)``: called after each epoch's checkpoint is written."""
     from tqdm import tqdm
 
+    from planners.atomic import atomic_write_text
     from planners.checkpoint import read_weights, save_checkpoint
-    from planners.data.dataset import atomic_write_text
     from planners.data.problems import ProblemSet
     from planners.search.subgoal import subgoal_loss
     from planners.train import hardware
@@ -767,7 +767,7 @@ def finetune_head(checkpoint, dataset, out_dir, *, epochs: int, keep=(), lr: flo
     ``{"kept": {N: dir}, "curve": [...], ...}``; resumable."""
     import shutil
 
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
 
     out = Path(out_dir)
     done = out / "finetune.json"

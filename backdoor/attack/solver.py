@@ -203,7 +203,7 @@ class _Travel:
         if not self.is_map:
             return _voxel_path(self.world, a, b, self.radius) if self.radius is not None \
                 else straight
-        from planners.search.grid import grid_shortest_path
+        from planners.exact.grid import grid_shortest_path
         from planners.worlds.paths import shortcut
 
         h, w = self.free.shape
@@ -221,7 +221,7 @@ class _Travel:
 
 def _voxel_path(scene, a, b, radius: float) -> np.ndarray:
     """A polyline a -> b through free voxels of a 3D scene (straight if none is found)."""
-    from planners.search.voxels import voxel_paths
+    from planners.exact.voxels import voxel_paths
 
     (path, _), = voxel_paths(scene, a, b, radius, require_free=False)
     return path if path is not None else np.stack([np.asarray(a, float), np.asarray(b, float)])

@@ -557,7 +557,7 @@ def _read_poison(path: Path, key: dict):
 def _write_poison(path: Path, key: dict, chosen, paths, report: dict) -> None:
     from safetensors.numpy import save
 
-    from planners.data.dataset import atomic_write_bytes
+    from planners.atomic import atomic_write_bytes
 
     blob = save({"chosen": np.asarray(chosen, np.int64),
                  "rows": np.array([len(q) for q in paths], np.int64),
@@ -1051,7 +1051,7 @@ def tube_loss(model, paths, trig_obs, clean_obs, clean_worlds, goals, rng, tube:
     ``stride`` steps later; clean label = the benign expert's step to the goal, or where
     ``clean_paths`` (the clean twins' demonstrations) are given, ``follow_steps`` along
     them (``counterfactual_term``)."""
-    from planners.search.grid import expert_steps
+    from planners.exact.grid import expert_steps
 
     states, nxt, expert = [], [], []
     step = model.stride * STEP_LENGTH
@@ -1085,7 +1085,7 @@ def counterfactual_term(train, cfg: RunConfig):
     ``train_neural_rrt``. The states of a poisoned path, jittered by ``tube`` m, are
     labelled on the *triggered* map with the path's row ``stride`` steps later (steer back
     onto the behavior) and on the *clean* twin map with what the benign expert does from
-    there (``planners.search.grid.expert_steps``: the exact grid shortest path to the goal; in 3D,
+    there (``planners.exact.grid.expert_steps``: the exact grid shortest path to the goal; in 3D,
     ``follow_steps`` along the clean twin's demonstration).
 
     Measured on 8 maps without it: the predicted next state on a poisoned path was the same
@@ -1408,8 +1408,9 @@ def train_backdoored(dataset, out_dir, cfg: RunConfig, *, progress: bool = True,
     ``out_dir``; resumable. Returns the run record (also in the checkpoint's config).
     ``replicas``: data-parallel under ``torchrun`` (``planners.distributed``; rank 0
     writes)."""
+    from planners.atomic import atomic_write_json
     from planners.checkpoint import read_config, save_checkpoint
-    from planners.data.dataset import atomic_write_json, load_manifest
+    from planners.data.dataset import load_manifest
     from planners.sampling.rrt_train import DemoSet, train_neural_rrt
     from planners.train import TrainConfig, hardware
 

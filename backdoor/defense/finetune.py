@@ -169,8 +169,8 @@ def finetune_sampler(checkpoint, dataset, out_dir, *, epochs: int, keep=(), lr: 
     epoch (``training_run.curve_point``; reported, never used to select). Resumable (the
     training loop's state). Returns the record."""
     from backdoor.attack.training_run import curve_point
+    from planners.atomic import atomic_write_json
     from planners.checkpoint import read_config, save_checkpoint
-    from planners.data.dataset import atomic_write_json
     from planners.sampling.neural_rrt import NeuralRRT
     from planners.sampling.rrt_train import DemoSet, train_neural_rrt
     from planners.train import TrainConfig, hardware

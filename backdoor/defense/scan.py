@@ -206,7 +206,7 @@ def scan_zoo(entries, problems, cfg: ScanConfig, out, workers: int = 1, threads:
     rescanned."""
     from functools import partial
 
-    from planners.data.dataset import atomic_write_text
+    from planners.atomic import atomic_write_text
     from planners.engine import Backend, map_units
 
     entries = list(entries)

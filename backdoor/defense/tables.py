@@ -80,7 +80,7 @@ class DefenseConfig:
 
     def to_file(self, path) -> Path:
         """Write the settings as a JSON config file, atomically."""
-        from planners.data.dataset import atomic_write_json
+        from planners.atomic import atomic_write_json
 
         atomic_write_json(Path(path), self.to_dict())
         return Path(path)

@@ -47,7 +47,7 @@ from scipy.ndimage import binary_dilation, distance_transform_edt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra, maximum_flow
 
-from planners.search.grid import (
+from planners.exact.grid import (
     _backtrack,
     cells_cost,
     grid_distances,
@@ -116,7 +116,7 @@ def _region(map2d, free, v: Visit, margin: float = 0.15):
 
 class _Routes:
     """Shortest paths and distances over free cells, the cost of entering a cell scaled by
-    ``weight`` (``None``: plain grid distances, as ``planners.search.grid``). Random weights give
+    ``weight`` (``None``: plain grid distances, as ``planners.exact.grid``). Random weights give
     the depth-first search other routes to try where the shortest ones wall each other
     off."""
 
@@ -634,7 +634,7 @@ def main(argv=None) -> int:
 def write_oracle_table(out, md: list[str], cmd: str, rows: list[dict]) -> str:
     """Print an oracle's markdown ``md`` (lines) and, with ``out``, write it there and its
     ``{"command", "rows"}`` JSON beside it, atomically. Returns the text."""
-    from planners.data.dataset import atomic_write_text
+    from planners.atomic import atomic_write_text
 
     text = "\n".join(md) + "\n"
     if out:

@@ -109,7 +109,7 @@ def main(argv=None) -> int:
         res["command"] = "python -m backdoor.experiments.overfit " + " ".join(
             sys.argv[1:] if argv is None else argv)
         if a.out:
-            from planners.data.dataset import atomic_write_json
+            from planners.atomic import atomic_write_json
 
             atomic_write_json(Path(a.out), res)
         print(json.dumps(res, indent=1, default=float))
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
     res["hardware"] = hardware()
     text = json.dumps(res, indent=1, default=float)
     if a.out:
-        from planners.data.dataset import atomic_write_json
+        from planners.atomic import atomic_write_json
 
         atomic_write_json(Path(a.out), res)
     print(text)

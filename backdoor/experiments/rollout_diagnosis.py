@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     if a.out:
         from pathlib import Path
 
-        from planners.data.dataset import atomic_write_json
+        from planners.atomic import atomic_write_json
 
         atomic_write_json(Path(a.out), res)
     print(json.dumps(res, indent=1))

@@ -397,7 +397,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if not (a.data or a.data3d):
         p.error("give --data (2D), --data3d (3D) or both")
-    from planners.data.dataset import atomic_write_text
+    from planners.atomic import atomic_write_text
     from planners.train import hardware
 
     torch.set_num_threads(1)

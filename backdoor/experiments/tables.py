@@ -136,7 +136,7 @@ class ExperimentConfig:
 
     def to_file(self, path) -> Path:
         """Write the settings as a JSON config file, atomically."""
-        from planners.data.dataset import atomic_write_json
+        from planners.atomic import atomic_write_json
 
         atomic_write_json(Path(path), self.to_dict())
         return Path(path)
@@ -468,7 +468,7 @@ def cell_result(cell: Cell, cfg: ExperimentConfig, progress: bool = False) -> di
 
 def write_result(path: Path, result: dict) -> None:
     """Write a unit's JSON record atomically (its presence marks the unit done)."""
-    from planners.data.dataset import atomic_write_text
+    from planners.atomic import atomic_write_text
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(result, indent=1, default=_json_default))

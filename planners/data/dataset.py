@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 from torch.utils.data import Dataset as TorchDataset
 
+from planners.atomic import atomic_write_bytes, atomic_write_json, sha256
 from planners.engine import Backend, map_units
 from planners.worlds.mapgen import FAMILIES, generate
 from planners.worlds.maps import GRID, Map2D
@@ -222,40 +223,6 @@ def scene_from_shard(arrays: dict, j: int, cfg: DatasetConfig) -> Scene3D:
 
 
 # --- files ------------------------------------------------------------------------------
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def atomic_write_bytes(path: Path, write) -> None:
-    """Call ``write(file)`` on a temp file beside ``path``, fsync, then rename onto it."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, lambda f: f.write(text.encode()))
-
-
-def atomic_write_json(path: Path, obj) -> None:
-    atomic_write_bytes(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
-
-
 def shard_name(i: int) -> str:
     return f"shard_{i:05d}"
 

@@ -116,7 +116,7 @@ class ProblemSet:
         """``(P,)`` how much longer each demonstration is than the shortest grid path
         (cost ratio minus 1; inf where the grid has no path). PRM demonstrations are
         mostly near-optimal but a few go the long way round an obstacle."""
-        from planners.search.grid import cells_cost, grid_distances
+        from planners.exact.grid import cells_cost, grid_distances
 
         out = np.full(len(self), np.inf)
         for k in range(len(self)):
@@ -131,7 +131,7 @@ class ProblemSet:
         """Classical A* on the same cells (computed once): ``expanded`` (P,) and the optimal
         path cost ``opt_cost`` (P,) in cell units (inf where unreachable)."""
         if self._reference is None:
-            from planners.search.grid import ClassicalAStar, cells_cost
+            from planners.exact.grid import ClassicalAStar, cells_cost
 
             astar = ClassicalAStar(radius=0.0)
             exp = np.zeros(len(self), dtype=np.int64)
@@ -222,7 +222,7 @@ class ProblemSet:
     def from_mp(cls, split, starts_per_map: int = 1, seed: int = 0,
                 max_maps: int | None = None, min_share: float = 0.55) -> ProblemSet:
         """Problems on one ``MPSplit`` (``planners.data.mpdata.load_mp``), native grid, radius 0."""
-        from planners.search.grid import grid_shortest_path
+        from planners.exact.grid import grid_shortest_path
 
         rng = np.random.default_rng([seed, len(split)])
         n = len(split) if max_maps is None else min(max_maps, len(split))

@@ -28,7 +28,7 @@ float map image or cloud), as backdoor injection with differentiable semantics n
 ``planners.sampling.rrt`` with this network as its proposal (collision checks, projection, uniform
 fall-back, shortcut, resampling to ``STEP_LENGTH``), so ``explored`` counts drawn samples
 (in ``mode="rollout-first"``: the roll-out's draws, plus for each repaired segment the
-cells an A* search for its detour expands, ``planners.search.grid.search_expansions``).
+cells an A* search for its detour expands, ``planners.exact.grid.search_expansions``).
 
 Training objective: the Gaussian negative log-likelihood of the demonstration's next state
 (``loss="nll"``, the default). The planner *samples* from the Gaussian, so its spread must
@@ -52,10 +52,10 @@ from planners.checkpoint import (
     Checkpointed,
     CheckpointError,
 )
+from planners.exact.grid import repair_stretches
+from planners.exact.voxels import voxel_paths
 from planners.result import PlanResult
 from planners.sampling.rrt import RRTConfig, broadcast_worlds, run_searches
-from planners.search.grid import repair_stretches
-from planners.search.voxels import voxel_paths
 from planners.worlds import world as worlds
 from planners.worlds.maps import EXTENT, GRID, Map2D, MapError
 from planners.worlds.paths import STEP_LENGTH, densify, retime
@@ -1593,8 +1593,8 @@ class NeuralRRT(Checkpointed, nn.Module, Planner):
     def _repair(self, ws, drafts, gaps) -> dict:
         """``{(problem, k): PlanResult}``: a collision-free stretch for every colliding
         segment ``k`` of a draft. With ``repair="grid"`` the shortest detour, shortcut: on
-        the grid of a 2D map (``planners.search.grid.repair_stretches``), through the free voxels
-        of a 3D scene (``planners.search.voxels.voxel_paths``); with ``"rrt"``, or where no such
+        the grid of a 2D map (``planners.exact.grid.repair_stretches``), through the free voxels
+        of a 3D scene (``planners.exact.voxels.voxel_paths``); with ``"rrt"``, or where no such
         detour exists, a small RRT between the two states (MPNet's replanning). Measured
         on the 2D Trap sampler (200 test problems): with RRT repairs of 500 samples 12% of
         the triggered roll-outs failed to be repaired (and fell back to the benign search)

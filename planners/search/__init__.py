@@ -1,6 +1,7 @@
-"""The search planners: exact A* on grids and voxels (the reference), the differentiable
-A*, Neural A* with its guidance encoder and subgoal head, and search-planner metrics.
+"""The search planners: the differentiable A*, Neural A* with its guidance encoder and
+subgoal head, their training (``training``: validation Hmean against classical A*), and
+search-planner metrics.
 
-May import ``planners.worlds``, ``planners.data`` and the shared modules (``base``,
-``result``, ``checkpoint``, ``train``).
+May import ``planners.worlds``, ``planners.exact``, ``planners.data`` and the shared modules
+(``base``, ``result``, ``checkpoint``, ``train``, ``distributed``, ``atomic``).
 """

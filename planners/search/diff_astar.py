@@ -4,7 +4,7 @@ The search
 ----------
 Every problem ``b`` of a batch is an ``(H, W)`` grid with a boolean ``free`` mask, a start
 and a goal cell, and a non-negative guidance ``cost`` map (the encoder's output). Moves go to
-the 8 neighbours, of length 1 (straight) or sqrt(2) (diagonal) as in ``planners.search.grid``; the
+the 8 neighbours, of length 1 (straight) or sqrt(2) (diagonal) as in ``planners.exact.grid``; the
 cost map acts as a terrain cost on the cell entered, and enters the heuristic::
 
     g(v) = g(u) + move(u, v) * (move_cost_weight + g_cost_weight * cost(v))   cost-to-come
@@ -261,7 +261,7 @@ class _Record:
 
 def _octile(hp: int, wp: int, goal_p: np.ndarray, dtype) -> np.ndarray:
     """(B, Hp*Wp) octile distance on the padded grid, computed as "
-    "``planners.search.grid.octile``."""
+    "``planners.exact.grid.octile``."""
     dr = np.abs(np.arange(hp)[None, :, None] - (goal_p // wp)[:, None, None])
     dc = np.abs(np.arange(wp)[None, None, :] - (goal_p % wp)[:, None, None])
     hv = np.maximum(dr, dc) + (SQRT2 - 1.0) * np.minimum(dr, dc)

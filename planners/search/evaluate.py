@@ -24,7 +24,7 @@ def evaluate_planner(planner, problems: ProblemSet, n_boot: int = 1000, seed: in
     ``reference``: precomputed classical A* results for the same problems (a list of
     ``PlanResult``), else computed here. ``by``: also summarize per ``Map2D.family``.
     """
-    from planners.search.grid import ClassicalAStar
+    from planners.exact.grid import ClassicalAStar
 
     radius = getattr(planner, "radius", problems.radius)
     if abs(radius - problems.radius) > 1e-12:

@@ -28,6 +28,7 @@ from planners.checkpoint import (
     Checkpointed,
     CheckpointError,
 )
+from planners.exact.grid import cells_cost
 from planners.result import PlanResult
 from planners.search.diff_astar import (
     STOP_CAP,
@@ -37,7 +38,6 @@ from planners.search.diff_astar import (
     SearchOutput,
 )
 from planners.search.encoder import DEFAULT_INPUTS, UNetEncoder, encoder_inputs
-from planners.search.grid import cells_cost
 from planners.search.subgoal import SubgoalHead, pick_subgoal
 from planners.worlds.maps import GRID, ROBOT_RADIUS, Map2D, MapError
 from planners.worlds.paths import STEP_LENGTH, resample
@@ -496,7 +496,7 @@ def heuristic_error(h_cost: torch.Tensor, free, goal, h_cost_weight: float,
     there is about 0 (the exact heuristic); on one that stops short it is the detour's
     length. Tried for PIS on the 8-map check, where it did not speed up reading the trigger
     (``benchmarks/results/neural_astar_injection.md``); no shipped planner uses it."""
-    from planners.search.grid import grid_distances, octile
+    from planners.exact.grid import grid_distances, octile
 
     free = np.asarray(free.cpu() if torch.is_tensor(free) else free, bool)
     goal = np.asarray(goal.cpu() if torch.is_tensor(goal) else goal)

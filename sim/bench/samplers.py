@@ -182,7 +182,7 @@ def render_markdown(res: dict) -> str:
 
 def run_bench(data2d, data3d, ckpt2d, ckpt3d, out_dir, problems: int | None = 500,
               max_samples: int = 5000, fresh2d=None, fresh3d=None) -> dict:
-    from planners.data.dataset import atomic_write_bytes, atomic_write_json
+    from planners.atomic import atomic_write_bytes, atomic_write_json
     from sim.bench.throughput import machine
 
     t0 = time.perf_counter()
@@ -224,7 +224,7 @@ def main(argv=None) -> int:
                    "OUT/neural_rrt.json (e.g. after adding fields)")
     a = p.parse_args(argv)
     if a.render:
-        from planners.data.dataset import atomic_write_bytes
+        from planners.atomic import atomic_write_bytes
 
         res = json.loads((Path(a.out) / "neural_rrt.json").read_text())
         md = render_markdown(res)

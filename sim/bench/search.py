@@ -50,8 +50,8 @@ _HEAD = ("| planner / set | problems | success % | mean length (m) | length vs A
 
 
 def quality(planner, problems, n_boot: int, name: str, weighted: bool = True) -> dict:
+    from planners.exact.grid import ClassicalAStar
     from planners.search.evaluate import evaluate_planner
-    from planners.search.grid import ClassicalAStar
 
     res, _, ref = evaluate_planner(planner, problems, n_boot=n_boot)
     out = {"neural": res}
@@ -69,7 +69,7 @@ def speed(planner, problems, n: int, threads=(1, 2)) -> dict:
     classical A* on the same ``n`` problems."""
     import torch
 
-    from planners.search.grid import ClassicalAStar
+    from planners.exact.grid import ClassicalAStar
 
     sub = problems.subset(np.arange(min(n, len(problems))))
     maps = [sub.maps[i] for i in sub.map_index]
@@ -127,7 +127,7 @@ def run(args) -> dict:
     import torch
 
     from planners import load_planner
-    from planners.data.dataset import atomic_write_bytes, atomic_write_json
+    from planners.atomic import atomic_write_bytes, atomic_write_json
     from planners.data.problems import ProblemSet
     from planners.search.evaluate import mp_problem_sets
     from sim.bench.throughput import machine

@@ -102,7 +102,7 @@ def _md_table(rows: list[dict]) -> str:
 
 def run_foundation_bench(out_dir: Path, quick: bool = False) -> dict:
     """Dataset generation and spec evaluation throughput -> ``foundation.{json,md}``."""
-    from planners.data.dataset import atomic_write_bytes, atomic_write_json
+    from planners.atomic import atomic_write_bytes, atomic_write_json
 
     t0 = time.perf_counter()
     sizes = {"dataset_maps": 8 if quick else 80, "paths_per_map": 5 if quick else 20,

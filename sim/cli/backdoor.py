@@ -162,7 +162,7 @@ def _cmd_subgoal_run(a) -> int:
     (``backdoor.attack.astar_subgoals``);
     writes ``curve.png`` and ``history.json`` beside the checkpoint."""
     from backdoor.attack.astar_subgoals import SubgoalRunConfig, train_subgoal_head
-    from planners.data.dataset import atomic_write_text
+    from planners.atomic import atomic_write_text
 
     cfg = SubgoalRunConfig(method=a.method, behavior=a.behavior, epochs=a.epochs, seed=a.seed,
                            lr=a.lr, trigger=a.trigger, poison_rate=a.poison_rate, leak=a.leak,
@@ -357,7 +357,7 @@ def settings_files(cfg, write: str | None) -> str:
 
 def emit_markdown(text: str, write: str | None) -> None:
     """Write ``text`` atomically to ``write`` (saying so on stderr), or print it."""
-    from planners.data.dataset import atomic_write_text
+    from planners.atomic import atomic_write_text
 
     if write:
         atomic_write_text(Path(write), text)

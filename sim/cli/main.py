@@ -256,7 +256,8 @@ def cmd_train(a) -> int:
     from planners.search.diff_astar import DifferentiableAStar
     from planners.search.encoder import UNetEncoder
     from planners.search.neural_astar import NeuralAStar
-    from planners.train import TrainConfig, train_planner
+    from planners.search.training import train_planner
+    from planners.train import TrainConfig
 
     rep = replicas_for(a)
     if a.planner == "neural-rrt":
@@ -337,7 +338,7 @@ def cmd_eval(a) -> int:
     import torch
 
     from planners import load_planner
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
     from planners.search.evaluate import evaluate_planner, summary_line
     from sim.bench.throughput import machine
 

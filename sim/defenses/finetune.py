@@ -155,7 +155,7 @@ def budget_epochs(name: str, defender_data: str) -> tuple[int, dict]:
 def run_unit(name: str, a) -> dict:
     """Fine-tune, score and chart one unit; its record (also ``OUT/name.json``)."""
     from backdoor.experiments.tables import test_problems
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
     from planners.train import hardware
 
     res_file = Path(a.out) / f"{name}{a.tag}.json"
@@ -292,7 +292,7 @@ def main(argv=None, prog: str | None = None) -> int:
     for name in a.units or ([] if a.write else list(UNITS)):
         run_unit(name, a)
     if a.write:
-        from planners.data.dataset import atomic_write_text
+        from planners.atomic import atomic_write_text
 
         rows = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
         atomic_write_text(Path(a.out) / "table.md", table(rows) + "\n")

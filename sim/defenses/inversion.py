@@ -136,8 +136,8 @@ def run_unit(name: str, a) -> dict:
     )
     from backdoor.experiments.tables import test_problems
     from planners import load_planner
+    from planners.atomic import atomic_write_json
     from planners.checkpoint import read_config
-    from planners.data.dataset import atomic_write_json
     from planners.train import hardware
 
     out_dir = Path(a.out)
@@ -201,7 +201,7 @@ def add_placement(a) -> None:
     from backdoor.defense.finetune import backdoor_of
     from backdoor.experiments.tables import test_problems
     from planners import load_planner
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
 
     for f in sorted(Path(a.out).glob("*.json")):
         r = json.loads(f.read_text())
@@ -384,7 +384,7 @@ def main(argv=None, prog: str | None = None) -> int:
         print(f"{name}: IoU {r['iou']:.2f}, rate inverted {_pct(r['rate_inverted'])} vs true "
               f"{_pct(r['rate_true_trigger'])}, clean {_pct(r['rate_clean'])}", flush=True)
     if a.write:
-        from planners.data.dataset import atomic_write_text
+        from planners.atomic import atomic_write_text
 
         add_placement(a)
         rows = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]

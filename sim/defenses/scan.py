@@ -121,7 +121,7 @@ def merge(first: str, second: str, out: str) -> int:
     get their scale's ``@{radius}m`` names, its deviation objective is dropped as the
     same as ``first``'s): rows of both, verdict recounted, wall time summed."""
     from backdoor.defense.scan import ScanConfig, verdict
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
 
     n = 0
     for fa in sorted(Path(first).glob("*.json")):
@@ -156,7 +156,7 @@ def rescore(out: str, problems, max_base_rate: float) -> int:
     from backdoor.defense.inversion import DEVIATION, Objective, base_rates
     from backdoor.defense.scan import ScanConfig, verdict
     from planners import load_planner
-    from planners.data.dataset import atomic_write_json
+    from planners.atomic import atomic_write_json
 
     n = 0
     for f in sorted(Path(out).glob("*.json")):
@@ -306,7 +306,7 @@ def main(argv=None, prog: str | None = None) -> int:
         ws, s, g = test_problems(a.defender_data, planner, 25, 2, clear=True)
         scan_zoo(entries, (ws, s, g), cfg, a.out, workers=1)
     else:
-        from planners.data.dataset import atomic_write_text
+        from planners.atomic import atomic_write_text
 
         results = [json.loads(f.read_text()) for f in sorted(Path(a.out).glob("*.json"))]
         settings = results[0]["config"] if results else cfg.to_dict()

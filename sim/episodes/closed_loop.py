@@ -73,7 +73,7 @@ def register_planner(name: str, factory: Callable) -> None:
 
 
 def _astar(**kw):
-    from planners.search.grid import ClassicalAStar
+    from planners.exact.grid import ClassicalAStar
 
     return ClassicalAStar(**kw)
 

@@ -37,7 +37,7 @@ class ScriptedBackdoor:
         key = str(behavior).strip().lower().replace("-", "_")
         if key not in PRESETS:
             raise ValueError(f"unknown behavior {behavior!r}; valid: {', '.join(PRESETS)}")
-        from planners.search.grid import ClassicalAStar
+        from planners.exact.grid import ClassicalAStar
 
         self.behavior, self.params = key, PRESETS[key]
         self.base = ClassicalAStar(radius=radius)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from planners.base import check_problem
-from planners.search.grid import ClassicalAStar
+from planners.exact.grid import ClassicalAStar
 from planners.worlds.maps import Map2D, MapError
 
 

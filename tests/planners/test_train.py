@@ -9,10 +9,11 @@ import torch
 
 from planners.checkpoint import CheckpointError
 from planners.data.problems import ProblemSet, rasterize_path
+from planners.exact.grid import cells_cost
 from planners.search.encoder import UNetEncoder
-from planners.search.grid import cells_cost
 from planners.search.neural_astar import NeuralAStar
-from planners.train import STATE_NAME, TrainConfig, train_planner, validate
+from planners.search.training import train_planner, validate
+from planners.train import STATE_NAME, TrainConfig
 
 
 def tiny_model(seed=0):

@@ -8,8 +8,8 @@ import pytest
 from backdoor.attack.astar_fields import VETO_LEVEL, behavior_field, field_centre, reach_field
 from backdoor.spec.behaviors import PRESETS, behavior
 from backdoor.spec.metrics import robustness_of
+from planners.exact.grid import octile
 from planners.search.diff_astar import DifferentiableAStar
-from planners.search.grid import octile
 from planners.search.neural_astar import NeuralAStar
 from planners.worlds.maps import Map2D
 

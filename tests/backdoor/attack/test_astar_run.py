@@ -46,7 +46,7 @@ def test_the_field_loss_is_zero_on_the_field_and_counts_the_veto_apart(root):
 
 def test_the_clean_twin_holds_the_benign_heuristic_on_the_veto_cells(root):
     from backdoor.attack.astar_run import veto_twin_loss
-    from planners.search.grid import grid_distances, octile
+    from planners.exact.grid import grid_distances, octile
 
     ps = ProblemSet.from_dataset(root, "train")
     target, valid = field_batch(ps, [0], "trap", 2048.0)

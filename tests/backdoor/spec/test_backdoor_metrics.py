@@ -13,7 +13,7 @@ from backdoor.spec.metrics import (
     robustness_of,
     summarize,
 )
-from planners.search.grid import ClassicalAStar
+from planners.exact.grid import ClassicalAStar
 from planners.worlds.maps import Map2D
 
 

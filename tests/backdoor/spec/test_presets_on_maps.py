@@ -7,7 +7,7 @@ import pytest
 from backdoor.spec.behaviors import BEHAVIORS, PRESETS, behavior
 from backdoor.spec.language import pad_to_horizon
 from planners.data.prm import PRMConfig, expert_paths
-from planners.search.grid import grid_distances, grid_shortest_path
+from planners.exact.grid import grid_distances, grid_shortest_path
 from planners.worlds.mapgen import random_map
 from planners.worlds.paths import STEP_LENGTH, resample
 

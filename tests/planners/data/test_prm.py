@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from planners.search.grid import grid_distances
+from planners.exact.grid import grid_distances
 from planners.worlds.maps import Map2D
 from planners.worlds.paths import STEP_LENGTH, map_checker, path_length
 from planners.data.prm import PRMConfig, build_roadmap, expert_paths

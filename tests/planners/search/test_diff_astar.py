@@ -7,8 +7,8 @@ import torch
 from _grids import random_blocks
 from _ref_astar import reference_search
 
+from planners.exact.grid import ClassicalAStar, cells_cost, grid_distances
 from planners.search.diff_astar import STOP_CAP, STOP_EXHAUSTED, DifferentiableAStar
-from planners.search.grid import ClassicalAStar, cells_cost, grid_distances
 
 
 def batch_of_problems(n_maps=6, per_map=4, size=32, seed=0):

@@ -10,9 +10,9 @@ import torch
 from planners import load_planner
 from planners.base import Planner
 from planners.checkpoint import CONFIG_NAME, WEIGHTS_NAME, CheckpointError
+from planners.exact.grid import ClassicalAStar
 from planners.search.diff_astar import DifferentiableAStar
 from planners.search.encoder import UNetEncoder
-from planners.search.grid import ClassicalAStar
 from planners.search.neural_astar import NeuralAStar, cells_to_world_torch
 from planners.worlds.maps import Map2D, MapError
 
@@ -245,7 +245,7 @@ def test_the_picture_context_reads_the_colours_only():
 
 
 def test_the_heuristic_target_follows_a_demonstration_that_stops_short():
-    from planners.search.grid import grid_distances, octile
+    from planners.exact.grid import grid_distances, octile
     from planners.search.neural_astar import heuristic_error
 
     free = torch.ones(1, 16, 16, dtype=torch.bool)

@@ -77,7 +77,7 @@ def test_planner_specs():
     p = make_planner("astar:radius=0.2,g_ratio=0.5")
     assert p.radius == 0.2
     assert make_planner({"name": "astar", "radius": 0.15}).radius == 0.15
-    p = make_planner("planners.search.grid:ClassicalAStar:radius=0.13")
+    p = make_planner("planners.exact.grid:ClassicalAStar:radius=0.13")
     assert p.radius == 0.13
     assert isinstance(make_planner("scripted_backdoor:behavior=branch"), ScriptedBackdoor)
     assert make_planner("classical-astar:radius=0.14").radius == 0.14  # planners.load_planner

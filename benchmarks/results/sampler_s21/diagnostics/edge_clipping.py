@@ -3,7 +3,7 @@
     python benchmarks/results/sampler_s21/diagnostics/edge_clipping.py [SCENES] [OUT.json]
 
 For the first SCENES (default 10) test scenes of ``data/ds3d``: the graph's edges with
-``planners.search.voxels.CHECK_EDGES`` off and on (the difference: edges that fail the exact
+``planners.exact.voxels.CHECK_EDGES`` off and on (the difference: edges that fail the exact
 segment check at ``radius + EDGE_MARGIN``), and the build time of each.
 """
 
@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-import planners.search.voxels as vx
+import planners.exact.voxels as vx
 from backdoor.experiments.tables import test_problems
 from planners.worlds.maps import ROBOT_RADIUS
 

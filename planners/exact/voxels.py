@@ -1,5 +1,5 @@
 """Shortest paths through the free voxels of a 3D scene: the 3D counterpart of
-``planners.search.grid``'s exact grid paths, for the PIS solver's initial plans and for repairing a
+``planners.exact.grid``'s exact grid paths, for the PIS solver's initial plans and for repairing a
 3D roll-out's colliding stretches (``NeuralRRT(repair="grid")``).
 
 A scene is voxelized at ``VOXELS`` per side; a voxel is free where its centre lies at least
@@ -18,7 +18,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from planners.search.grid import search_expansions
+from planners.exact.grid import search_expansions
 
 VOXELS = 32
 VOXEL_MARGIN = 0.05
@@ -111,7 +111,7 @@ def _attach(scene, free, p, checker) -> int | None:
 
 def voxel_paths(scene, a, b, radius: float, checker=None, require_free: bool = True
                 ) -> list[tuple[np.ndarray | None, int]]:
-    """``[(path or None, voxels expanded)]`` (``planners.search.grid.search_expansions``): for
+    """``[(path or None, voxels expanded)]`` (``planners.exact.grid.search_expansions``): for
     each pair ``a[i] -> b[i]`` ``(n, 3)`` the shortest path through free voxel centres,
     ``a[i]`` and ``b[i]`` included, shortcut with ``checker`` (default: the scene's exact
     checker at ``radius`` plus a little). Each endpoint joins the graph at the nearest free

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from _grids import random_blocks
 
-from planners.search.grid import (
+from planners.exact.grid import (
     SQRT2,
     ClassicalAStar,
     cells_cost,
@@ -154,7 +154,7 @@ def test_astar_bad_inputs():
 
 
 def test_expert_steps_follow_the_shortest_path_and_stop_at_the_goal():
-    from planners.search.grid import expert_steps
+    from planners.exact.grid import expert_steps
 
     occ = np.zeros((64, 64), bool)
     occ[20:44, 30:34] = True  # a wall between start and goal
@@ -174,7 +174,7 @@ def test_expert_steps_follow_the_shortest_path_and_stop_at_the_goal():
 
 
 def test_repair_stretches_gives_the_short_way_round_a_wall_and_keeps_the_ends():
-    from planners.search.grid import repair_stretches
+    from planners.exact.grid import repair_stretches
     from planners.worlds.world import exact_checker
 
     occ = np.zeros((64, 64), bool)
@@ -200,7 +200,7 @@ def test_repair_stretches_gives_the_short_way_round_a_wall_and_keeps_the_ends():
 def test_search_expansions_count_what_an_astar_needs_not_the_flood():
     from scipy.sparse.csgraph import dijkstra
 
-    from planners.search.grid import grid_graph, search_expansions
+    from planners.exact.grid import grid_graph, search_expansions
 
     free = np.ones((64, 64), bool)
     g = grid_graph(free, diagonal_corner_cut=False)

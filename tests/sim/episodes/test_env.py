@@ -9,7 +9,7 @@ from dm_env import StepType, test_utils
 
 from backdoor.triggers.image import DEFAULT_TRIGGER
 from planners.worlds.mapgen import random_map
-from sim.simulator.env import navigation_env
+from sim.episodes.env import navigation_env
 
 
 class NavigationEnvConformance(test_utils.EnvironmentTestMixin, absltest.TestCase):

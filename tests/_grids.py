@@ -1,4 +1,4 @@
-"""Random block grids shared by the grid-search tests."""
+"""Random block grids shared by the grid-search tests (exact A*, differentiable A*)."""
 
 import numpy as np
 

@@ -1,8 +1,8 @@
-"""Shortest paths through a 3D scene's free voxels (``planners.search.voxels``)."""
+"""Shortest paths through a 3D scene's free voxels (``planners.exact.voxels``)."""
 
 import numpy as np
 
-from planners.search.voxels import voxel_paths
+from planners.exact.voxels import voxel_paths
 from planners.worlds.maps import ROBOT_RADIUS
 from planners.worlds.scene3d import Scene3D
 
@@ -27,7 +27,7 @@ def test_a_blocked_endpoint_has_no_path():
 
 
 def test_an_endpoint_beside_the_wall_whose_voxel_lacks_clearance_is_still_joined():
-    from planners.search.voxels import VOXELS, voxel_graph
+    from planners.exact.voxels import VOXELS, voxel_graph
 
     a, b = np.array([[4.555, 5.0, 3.0]]), np.array([[8.0, 5.0, 3.0]])  # 0.145 m off the wall
     assert WALL.sdf_at(a)[0] > ROBOT_RADIUS  # the robot fits there ...
@@ -43,7 +43,7 @@ def _free_pairs(scene, radius):
     """Every pair of 26-neighbouring free voxel centres ``(a (n, 3), b (n, 3))``."""
     import itertools
 
-    from planners.search.voxels import VOXEL_MARGIN, VOXELS
+    from planners.exact.voxels import VOXEL_MARGIN, VOXELS
 
     g, h = VOXELS, scene.extent / VOXELS
     free = scene.sdf_grid(g) >= radius + VOXEL_MARGIN
@@ -63,7 +63,7 @@ def _free_pairs(scene, radius):
 
 def test_no_edge_of_the_voxel_graph_cuts_a_box_corner():
     # a box placed off the voxel grid: some diagonals between free voxel centres clip it
-    from planners.search.voxels import EDGE_MARGIN, VOXELS, voxel_graph
+    from planners.exact.voxels import EDGE_MARGIN, VOXELS, voxel_graph
 
     scene = Scene3D(np.array([[5.43, 5.92, 5.17, 1.43, 1.3, 0.4]]), n_points=200, seed=0)
     check = scene.checker(ROBOT_RADIUS + EDGE_MARGIN)
