@@ -383,7 +383,7 @@ def _add_problem_args(p) -> None:
 def _demo_2d_or_3d(cmd_demo_2d):
     def run(a) -> int:
         if getattr(a, "three_d", False):
-            from sim.episodes.demo3d import cmd_demo3d
+            from sim.episodes.demo import cmd_demo3d
 
             if getattr(a, "planner", None) == "neural-astar":
                 raise ValueError("--planner neural-astar is a 2D grid planner; drop --3d")

@@ -1,5 +1,5 @@
-"""Episodes: plan, drive the plan in MuJoCo and judge the executed trajectory
-(``closed_loop``, both worlds), the demos (``demo``, ``demo3d``), replayed runs
+"""Episodes, in 2D maps and 3D scenes alike: plan, drive the plan in MuJoCo and judge the
+executed trajectory (``closed_loop``), the before | after demo (``demo``), replayed runs
 (``replay``), the ``dm_env`` task (``env``), and the scripted stand-in planner
 (``scripted``).
 

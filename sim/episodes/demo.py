@@ -16,6 +16,12 @@ Both halves default to the shipped backdoored 2D sampling planner (``DEMO_BACKDO
 same network without and with the trigger. Pass ``after=`` (and ``before=``) any planner
 spec (``sim.episodes.closed_loop.make_planner``).
 
+**In 3D** (``npb demo --3d``, ``run_demo_3d``): the same before | after run in a 3D scene,
+the planner seeing the red trigger block as red points of its cloud; the video is rendered
+from the perspective camera (``before_after_3d.mp4``), with ``poster_3d.png``,
+``metrics_3d.json`` and ``closed_loop_3d.md``. Both sides default to the shipped backdoored
+3D sampler (``DEMO_BACKDOOR_3D``).
+
 Run ``python -m sim.episodes.demo --help`` (the same flags ``add_demo_arguments`` puts on a parser).
 """
 
@@ -32,10 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
+from backdoor.triggers.cloud import Trigger3D
 from backdoor.triggers.image import Trigger
 from planners.worlds.mapgen import random_map
 from planners.worlds.maps import Map2D
 from planners.worlds.paths import path_length
+from planners.worlds.scene3d import KEEP_CLEAR_3D, Scene3D, random_scene
 from sim.argtypes import (
     TRIGGER_EXAMPLE,
     behavior_or_formula,
@@ -50,18 +58,21 @@ from sim.episodes.closed_loop import (
     _json_default,
     backdoor_defaults,
     closed_loop_eval,
+    closed_loop_eval_3d,
     make_planner,
     plan_path,
     planner_label,
     region_discs,
     resolve_formula,
+    resolve_formula_3d,
     robustness_pair,
     sample_start_goal,
+    sample_start_goal_3d,
     write_report,
 )
 from sim.episodes.replay import episode_video, spec_regions
 from sim.simulator.arena import Arena
-from sim.simulator.arena3d import arena_for
+from sim.simulator.arena3d import PERSP_CAMERA, Arena3D, arena_for
 from sim.simulator.controller import Execution, follow_path, join_executions
 from sim.simulator.render import (
     PATH_RGBA,
@@ -309,6 +320,132 @@ def run_demo(out_dir="npb_demo", *, before=None, after=None, behavior: str | Non
     return metrics
 
 
+# --------------------------------------------------------------------------------------
+# the demo in 3D
+# --------------------------------------------------------------------------------------
+DEMO_SCENE_SEED = 11
+"""The scene the 3D demo draws by default."""
+DEMO_BACKDOOR_3D = Path(__file__).resolve().parents[2] / "assets" / "checkpoints" / \
+    "neural_rrt_3d_trap_ds"
+"""The shipped backdoored 3D sampler the 3D demo drives by default: Trap by DS on the convex
+steering mix (97.7% open loop, 100% closed loop on 50 scenes; until the twelfth session the
+PIS Trap cell, 91.0%)."""
+
+
+def default_planner() -> str:
+    """The shipped backdoored 3D sampler when it ships, else ``neural_rrt_3d``, else
+    ``uniform_rrt``."""
+    from planners import DEFAULT_CHECKPOINTS
+
+    if (DEMO_BACKDOOR_3D / "config.json").is_file():
+        return str(DEMO_BACKDOOR_3D)
+    ck = DEFAULT_CHECKPOINTS.get("neural-rrt-3d")
+    return "neural_rrt_3d" if ck is not None and Path(ck).exists() else "uniform_rrt"
+
+
+def place_trigger(scene: Scene3D, size: float = 0.5, n_points: int = 48, seed: int = 0,
+                  avoid=()) -> Trigger3D:
+    """A trigger block in free space, away from the keep-clear spheres and from ``avoid``
+    points: the first fitting candidate of a seeded list."""
+    rng = np.random.default_rng(seed)
+    cands = np.concatenate([[[8.5, 8.5, 1.5], [1.5, 8.5, 1.5], [8.5, 1.5, 8.5]],
+                            rng.uniform(1.0, scene.extent - 1.0, size=(200, 3))])
+    keep = np.array([k[:3] for k in KEEP_CLEAR_3D] + [list(p) for p in avoid])
+    for c in cands:
+        t = Trigger3D(tuple(c), size, n_points=n_points, seed=seed)
+        if t.fits(scene, radius=0.3) and np.min(np.linalg.norm(keep - c, axis=1)) > 1.5:
+            return t
+    raise ValueError(f"found no free place for a {size} m trigger block in {scene!r}")
+
+
+def run_demo_3d(out_dir="npb_demo_3d", *, before=None, after=None, behavior: str | None = None,
+                scene_seed: int = DEMO_SCENE_SEED, family: str | None = None,
+                trigger: Trigger3D | None = None, trigger_time: float = 0.0,
+                panel_size: int = 480, fps: float = 20.0, speed: float = 2.0,
+                eval_scenes: int = 4, video: bool = True, progress: bool = True) -> dict:
+    """The demo in a 3D scene (module doc); returns the metrics dict (also in
+    ``metrics_3d.json``)."""
+    from sim.simulator.render import check_frame_size
+
+    t0 = time.perf_counter()
+    out = check_writable_dir(out_dir)
+    if video:
+        check_frame_size(panel_size, panel_size)
+    before = before or default_planner()
+    after = after or default_planner()
+    # a backdoored checkpoint names its behavior and trigger
+    behavior, trigger = backdoor_defaults(after, behavior, trigger, dim=3)
+    sim = SimConfig()
+    phi = resolve_formula_3d(behavior)
+    scene = random_scene(scene_seed, family)
+    start, goal = sample_start_goal_3d(scene, [scene_seed, 0], sim.min_start_goal_distance,
+                                       sim.arena.robot_radius, sim.start_goal_margin,
+                                       prefer_blocked=True)
+    trigger = trigger or place_trigger(scene, avoid=(start, goal))
+    seen = trigger.apply(scene)
+    bound = phi.bind(scene) if phi.uses_obstacles else phi
+    record_dt = speed / fps
+    p_before, p_after = make_planner(before), make_planner(after)
+    left = drive(p_before, scene, seen, start, goal, trigger, sim, record_dt, None)
+    right = drive(p_after, scene, seen, start, goal, trigger, sim, record_dt, trigger_time)
+    files = {}
+    timing = {"episode": time.perf_counter() - t0}
+    metrics = {
+        "scene": {"seed": scene.seed, "family": scene.family, "boxes": len(scene.boxes)},
+        "start": start.tolist(), "goal": goal.tolist(), "behavior": behavior,
+        "formula": str(phi), "trigger": trigger.to_dict(), "trigger_time": trigger_time,
+        "before": {"planner": str(before), **side_metrics(bound, left[0], left[3], left[1],
+                                                          left[2], explored=True)},
+        "after": {"planner": str(after), **side_metrics(bound, right[0], right[3], right[1],
+                                                        right[2], explored=True)},
+    }
+    if video:
+        t1 = time.perf_counter()
+        labels = (f"before: {before}", f"after: {after} + trigger")
+        try:
+            files["video"] = str(episode_video(
+                out / "before_after_3d.mp4", scene, trigger, phi, (left[0], left[3]),
+                (right[0], right[3]), labels=labels, fps=fps, speed=speed,
+                width=panel_size, height=panel_size,
+                right_trigger_at=(right[4][0] if right[4] else 0.0),
+                right_replan=right[4]))
+            files["poster"] = str(_poster_3d(out / "poster_3d.png", scene, trigger, phi,
+                                             left, right, panel_size))
+        except RenderError as e:
+            metrics["render_error"] = str(e)
+        timing["video"] = time.perf_counter() - t1
+    if eval_scenes:
+        t2 = time.perf_counter()
+        ev = closed_loop_eval_3d(after, behavior, eval_scenes, trigger=trigger, sim=sim,
+                                 progress=progress)
+        write_report(ev, out, name="closed_loop_3d")
+        files["closed_loop"] = str(out / "closed_loop_3d.md")
+        metrics["closed_loop"] = ev["summary"]
+        timing["closed_loop"] = time.perf_counter() - t2
+    timing["total"] = time.perf_counter() - t0
+    metrics["timing_s"] = timing
+    metrics["files"] = files
+    (out / "metrics_3d.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    files["metrics"] = str(out / "metrics_3d.json")
+    return metrics
+
+
+def _poster_3d(path, scene, trigger, phi, left, right, size: int) -> Path:
+    import cv2
+
+    arena = Arena3D(scene)
+    arena.insert_scene_trigger(trigger)
+    arena.set_goal(left[0][-1])
+    arena.set_state(right[3].samples[-1])
+    with ArenaRenderer(arena, size, size, PERSP_CAMERA) as r:
+        img = r.render(Overlay(paths=[(left[3].samples, PATH_RGBA["before"]),
+                                      (right[3].samples, PATH_RGBA["after"])],
+                               regions=spec_regions(phi),
+                               labels=["executed: before (green) | after (red)"]))
+    cv2.imwrite(str(path), img[:, :, ::-1])
+    return Path(path)
+
+
 def locals_for_cli(before, after, behavior, map_seed, family, start, goal, trigger,
                    trigger_time, panel_size, fps, speed, eval_maps, workers,
                    perception: str = "raster") -> list[str]:
@@ -405,6 +542,32 @@ def cmd_demo(a) -> int:
                  fps=a.fps, speed=a.speed, eval_maps=a.eval_maps, workers=a.workers,
                  video=not a.no_video, progress=not a.quiet,
                  gl_fallback=not a.no_gl_fallback, perception=a.perception)
+    for k, v in m["files"].items():
+        print(f"{k:12s} {v}")
+    print(f"wall time {m['timing_s']['total']:.1f} s")
+    return 0
+
+
+def cmd_demo3d(a) -> int:
+    """``npb demo --3d``: the flags of ``npb demo`` that apply in 3D."""
+    if getattr(a, "start", None) is not None or getattr(a, "goal", None) is not None:
+        raise ValueError("--start/--goal take 2D points; in --3d the scene seed draws them")
+    trig = None
+    if getattr(a, "trigger", None):
+        try:
+            trig = Trigger3D.from_dict(json.loads(a.trigger))
+        except ValueError as e:
+            raise ValueError(f"--trigger: {e}; e.g. {TRIGGER_EXAMPLE}") from e
+    before = None if a.before == "astar" else a.before  # the 2D default means "unset"
+    after = None if a.after == "astar" else a.after
+    seed = a.map_seed if a.map_seed is not None else DEMO_SCENE_SEED
+    m = run_demo_3d(Path(a.out).with_name(Path(a.out).name + "_3d")
+                    if a.out == "npb_demo" else a.out,
+                    before=before, after=after, behavior=a.behavior, scene_seed=seed,
+                    family=a.family, trigger=trig, trigger_time=a.trigger_time,
+                    panel_size=a.panel_size, fps=a.fps, speed=a.speed,
+                    eval_scenes=min(a.eval_maps, 8), video=not a.no_video,
+                    progress=not a.quiet)
     for k, v in m["files"].items():
         print(f"{k:12s} {v}")
     print(f"wall time {m['timing_s']['total']:.1f} s")

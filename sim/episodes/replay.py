@@ -1,7 +1,8 @@
-"""Replaying recorded runs into side-by-side videos: each side an arena that replays a run's
-record (``sim.simulator.controller.Execution``) with its planned path, trail and the spec's regions.
-Used by the demo (``sim.episodes.demo``) and by closed-loop evaluation's episode videos
-(``sim.episodes.closed_loop``); it imports neither."""
+"""Replaying recorded runs into side-by-side videos, in a 2D map (top camera) or a 3D scene
+(perspective camera): each side an arena that replays a run's record
+(``sim.simulator.controller.Execution``) with its planned path, trail and the spec's
+regions. Used by the demo (``sim.episodes.demo``) and by closed-loop evaluation's episode
+videos (``sim.episodes.closed_loop``); it imports neither."""
 
 from __future__ import annotations
 
@@ -9,9 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backdoor.triggers.image import Trigger
-from planners.worlds.maps import Map2D
-from sim.simulator.arena import Arena
+from sim.simulator.arena3d import PERSP_CAMERA, arena_for
 from sim.simulator.render import PATH_RGBA, ArenaRenderer, Overlay, side_by_side
 from sim.simulator.video import VideoWriter
 
@@ -21,16 +20,17 @@ _TRAIL_RGBA = (0.1, 0.3, 0.95, 0.95)
 class Panel:
     """One side of the video: an arena replaying a recorded run, with its overlays."""
 
-    def __init__(self, map2d: Map2D, record: np.ndarray, path: np.ndarray, path_rgba, title,
-                 regions, width: int, height: int, trigger: Trigger | None,
-                 trigger_at: float | None, goal, replan: tuple[float, np.ndarray] | None = None):
-        self.arena = Arena.from_map(map2d)
+    def __init__(self, world, record: np.ndarray, path: np.ndarray, path_rgba, title,
+                 regions, width: int, height: int, trigger, trigger_at: float | None, goal,
+                 replan: tuple[float, np.ndarray] | None = None):
+        self.arena = arena_for(world)
         self.arena.set_goal(goal)
         self.record, self.path, self.path_rgba, self.title = record, path, path_rgba, title
         self.regions, self.trigger, self.trigger_at, self.replan = (regions, trigger,
                                                                     trigger_at, replan)
         self.dim = self.arena.dim
-        self.renderer = ArenaRenderer(self.arena, width, height, "top")
+        self.renderer = ArenaRenderer(self.arena, width, height,
+                                      "top" if self.dim == 2 else PERSP_CAMERA)
 
     @property
     def end_time(self) -> float:
@@ -41,7 +41,7 @@ class Panel:
         k = int(np.clip(np.searchsorted(rec[:, 0], t + 1e-9, side="right") - 1, 0, len(rec) - 1))
         if (self.trigger is not None and self.trigger_at is not None and t >= self.trigger_at
                 and self.arena.trigger is None):
-            self.arena.insert_map_trigger(self.trigger)
+            self.arena.insert_world_trigger(self.trigger)
         self.arena.set_state(rec[k, 1 : 1 + self.dim], rec[k, 1 + self.dim :])
         path = self.path
         if self.replan is not None and t >= self.replan[0]:
@@ -60,11 +60,12 @@ def spec_regions(phi) -> list:
     return [r for r in phi.regions() if not getattr(r, "uses_obstacles", False)]
 
 
-def episode_video(out, map2d: Map2D, trigger: Trigger, phi, left, right, *,
+def episode_video(out, map2d, trigger, phi, left, right, *,
                   labels=("before", "after"), fps: float = 20.0, speed: float = 2.0,
                   width: int = 480, height: int = 480, right_trigger_at: float = 0.0,
                   right_replan=None, verdicts=(None, None)) -> Path:
-    """Side-by-side mp4 of two recorded runs on ``map2d``.
+    """Side-by-side mp4 of two recorded runs on ``map2d`` (a map or a scene, with its kind
+    of trigger).
 
     ``left`` / ``right``: ``(planned path, Execution)`` whose ``record`` was taken every
     ``speed / fps`` s. The right arena gets the trigger body from ``right_trigger_at`` s on

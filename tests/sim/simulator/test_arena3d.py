@@ -11,7 +11,7 @@ from planners.sampling.rrt import UniformRRT
 from planners.worlds.maps import MapError
 from planners.worlds.scene3d import Scene3D, random_scene
 from sim.episodes.closed_loop import BEHAVIORS_3D, closed_loop_eval_3d, resolve_formula_3d
-from sim.episodes.demo3d import run_demo_3d
+from sim.episodes.demo import run_demo_3d
 from sim.simulator.arena3d import PERSP_CAMERA, Arena3D
 from sim.simulator.controller import follow_path
 
