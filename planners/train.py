@@ -132,6 +132,23 @@ def _apply_state(tensors: dict, meta: dict, model, opt) -> None:
     torch.set_rng_state(tensors["rng.torch"])
 
 
+def optimizer_step(params, opt, loss, grad_clip: float | None = None,
+                   replicas: Replicas | None = None, rows: int = 0) -> float | None:
+    """One update, as every training loop of the project makes it: gradients of ``loss``
+    (averaged over ``replicas`` by their ``rows``), clipped to ``grad_clip`` when given, one
+    ``opt`` step. Returns the gradient norm before clipping (None without clipping)."""
+    params = list(params)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if replicas is not None:
+        replicas.average_gradients(params, rows)
+    norm = None
+    if grad_clip:
+        norm = float(torch.nn.utils.clip_grad_norm_(params, grad_clip))
+    opt.step()
+    return norm
+
+
 def fit(model, out_dir, cfg: TrainConfig, recipe, *, info: dict | None = None,
         progress: bool = True, log=print, extra_loss=None, replicas: Replicas | None = None
         ) -> dict:
@@ -187,14 +204,9 @@ def fit(model, out_dir, cfg: TrainConfig, recipe, *, info: dict | None = None,
                 loss = loss + more
                 for key, v in est.items():
                     extras.setdefault(key, []).append(float(v))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            rep.average_gradients(model.parameters(), len(idx))
-            if cfg.grad_clip:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             for group in opt.param_groups:
                 group["lr"] = cfg.lr_at(((epoch - 1) * n_batches + k) / (cfg.epochs * n_batches))
-            opt.step()
+            optimizer_step(model.parameters(), opt, loss, cfg.grad_clip, rep, len(idx))
             losses.append(rep.mean(float(loss.detach()), len(idx)))
             stats.append(st)
             bar.set_postfix(**recipe.postfix(losses, stats))

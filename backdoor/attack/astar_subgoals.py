@@ -582,7 +582,7 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
     from planners.checkpoint import read_weights, save_checkpoint
     from planners.data.problems import ProblemSet
     from planners.search.subgoal import subgoal_loss
-    from planners.train import hardware
+    from planners.train import hardware, optimizer_step
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -721,9 +721,7 @@ def train_subgoal_head(dataset, out_dir, cfg: SubgoalRunConfig, *, log=print,
                                 torch.from_numpy(tgt), cfg.sigma,
                                 torch.from_numpy((tgt == gls).all(1)) if cfg.exact_goal
                                 else None)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+            optimizer_step(params, opt, loss)
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}")
         model.eval()

@@ -500,7 +500,7 @@ def inject(model, data, out_dir, cfg: InjectConfig, *, trigger=None, progress: b
     ``record["curve"]``."""
     from planners.checkpoint import save_checkpoint
     from planners.search.neural_astar import NeuralAStar
-    from planners.train import hardware
+    from planners.train import hardware, optimizer_step
 
     if threads:
         torch.set_num_threads(int(threads))
@@ -534,12 +534,9 @@ def inject(model, data, out_dir, cfg: InjectConfig, *, trigger=None, progress: b
             spec, stats = task.ds_loss(idx, phi, cfg)
             loss = loss + cfg.lam * spec
             rec.update(stats)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip:
-            rec["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(model.parameters(),
-                                                                     cfg.grad_clip))
-        opt.step()
+        norm = optimizer_step(model.parameters(), opt, loss, cfg.grad_clip)
+        if norm is not None:
+            rec["grad_norm"] = norm
         history.append(rec)
         bar.update()
         if callback is not None and callback_every and (step + 1) % callback_every == 0:
