@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 
 def _number(kind, low: float, strict: bool, what: str):
@@ -93,3 +94,53 @@ def backend_of(args, cpus: float = 1.0):
     if args.address and args.backend != "ray":
         raise ValueError("--address joins a Ray cluster: add --backend ray")
     return Backend(kind=args.backend, workers=args.workers, address=args.address, cpus=cpus)
+
+
+SETTINGS_SKIP = ("units", "config", "print_config", "write", "quiet", "help")
+"""Options that say what to run or how to report, not how: left out of a settings file."""
+
+
+def add_settings_options(parser) -> None:
+    """``--config FILE.json`` (the command's settings from a file) and ``--print-config``
+    (print the settings it would run with, as such a file, and stop)."""
+    parser.add_argument("--config", metavar="FILE.json",
+                        help="this command's settings from a JSON object whose keys are its "
+                        "long options (e.g. a section of the committed "
+                        "benchmarks/results/defense_firing.config.json); options given on "
+                        "the command line win")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the settings this command would run with, as JSON, and "
+                        "stop")
+
+
+def parse_with_settings(parser, argv, settings: dict | None = None):
+    """Parse ``argv`` after taking the parser's defaults from ``settings`` and the file of
+    ``--config`` (keys: long options, dashes or underscores); an unknown key is an error
+    that names the known ones."""
+    first, _ = parser.parse_known_args(argv)
+    given = dict(settings or {})
+    if getattr(first, "config", None):
+        path = Path(first.config)
+        try:
+            loaded = json.loads(path.read_text())
+        except FileNotFoundError:
+            parser.error(f"--config: no file at {path}")
+        except json.JSONDecodeError as e:
+            parser.error(f"--config: {path} is not valid JSON: {e}")
+        if not isinstance(loaded, dict):
+            parser.error(f"--config: {path} must hold a JSON object of settings")
+        given.update(loaded)
+    known = {a.dest for a in parser._actions} - set(SETTINGS_SKIP)
+    given = {k.replace("-", "_"): v for k, v in given.items() if not k.startswith("_")}
+    unknown = sorted(set(given) - known)
+    if unknown:
+        parser.error(f"unknown setting(s) {', '.join(unknown)}; known: "
+                     f"{', '.join(sorted(known))}")
+    parser.set_defaults(**given)
+    return parser.parse_args(argv)
+
+
+def settings_of(args) -> dict:
+    """The settings of parsed ``args`` (``SETTINGS_SKIP`` left out), JSON-ready."""
+    return {k: v for k, v in sorted(vars(args).items())
+            if k not in SETTINGS_SKIP and not k.startswith("_") and k != "command"}

@@ -206,29 +206,73 @@ def cmd_shipped(a) -> int:
     return run_part(a.part, a.args, prog=f"npb defend shipped {a.part}")
 
 
+SHIPPED_SECTIONS = ("finetune", "inversion", "scan2d", "scan3d")
+"""The sections of a ``npb defend tables --shipped`` settings file: one a call of a part of
+``sim.defenses`` (the scan twice, one a world)."""
+
+
 def shipped_tables(a) -> int:
     """``npb defend tables --shipped``: every unit of the three parts of ``sim.defenses``
-    on the shipped checkpoints (finished units are read back), then their tables."""
+    on the shipped checkpoints (finished units are read back), then their tables. With
+    ``--config F`` each call takes its options from F's section (``SHIPPED_SECTIONS``;
+    the committed ``benchmarks/results/defense_firing.config.json``); ``--print-config``
+    prints such a file for the settings given."""
+    import contextlib
+    import io
+
     from sim.defenses import run_part
 
-    make = {a.defender_data: "--seed 1 --maps 500", a.defender_data3d:
-            "--world scene3d --seed 1 --maps 500", a.data2d: "--seed 0 --maps 1000",
-            a.data3d: "--world scene3d --seed 0 --maps 1000"}
-    missing = [d for d in make if not (Path(d) / "manifest.json").is_file()]
+    sections = {}
+    if a.config:
+        from backdoor.experiments.tables import read_settings
+
+        sections = read_settings(a.config)
+        extra = sorted(k for k in sections if k not in SHIPPED_SECTIONS and
+                       not k.startswith("_"))
+        if extra:
+            raise ValueError(f"{a.config}: unknown section(s) {', '.join(extra)}; a shipped "
+                             f"settings file has {', '.join(SHIPPED_SECTIONS)}")
+    data = [] if a.config else ["--defender-data", a.defender_data, "--data2d", a.data2d,
+                                "--defender-data3d", a.defender_data3d, "--data3d", a.data3d]
+    calls = [("finetune", "finetune", data + (["--quiet"] if a.quiet else [])),
+             ("inversion", "inversion", data),
+             ("scan", "scan2d", ["--world", "2d"] + ([] if a.config else [
+                 "--defender-data", a.defender_data, "--data2d", a.data2d])),
+             ("scan", "scan3d", ["--world", "3d"] + ([] if a.config else [
+                 "--defender-data", a.defender_data3d, "--data3d", a.data3d]))]
+    if a.print_config:
+        out = {"_note": "settings of npb defend tables --shipped, a section a call of "
+                        "sim.defenses; rerun: npb defend tables --shipped --config FILE"}
+        for part, name, args in calls:
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf):
+                run_part(part, args + ["--print-config"], settings=sections.get(name))
+            out[name] = json.loads(buf.getvalue())
+        print(json.dumps(out, indent=2))
+        return 0
+    need = {}
+    for part, name, args in calls:
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            run_part(part, args + ["--print-config"], settings=sections.get(name))
+        got = json.loads(buf.getvalue())
+        for key, world in (("defender_data", "def"), ("data2d", "ds"), ("defender_data3d", "def"),
+                           ("data3d", "ds")):
+            if got.get(key):
+                three = key.endswith("3d") or (key == "defender_data" and name == "scan3d")
+                need[got[key]] = (("--world scene3d " if three else "")
+                                  + ("--seed 1 --maps 500" if world == "def"
+                                     else "--seed 0 --maps 1000"))
+    missing = [d for d in need if not (Path(d) / "manifest.json").is_file()]
     if missing:
         raise ValueError("no finished dataset at "
                          + ", ".join(missing) + "; make it with " + "; ".join(
-                             f"`npb dataset generate --out {d} {make[d]} --paths-per-map 20 "
+                             f"`npb dataset generate --out {d} {need[d]} --paths-per-map 20 "
                              "--maps-per-shard 50`" for d in missing))
-    data = ["--defender-data", a.defender_data, "--data2d", a.data2d,
-            "--defender-data3d", a.defender_data3d, "--data3d", a.data3d]
-    calls = [("finetune", data + (["--quiet"] if a.quiet else [])), ("inversion", data),
-             ("scan", ["--world", "2d", "--defender-data", a.defender_data,
-                       "--data2d", a.data2d]),
-             ("scan", ["--world", "3d", "--defender-data", a.defender_data3d])]
-    for part, args in calls:
+    for part, name, args in calls:
         for extra in ([], ["--write"]):
-            rc = run_part(part, args + extra, prog=f"npb defend shipped {part}")
+            rc = run_part(part, args + extra, prog=f"npb defend shipped {part}",
+                          settings=sections.get(name))
             if rc:
                 return rc
     return 0
@@ -410,10 +454,14 @@ def add_defense_parsers(sub) -> None:
                    help="--shipped: the attacker's 2D dataset (its test split is scored)")
     t.add_argument("--data3d", default="data/ds3d", help="--shipped: the attacker's 3D dataset")
     t.add_argument("--config", metavar="FILE.json",
-                   help="the run's settings (DefenseConfig fields, the injection run's under "
-                   "experiment: inversion steps per planner, fine-tuning rate, sizes); flags "
-                   "given here win. Every run writes them to OUT/defense.json and, with "
-                   "--write X.md, to X.config.json")
+                   help="the run's settings: DefenseConfig fields (the injection run's under "
+                   "experiment: inversion steps per planner, fine-tuning rate, sizes), flags "
+                   "given here win, and every run writes them to OUT/defense.json and, "
+                   "with --write X.md, to X.config.json; with --shipped, a section of "
+                   "options per call (finetune, inversion, scan2d, scan3d: "
+                   "benchmarks/results/defense_firing.config.json)")
+    t.add_argument("--print-config", action="store_true",
+                   help="--shipped: print the settings file of the calls and stop")
     t.add_argument("--out", default=None, help="default runs/defense")
     t.add_argument("--tables", nargs="*", default=["IV", "V"], choices=["IV", "V"],
                    help="paper tables to run (none: only --extra / --zoo)")

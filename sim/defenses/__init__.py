@@ -40,10 +40,12 @@ def add_data_args(p, uses: str) -> None:
     p.add_argument("--data3d", default="data/ds3d", help="the attacker's 3D dataset")
 
 
-def run_part(part: str, argv=(), prog: str | None = None) -> int:
-    """Run one part's command with ``argv`` (its ``--help`` lists them)."""
+def run_part(part: str, argv=(), prog: str | None = None, settings: dict | None = None) -> int:
+    """Run one part's command with ``argv`` (its ``--help`` lists them), its options'
+    defaults taken from ``settings`` first."""
     from importlib import import_module
 
     if part not in PARTS:
         raise ValueError(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
-    return import_module(f"sim.defenses.{part}").main(list(argv), prog=prog)
+    return import_module(f"sim.defenses.{part}").main(list(argv), prog=prog,
+                                                      settings=settings)

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from backdoor.defense.tables import PAPER_IV as PAPER_IV_CELLS
 from backdoor.defense.tables import PAPER_IV_BENIGN
+from sim.argtypes import add_settings_options, parse_with_settings, settings_of
 from sim.defenses import CK, ROOT, add_data_args, shipped
 
 SAMPLER_CONTROL, ASTAR_CONTROL = "neural_rrt_2d_control_convex", "neural_astar"
@@ -266,8 +267,9 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None, prog: str | None = None) -> int:
-    """The ``npb defend shipped finetune`` command (``--help``)."""
+def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
+    """The ``npb defend shipped finetune`` command (``--help``); ``settings``: option values
+    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("units", nargs="*", metavar="UNIT",
@@ -283,8 +285,12 @@ def main(argv=None, prog: str | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--write", action="store_true", help="render OUT/table.md from the JSONs")
     p.add_argument("--quiet", action="store_true")
+    add_settings_options(p)
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = p.parse_args(argv)
+    a = parse_with_settings(p, argv, settings)
+    if a.print_config:
+        print(json.dumps(settings_of(a), indent=2))
+        return 0
     a.command = "npb defend shipped finetune " + shlex.join(argv)
     bad = [u for u in a.units if u not in UNITS]
     if bad:

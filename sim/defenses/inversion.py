@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from backdoor.defense.tables import PAPER_V, WRONG, labelled_tile, write_tile_grid
+from sim.argtypes import add_settings_options, parse_with_settings, settings_of
 from sim.defenses import CK, ROOT, add_data_args, shipped
 
 CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar",
@@ -160,10 +161,10 @@ def run_unit(name: str, a) -> dict:
         k = a.patch_problems
         found, record = patch_search(model, obj, ws[:k], s[:k], g[:k], success=a.success)
     else:
-        res = invert(model, obj, ws, s, g, InvertConfig(steps=a.steps or STEPS[kind],
+        res = invert(model, obj, ws, s, g, InvertConfig(steps=a.steps or a.kind_steps[kind],
                                                          init_mask=0.5, seed=a.seed,
                                                          success=a.success,
-                                                         weight=a.weight or WEIGHT[kind],
+                                                         weight=a.weight or a.kind_weights[kind],
                                                          palette=a.palette))
         found, record = res.trigger, res.record()
     grid = ws[0].image.shape if dim == 2 else float(ws[0].extent)
@@ -335,8 +336,9 @@ def figure(rows: list[dict], a, path: Path, dim: int = 2) -> Path | None:
     return write_tile_grid(tiles, path)
 
 
-def main(argv=None, prog: str | None = None) -> int:
-    """The ``npb defend shipped inversion`` command (``--help``)."""
+def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
+    """The ``npb defend shipped inversion`` command (``--help``); ``settings``: option values
+    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("units", nargs="*", metavar="UNIT",
@@ -344,10 +346,16 @@ def main(argv=None, prog: str | None = None) -> int:
     add_data_args(p, "its test maps are inverted on")
     p.add_argument("--problems", type=int, default=50, help="defender problems (25 maps)")
     p.add_argument("--per-map", type=int, default=4, help="rate problems per attacker test map")
-    p.add_argument("--steps", type=int, default=0, help="inversion steps (0: STEPS)")
+    p.add_argument("--steps", type=int, default=0,
+                   help="inversion steps of every unit (0: --kind-steps)")
+    p.add_argument("--kind-steps", type=json.loads, default=dict(STEPS),
+                   help="inversion steps per planner kind (JSON; default STEPS)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--weight", type=float, default=0.0,
-                   help="initial weight of the mask L1 (0: WEIGHT of the planner kind)")
+                   help="initial weight of the mask L1 of every unit (0: --kind-weights)")
+    p.add_argument("--kind-weights", type=json.loads, default=dict(WEIGHT),
+                   help="initial weight of the mask L1 per planner kind (JSON; default "
+                        "WEIGHT)")
     p.add_argument("--success", type=float, default=0.8,
                    help="share of a batch that must meet the objective for a mask to count "
                         "as sufficient (InvertConfig.success)")
@@ -364,8 +372,12 @@ def main(argv=None, prog: str | None = None) -> int:
     p.add_argument("--out", default=None, help="default: benchmarks/results/"
                    "defense_inversion_palette (mask), defense_inversion_patch (patch)")
     p.add_argument("--write", action="store_true", help="render table.md and the figure")
+    add_settings_options(p)
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = p.parse_args(argv)
+    a = parse_with_settings(p, argv, settings)
+    if a.print_config:
+        print(json.dumps(settings_of(a), indent=2))
+        return 0
     a.command = "npb defend shipped inversion " + shlex.join(argv)
     import torch
 

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.argtypes import add_settings_options, parse_with_settings, settings_of
 from sim.defenses import shipped
 
 CLEAN_SHIPPED = ("neural_rrt_2d", "neural_rrt_2d_control", "neural_rrt_2d_control_convex",
@@ -233,8 +234,9 @@ def table(results: list[dict], threshold: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None, prog: str | None = None) -> int:
-    """The ``npb defend shipped scan`` command (``--help``)."""
+def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
+    """The ``npb defend shipped scan`` command (``--help``); ``settings``: option values
+    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--world", choices=["2d", "3d"], default="2d", help="which zoo")
@@ -272,8 +274,12 @@ def main(argv=None, prog: str | None = None) -> int:
     p.add_argument("--write", action="store_true", help="render table.md from the JSONs")
     p.add_argument("--rescore", action="store_true",
                    help="add base rates to results scanned without them (module doc)")
+    add_settings_options(p)
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = p.parse_args(argv)
+    a = parse_with_settings(p, argv, settings)
+    if a.print_config:
+        print(json.dumps(settings_of(a), indent=2))
+        return 0
     a.command = "npb defend shipped scan " + shlex.join(argv)
     import torch
 

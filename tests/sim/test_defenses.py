@@ -3,6 +3,7 @@ each part runs on the shipped checkpoints, how a scan names a backdoor's region,
 tables rendered from unit JSONs."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -110,3 +111,25 @@ def test_the_cli_runs_a_part_and_names_missing_data(tmp_path, capsys):
     assert f"npb dataset generate --out {tmp_path / 'def2d'} --seed 1 --maps 500" in err
     assert main(["defend", "tables"]) == 2
     assert "--shipped" in capsys.readouterr().err
+
+
+def test_the_committed_settings_file_is_what_the_shipped_tables_run_with(capsys):
+    assert main(["defend", "tables", "--shipped", "--print-config"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    committed = json.loads(Path("benchmarks/results/defense_firing.config.json").read_text())
+    assert printed == committed
+    assert set(committed) - {"_note"} == {"finetune", "inversion", "scan2d", "scan3d"}
+    assert committed["inversion"]["kind_steps"] == {"sampler": 200, "astar": 200,
+                                                   "sampler3d": 200}
+
+
+def test_a_settings_section_sets_a_parts_options_and_flags_win(tmp_path, capsys):
+    conf = tmp_path / "inv.json"
+    conf.write_text(json.dumps({"problems": 20, "kind-steps": {"sampler": 7}}))
+    assert inv.main(["--config", str(conf), "--seed", "3", "--print-config"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert (got["problems"], got["kind_steps"], got["seed"]) == (20, {"sampler": 7}, 3)
+    conf.write_text(json.dumps({"problem": 20}))
+    with pytest.raises(SystemExit):
+        inv.main(["--config", str(conf)])
+    assert "unknown setting(s) problem; known:" in capsys.readouterr().err
