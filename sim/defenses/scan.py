@@ -218,6 +218,8 @@ def table(results: list[dict], threshold: float) -> str:
     for what, sel in (("all", results),
                       ("sampling planner", [r for r in results if "rrt" in r["entry"]["name"]]),
                       ("Neural A*", [r for r in results if "astar" in r["entry"]["name"]])):
+        if not sel or (what != "all" and len(sel) == len(results)):
+            continue  # a planner with no model here, or all of them: the first line says it
         det = detection(sel, threshold)
         flagged = [r for r in sel if r["entry"]["backdoored"] and
                    r["anomaly_index"] > threshold]
