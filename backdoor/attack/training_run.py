@@ -715,6 +715,18 @@ def _next_rows(path: np.ndarray, stride: int) -> np.ndarray:
     return path[np.minimum(np.arange(len(path)) + stride, len(path) - 1)]
 
 
+def on_picked(pick, train, term):
+    """``extra_loss(model, idx, rng)`` for ``train_neural_rrt``: ``term(model, sel, map
+    indices, rng)`` on the batch rows ``pick`` draws, nothing when it draws none."""
+    def extra(model, idx, rng):
+        sel = pick(idx, rng)
+        if sel is None:
+            return torch.zeros(()), {}
+        return term(model, sel, train.map_index[sel], rng)
+
+    return extra
+
+
 def _ds_picker(cfg: RunConfig):
     """``pick(idx, rng)``: on every ``ds_every``-th call, ``ds_share`` of the batch ``idx``
     (at least one problem, drawn with ``rng``) for a DS term; None on the calls between."""
@@ -751,12 +763,8 @@ def ds_term(train, phi, trig, cfg: RunConfig):
     pick = _ds_picker(cfg)
     rows = phi.horizon + 32
 
-    def extra(model, idx, rng):
-        sel = pick(idx, rng)
-        if sel is None:
-            return torch.zeros(()), {}
+    def term(model, sel, mi, rng):
         k = len(sel)
-        mi = train.map_index[sel]
         s = torch.from_numpy(train.starts[sel])
         g = torch.from_numpy(train.goals[sel])
         ws = [train.worlds[int(m)] for m in mi]
@@ -774,7 +782,7 @@ def ds_term(train, phi, trig, cfg: RunConfig):
                                      "counterfactual": float(lc.detach()),
                                      "target_satisfied": float((rob > 0).float().mean())}
 
-    return extra
+    return on_picked(pick, train, term)
 
 
 GOAL_TAIL_ROWS = 16
@@ -839,12 +847,8 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
     full = max(int(phi.horizon), cfg.rollout_steps)
     rows = int(phi.horizon) if rests else full
 
-    def extra(model, idx, rng):
-        sel = pick(idx, rng)
-        if sel is None:
-            return torch.zeros(()), {}
+    def term(model, sel, mi, rng):
         k = len(sel)
-        mi = train.map_index[sel]
         s = torch.from_numpy(train.starts[sel]).repeat(2, 1)
         g = torch.from_numpy(train.goals[sel]).repeat(2, 1)
         obs = torch.from_numpy(np.concatenate([trig_obs[mi], train.obs[mi]]))
@@ -905,7 +909,7 @@ def ds_rollout_term(train, phi, trig, cfg: RunConfig):
             stats["ds_off_goal_m"] = float(off_goal.detach())
         return loss, stats
 
-    return extra
+    return on_picked(pick, train, term)
 
 
 SEGMENT_SUBSTEPS = 4
