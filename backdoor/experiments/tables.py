@@ -138,6 +138,7 @@ class ExperimentConfig:
         """Write the settings as a JSON config file, atomically."""
         from planners.atomic import atomic_write_json
 
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(Path(path), self.to_dict())
         return Path(path)
 

@@ -118,3 +118,18 @@ def test_the_committed_table_settings_load(tmp_path):
     defense = DefenseConfig.from_file("benchmarks/results/defense_tables.config.json")
     assert defense.experiment.sampler_regime == "finetune"
     assert defense.invert_steps["neural-rrt-3d"] == 200
+
+
+def test_a_tables_run_writes_its_settings_beside_its_tables(tmp_path):
+    from backdoor.defense.tables import DefenseConfig
+    from backdoor.experiments.tables import ExperimentConfig
+    from sim.cli.backdoor import settings_files
+
+    cfg = ExperimentConfig(out=str(tmp_path / "run"), eval_maps=9)
+    named = settings_files(cfg, str(tmp_path / "tables.md"))
+    assert "tables.config.json" in named
+    assert ExperimentConfig.from_file(tmp_path / "tables.config.json") == cfg
+    assert ExperimentConfig.from_file(tmp_path / "run" / "experiment.json").eval_maps == 9
+    dcfg = DefenseConfig(experiment=cfg, out=str(tmp_path / "def"), scan_steps=7)
+    settings_files(dcfg, None)
+    assert DefenseConfig.from_file(tmp_path / "def" / "defense.json").scan_steps == 7
