@@ -23,7 +23,7 @@ MAY_IMPORT = {
     "backdoor.defense": ("planners*", "backdoor.spec", "backdoor.triggers", "backdoor.attack",
                          "backdoor.experiments"),
     "backdoor.experiments": ("planners*", "backdoor.spec", "backdoor.triggers",
-                             "backdoor.attack", "backdoor.defense"),
+                             "backdoor.attack"),
     "sim": ("planners*", "backdoor*"),  # sim.argtypes and the package root
     "sim.simulator": ("planners*", "backdoor*", "sim"),
     "sim.pictures": ("planners*", "backdoor*", "sim"),

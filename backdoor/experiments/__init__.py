@@ -3,5 +3,6 @@ test problems, checkpoint evaluation), the oracles that show a behavior is expre
 (``sampler_oracle``, ``astar_oracle``), the 8-map overfit check (``overfit``) and where a
 trained backdoor is lost (``rollout_diagnosis``).
 
-The top of ``backdoor``: may import every layer below.
+May import ``backdoor.attack``, ``backdoor.triggers``, ``backdoor.spec`` and ``planners``;
+``backdoor.defense`` sits above it.
 """
