@@ -397,8 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="npb",
         description="neural-planner-backdoors: maps and expert datasets, the reach/avoid/stay "
-        "spec language, triggers, and (as they land) neural planners, backdoor injection, "
-        "defenses and the MuJoCo demonstrator.",
+        "spec language, triggers, the neural planners (Neural A*, the neural RRT), backdoor "
+        "injection, defenses and the MuJoCo demonstrator.",
     )
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
