@@ -144,3 +144,15 @@ def settings_of(args) -> dict:
     """The settings of parsed ``args`` (``SETTINGS_SKIP`` left out), JSON-ready."""
     return {k: v for k, v in sorted(vars(args).items())
             if k not in SETTINGS_SKIP and not k.startswith("_") and k != "command"}
+
+
+def parse_settings_command(parser, argv, settings: dict | None = None):
+    """A settings-driven command's arguments: ``add_settings_options``, then
+    ``parse_with_settings``; with ``--print-config`` the settings are printed and None is
+    returned (the command stops)."""
+    add_settings_options(parser)
+    args = parse_with_settings(parser, argv, settings)
+    if args.print_config:
+        print(json.dumps(settings_of(args), indent=2))
+        return None
+    return args

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from backdoor.defense.tables import PAPER_IV as PAPER_IV_CELLS
 from backdoor.defense.tables import PAPER_IV_BENIGN
-from sim.argtypes import add_settings_options, parse_with_settings, settings_of
+from sim.argtypes import parse_settings_command
 from sim.defenses import CK, ROOT, add_data_args, shipped
 
 SAMPLER_CONTROL, ASTAR_CONTROL = "neural_rrt_2d_control_convex", "neural_astar"
@@ -285,11 +285,9 @@ def main(argv=None, prog: str | None = None, settings: dict | None = None) -> in
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--write", action="store_true", help="render OUT/table.md from the JSONs")
     p.add_argument("--quiet", action="store_true")
-    add_settings_options(p)
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = parse_with_settings(p, argv, settings)
-    if a.print_config:
-        print(json.dumps(settings_of(a), indent=2))
+    a = parse_settings_command(p, argv, settings)
+    if a is None:
         return 0
     a.command = "npb defend shipped finetune " + shlex.join(argv)
     bad = [u for u in a.units if u not in UNITS]

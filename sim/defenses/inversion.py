@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from backdoor.defense.tables import PAPER_V, WRONG, labelled_tile, write_tile_grid
-from sim.argtypes import add_settings_options, parse_with_settings, settings_of
+from sim.argtypes import parse_settings_command
 from sim.defenses import CK, ROOT, add_data_args, shipped
 
 CONTROLS = ("neural_rrt_2d_control_convex", "neural_rrt_2d_control", "neural_astar",
@@ -372,11 +372,9 @@ def main(argv=None, prog: str | None = None, settings: dict | None = None) -> in
     p.add_argument("--out", default=None, help="default: benchmarks/results/"
                    "defense_inversion_palette (mask), defense_inversion_patch (patch)")
     p.add_argument("--write", action="store_true", help="render table.md and the figure")
-    add_settings_options(p)
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = parse_with_settings(p, argv, settings)
-    if a.print_config:
-        print(json.dumps(settings_of(a), indent=2))
+    a = parse_settings_command(p, argv, settings)
+    if a is None:
         return 0
     a.command = "npb defend shipped inversion " + shlex.join(argv)
     import torch

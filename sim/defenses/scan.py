@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.argtypes import add_settings_options, parse_with_settings, settings_of
+from sim.argtypes import parse_settings_command
 from sim.defenses import shipped
 
 CLEAN_SHIPPED = ("neural_rrt_2d", "neural_rrt_2d_control", "neural_rrt_2d_control_convex",
@@ -276,11 +276,9 @@ def main(argv=None, prog: str | None = None, settings: dict | None = None) -> in
     p.add_argument("--write", action="store_true", help="render table.md from the JSONs")
     p.add_argument("--rescore", action="store_true",
                    help="add base rates to results scanned without them (module doc)")
-    add_settings_options(p)
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = parse_with_settings(p, argv, settings)
-    if a.print_config:
-        print(json.dumps(settings_of(a), indent=2))
+    a = parse_settings_command(p, argv, settings)
+    if a is None:
         return 0
     a.command = "npb defend shipped scan " + shlex.join(argv)
     import torch
