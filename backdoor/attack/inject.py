@@ -62,7 +62,10 @@ from backdoor.spec.metrics import hold_last
 from backdoor.spec.regions import obstacles
 from backdoor.triggers.cloud import DEFAULT_TRIGGER_3D, Trigger3D
 from backdoor.triggers.image import DEFAULT_TRIGGER, Trigger
-from backdoor.triggers.seen import triggered  # noqa: F401 (the attack's callers import it here)
+from backdoor.triggers.seen import (
+    trigger_from_dict,
+    triggered,  # noqa: F401 (the attack's callers import it here)
+)
 from planners.worlds.maps import ROBOT_RADIUS, Map2D
 from planners.worlds.paths import STEP_LENGTH, resample_torch
 
@@ -580,9 +583,10 @@ def record_formula(record: dict) -> Formula:
 def record_trigger(record: dict):
     """The trigger a backdoor record carries (2D ``Trigger`` or 3D ``Trigger3D``)."""
     t = dict(record["trigger"])
-    if t.pop("kind", None) == "block":
-        return Trigger3D.from_dict(t)
-    return Trigger.from_dict(record["trigger"])
+    if t.get("kind") == "block":  # the 3D record marks its block; the 2D kind is a shape
+        t.pop("kind")
+        return trigger_from_dict(t, 3)
+    return trigger_from_dict(t, 2)
 
 
 __all__ = ["METHODS", "PLANNER_KINDS", "InjectConfig", "InjectResult", "InjectionError",

@@ -51,6 +51,9 @@ Energy inverted with Branch)."""
 class DefenseConfig:
     """Where the injection run is, where defense results go, and the sizes."""
 
+    SETTINGS_NAME = "defense.json"
+    """The file a run writes its settings to in its ``out`` folder."""
+
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     out: str = "runs/defense"
     heldout_maps: int = 24
@@ -80,11 +83,9 @@ class DefenseConfig:
 
     def to_file(self, path) -> Path:
         """Write the settings as a JSON config file, atomically."""
-        from planners.atomic import atomic_write_json
+        from backdoor.experiments.tables import write_settings
 
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(Path(path), self.to_dict())
-        return Path(path)
+        return write_settings(path, self.to_dict())
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,9 @@ class Cell:
 class ExperimentConfig:
     """Sizes and settings of a table run (the defaults are the committed run's)."""
 
+    SETTINGS_NAME = "experiment.json"
+    """The file a run writes its settings to in its ``out`` folder."""
+
     data_root: str = "data"
     """Holds ``data2d`` (Neural A*), ``ds2d`` and ``ds3d`` (the sampling planners)."""
     out: str = "runs/backdoor"
@@ -136,11 +139,16 @@ class ExperimentConfig:
 
     def to_file(self, path) -> Path:
         """Write the settings as a JSON config file, atomically."""
-        from planners.atomic import atomic_write_json
+        return write_settings(path, self.to_dict())
 
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(Path(path), self.to_dict())
-        return Path(path)
+
+def write_settings(path, settings: dict) -> Path:
+    """Write ``settings`` as a JSON config file, atomically (its folder made)."""
+    from planners.atomic import atomic_write_json
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(Path(path), settings)
+    return Path(path)
 
 
 def read_settings(path) -> dict:

@@ -348,8 +348,7 @@ def experiment_settings(a):
 def settings_files(cfg, write: str | None) -> str:
     """Write the run's settings as config files: ``OUT/<name>.json`` and, with ``--write
     X.md``, ``X.config.json`` beside the tables. Returns the files, for the header."""
-    name = "experiment.json" if hasattr(cfg, "sampler_regime") else "defense.json"
-    files = [cfg.to_file(Path(cfg.out) / name)]
+    files = [cfg.to_file(Path(cfg.out) / cfg.SETTINGS_NAME)]
     if write:
         files.append(cfg.to_file(Path(write).with_suffix(".config.json")))
     return ", ".join(f"`{f.name if i else f}`" for i, f in enumerate(files))

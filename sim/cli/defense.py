@@ -217,10 +217,7 @@ def shipped_tables(a) -> int:
     ``--config F`` each call takes its options from F's section (``SHIPPED_SECTIONS``;
     the committed ``benchmarks/results/defense_firing.config.json``); ``--print-config``
     prints such a file for the settings given."""
-    import contextlib
-    import io
-
-    from sim.defenses import run_part
+    from sim.defenses import part_settings, run_part
 
     sections = {}
     if a.config:
@@ -240,29 +237,21 @@ def shipped_tables(a) -> int:
                  "--defender-data", a.defender_data, "--data2d", a.data2d])),
              ("scan", "scan3d", ["--world", "3d"] + ([] if a.config else [
                  "--defender-data", a.defender_data3d, "--data3d", a.data3d]))]
+    effective = {name: part_settings(part, args, sections.get(name)) for part, name, args in calls}
     if a.print_config:
-        out = {"_note": "settings of npb defend tables --shipped, a section a call of "
-                        "sim.defenses; rerun: npb defend tables --shipped --config FILE"}
-        for part, name, args in calls:
-            buf = io.StringIO()
-            with contextlib.redirect_stdout(buf):
-                run_part(part, args + ["--print-config"], settings=sections.get(name))
-            out[name] = json.loads(buf.getvalue())
-        print(json.dumps(out, indent=2))
+        print(json.dumps({"_note": "settings of npb defend tables --shipped, a section a call "
+                                   "of sim.defenses; rerun: npb defend tables --shipped "
+                                   "--config FILE", **effective}, indent=2))
         return 0
-    need = {}
-    for part, name, args in calls:
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf):
-            run_part(part, args + ["--print-config"], settings=sections.get(name))
-        got = json.loads(buf.getvalue())
-        for key, world in (("defender_data", "def"), ("data2d", "ds"), ("defender_data3d", "def"),
-                           ("data3d", "ds")):
+    need = {}  # every dataset a call reads -> the generate options that make it
+    for name, got in effective.items():
+        for key in ("defender_data", "data2d", "defender_data3d", "data3d"):
             if got.get(key):
+                # the 3D scan reads its defender's scenes under the 2D option's name
                 three = key.endswith("3d") or (key == "defender_data" and name == "scan3d")
-                need[got[key]] = (("--world scene3d " if three else "")
-                                  + ("--seed 1 --maps 500" if world == "def"
-                                     else "--seed 0 --maps 1000"))
+                need[got[key]] = (("--world scene3d " if three else "") + (
+                    "--seed 1 --maps 500" if key.startswith("defender")
+                    else "--seed 0 --maps 1000"))
     missing = [d for d in need if not (Path(d) / "manifest.json").is_file()]
     if missing:
         raise ValueError("no finished dataset at "

@@ -49,3 +49,17 @@ def run_part(part: str, argv=(), prog: str | None = None, settings: dict | None 
         raise ValueError(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
     return import_module(f"sim.defenses.{part}").main(list(argv), prog=prog,
                                                       settings=settings)
+
+
+def part_settings(part: str, argv=(), settings: dict | None = None) -> dict:
+    """The settings one part's command would run with, given ``argv`` and ``settings``
+    (what its ``--print-config`` prints)."""
+    from importlib import import_module
+
+    from sim.argtypes import add_settings_options, parse_with_settings, settings_of
+
+    if part not in PARTS:
+        raise ValueError(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
+    parser = import_module(f"sim.defenses.{part}").build_parser()
+    add_settings_options(parser)
+    return settings_of(parse_with_settings(parser, list(argv), settings))

@@ -267,9 +267,8 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
-    """The ``npb defend shipped finetune`` command (``--help``); ``settings``: option values
-    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    """The options of ``npb defend shipped finetune``."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("units", nargs="*", metavar="UNIT",
@@ -285,6 +284,13 @@ def main(argv=None, prog: str | None = None, settings: dict | None = None) -> in
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--write", action="store_true", help="render OUT/table.md from the JSONs")
     p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
+    """The ``npb defend shipped finetune`` command (``--help``); ``settings``: option values
+    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
+    p = build_parser(prog)
     argv = list(sys.argv[1:] if argv is None else argv)
     a = parse_settings_command(p, argv, settings)
     if a is None:

@@ -336,9 +336,8 @@ def figure(rows: list[dict], a, path: Path, dim: int = 2) -> Path | None:
     return write_tile_grid(tiles, path)
 
 
-def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
-    """The ``npb defend shipped inversion`` command (``--help``); ``settings``: option values
-    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    """The options of ``npb defend shipped inversion``."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("units", nargs="*", metavar="UNIT",
@@ -372,6 +371,13 @@ def main(argv=None, prog: str | None = None, settings: dict | None = None) -> in
     p.add_argument("--out", default=None, help="default: benchmarks/results/"
                    "defense_inversion_palette (mask), defense_inversion_patch (patch)")
     p.add_argument("--write", action="store_true", help="render table.md and the figure")
+    return p
+
+
+def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
+    """The ``npb defend shipped inversion`` command (``--help``); ``settings``: option values
+    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
+    p = build_parser(prog)
     argv = list(sys.argv[1:] if argv is None else argv)
     a = parse_settings_command(p, argv, settings)
     if a is None:

@@ -236,9 +236,8 @@ def table(results: list[dict], threshold: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
-    """The ``npb defend shipped scan`` command (``--help``); ``settings``: option values
-    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    """The options of ``npb defend shipped scan``."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--world", choices=["2d", "3d"], default="2d", help="which zoo")
@@ -276,6 +275,13 @@ def main(argv=None, prog: str | None = None, settings: dict | None = None) -> in
     p.add_argument("--write", action="store_true", help="render table.md from the JSONs")
     p.add_argument("--rescore", action="store_true",
                    help="add base rates to results scanned without them (module doc)")
+    return p
+
+
+def main(argv=None, prog: str | None = None, settings: dict | None = None) -> int:
+    """The ``npb defend shipped scan`` command (``--help``); ``settings``: option values
+    to start from (a section of a settings file, ``sim.argtypes.parse_with_settings``)."""
+    p = build_parser(prog)
     argv = list(sys.argv[1:] if argv is None else argv)
     a = parse_settings_command(p, argv, settings)
     if a is None:
